@@ -1,0 +1,1 @@
+"""Panda suction pick-and-place execution: IK, ruckig trajectories, suction, grasp checks."""

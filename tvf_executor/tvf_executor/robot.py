@@ -1,0 +1,83 @@
+"""The robot description (config/robot.yaml): joints, suction tool, home pose, limits."""
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Tuple, Union
+
+import numpy as np
+import yaml
+
+from tvf_perception.config_files import package_config_path
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits, each a (7,) array in rad, rad/s, rad/s^2, rad/s^3."""
+
+    position_min: np.ndarray
+    position_max: np.ndarray
+    velocity_max: np.ndarray
+    acceleration_max: np.ndarray
+    jerk_max: np.ndarray
+
+    def __post_init__(self):
+        sizes = {a.shape for a in (self.position_min, self.position_max, self.velocity_max,
+                                   self.acceleration_max, self.jerk_max)}
+        if len(sizes) != 1:
+            raise ValueError(f'joint limit arrays must share one shape, got {sizes}')
+        if np.any(self.position_min >= self.position_max):
+            raise ValueError('position_min must be below position_max for every joint')
+        for name in ('velocity_max', 'acceleration_max', 'jerk_max'):
+            if np.any(getattr(self, name) <= 0):
+                raise ValueError(f'{name} must be positive for every joint')
+
+    def positions_within(self, q: np.ndarray, tolerance: float = 0.0) -> bool:
+        q = np.asarray(q)
+        return bool(np.all(q >= self.position_min - tolerance)
+                    and np.all(q <= self.position_max + tolerance))
+
+
+@dataclass(frozen=True)
+class SuctionTool:
+    tip_offset_m: float
+    tip_radius_m: float
+    tip_length_m: float
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    base_frame: str
+    arm_joint_names: Tuple[str, ...]
+    tool_mount_link: str
+    suction_tool: SuctionTool
+    home_joint_positions: np.ndarray
+    joint_limits: JointLimits
+
+
+def load_robot_description(path: Optional[Union[str, Path]] = None) -> RobotDescription:
+    """Read config/robot.yaml of tvf_executor (or `path`)."""
+    path = Path(path) if path is not None else package_config_path('tvf_executor', 'robot.yaml')
+    try:
+        data = yaml.safe_load(path.read_text())
+        limits = data['joint_limits']
+        tool = data['suction_tool']
+        description = RobotDescription(
+            base_frame=str(data['base_frame']),
+            arm_joint_names=tuple(str(n) for n in data['arm_joint_names']),
+            tool_mount_link=str(data['tool_mount_link']),
+            suction_tool=SuctionTool(float(tool['tip_offset_m']), float(tool['tip_radius_m']),
+                                     float(tool['tip_length_m'])),
+            home_joint_positions=np.asarray(data['home_joint_positions'], dtype=np.float64),
+            joint_limits=JointLimits(
+                *(np.asarray(limits[key], dtype=np.float64) for key in (
+                    'position_min_rad', 'position_max_rad', 'velocity_max_rad_s',
+                    'acceleration_max_rad_s2', 'jerk_max_rad_s3'))))
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as error:
+        raise ValueError(f'{path}: bad robot description: {error!r}') from error
+    joints = len(description.arm_joint_names)
+    if description.joint_limits.position_min.shape != (joints,) or \
+            description.home_joint_positions.shape != (joints,):
+        raise ValueError(f'{path}: limits and home pose need {joints} values')
+    if not description.joint_limits.positions_within(description.home_joint_positions):
+        raise ValueError(f'{path}: home_joint_positions lie outside the joint limits')
+    return description

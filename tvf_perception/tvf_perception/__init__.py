@@ -1,0 +1,1 @@
+"""Workspace geometry, camera calibration and RGB-D fusion into orthographic heightmaps."""

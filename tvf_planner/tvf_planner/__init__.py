@@ -1,0 +1,1 @@
+"""GCTN and visual-foresight tree search; datasets, training and evaluation."""
