@@ -1,0 +1,151 @@
+"""tvf-generate-demos: scripted-oracle demonstrations in the simulated world.
+
+One episode file per accepted demo (tvf_planner.dataset format). A rerun resumes: episodes
+already on disk are kept, seeds rejected before are skipped (they are listed in
+`<output>/<split>/<task>/rejected.json`), so nothing is generated twice.
+"""
+
+import argparse
+import json
+from pathlib import Path
+import sys
+import time
+from typing import Dict, List, Sequence
+
+from tqdm import tqdm
+
+from tvf_perception.atomic_io import atomic_write_json
+from tvf_planner.dataset import (DatasetError, Episode, episode_path, episode_seed, EpisodeStep,
+                                 read_episode, scene_rng, SPLITS, write_episode)
+from tvf_sim_bridge.oracle_rollout import RANDOM_ACTIONS_PER_TRAINING_DEMO, run_oracle_episode
+from tvf_sim_bridge.tasks import load_task, task_names, TaskSpec
+from tvf_sim_bridge.world import SimWorld
+
+# A task whose oracle fails this many seeds in a row is broken, not unlucky.
+MAX_CONSECUTIVE_REJECTIONS = 50
+
+
+def resolve_tasks(selectors: Sequence[str]) -> List[TaskSpec]:
+    """Task names, spec file paths, or the groups 'train', 'unseen' and 'all'."""
+    specs: List[TaskSpec] = []
+    for selector in selectors:
+        if selector in ('train', 'unseen'):
+            specs.extend(load_task(name) for name in task_names(selector))
+        elif selector == 'all':
+            specs.extend(load_task(name) for name in task_names())
+        else:
+            specs.append(load_task(selector))
+    names = [spec.name for spec in specs]
+    duplicates = sorted({name for name in names if names.count(name) > 1})
+    if duplicates:
+        raise ValueError(f'tasks given twice: {duplicates}')
+    return specs
+
+
+def _rejected_path(output: Path, split: str, task: str) -> Path:
+    return output / split / task / 'rejected.json'
+
+
+def _load_rejected(path: Path) -> Dict[str, str]:
+    if not path.is_file():
+        return {}
+    try:
+        return {str(k): str(v) for k, v in json.loads(path.read_text()).items()}
+    except (OSError, ValueError, AttributeError) as error:
+        raise ValueError(f'{path}: unreadable list of rejected seeds ({error})') from error
+
+
+def generate_task_demos(world: SimWorld, spec: TaskSpec, episodes: int, split: str,
+                        base_seed: int, output: Path, progress: tqdm) -> Dict[str, int]:
+    """Make sure `episodes` accepted demos of `spec` exist; returns counts for the summary."""
+    random_actions = RANDOM_ACTIONS_PER_TRAINING_DEMO if split == 'train' else 0
+    rejected_file = _rejected_path(output, split, spec.name)
+    rejected = _load_rejected(rejected_file)
+    counts = {'accepted': 0, 'existing': 0, 'rejected_now': 0, 'rejected_before': 0}
+    index = 0
+    consecutive_rejections = 0
+    while counts['accepted'] + counts['existing'] < episodes:
+        seed = episode_seed(split, index, base_seed)
+        index += 1
+        path = episode_path(output, spec.name, split, seed)
+        if str(seed) in rejected:
+            counts['rejected_before'] += 1
+            continue
+        if path.is_file():
+            try:
+                read_episode(path, world.workspace)
+                counts['existing'] += 1
+                progress.update(1)
+                continue
+            except DatasetError as error:
+                progress.write(f'regenerating {error}')
+        rollout = run_oracle_episode(world, spec, scene_rng(spec.name, seed), random_actions)
+        if not rollout.score.success:
+            rejected[str(seed)] = rollout.failure or (
+                f'oracle reached progress {rollout.score.progress:.2f}')
+            atomic_write_json(rejected_file, rejected)
+            counts['rejected_now'] += 1
+            consecutive_rejections += 1
+            if consecutive_rejections >= MAX_CONSECUTIVE_REJECTIONS:
+                raise RuntimeError(f'{spec.name}: {consecutive_rejections} seeds in a row failed; '
+                                   f'last: {rejected[str(seed)]}')
+            continue
+        consecutive_rejections = 0
+        steps = [EpisodeStep.from_action(action, world.workspace, is_random)
+                 for action, is_random in zip(rollout.actions, rollout.is_random)]
+        episode = Episode.from_observations(
+            task=spec.name, split=split, seed=seed, source='oracle', workspace=world.workspace,
+            observations=rollout.observations, steps=steps,
+            info={'success': True, 'progress': float(rollout.score.progress),
+                  'task_split': spec.split,
+                  'block_poses': [p.tolist() for p in rollout.block_poses],
+                  'target_poses': rollout.target_poses.tolist()})
+        write_episode(output, episode)
+        counts['accepted'] += 1
+        progress.update(1)
+    return counts
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='tvf-generate-demos', description=__doc__.split('\n')[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('--tasks', nargs='+', default=['train'],
+                        help="task names, spec files, or 'train' / 'unseen' / 'all'")
+    parser.add_argument('--episodes', type=int, default=10, help='accepted demos per task')
+    parser.add_argument('--split', choices=SPLITS, default='train',
+                        help='train demos carry two random actions; test demos none')
+    parser.add_argument('--seed', type=int, default=0, help='base seed (>= 0)')
+    parser.add_argument('--output', type=Path, required=True, help='dataset root folder')
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.episodes < 1 or args.seed < 0:
+        print('error: --episodes must be >= 1 and --seed >= 0', file=sys.stderr)
+        return 2
+    try:
+        specs = resolve_tasks(args.tasks)
+    except ValueError as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 2
+    started = time.monotonic()
+    summary = {'split': args.split, 'base_seed': args.seed, 'episodes_per_task': args.episodes,
+               'tasks': {}}
+    with SimWorld() as world, tqdm(total=args.episodes * len(specs), unit='demo',
+                                   desc='demos', file=sys.stderr) as progress:
+        for spec in specs:
+            progress.set_postfix_str(spec.name)
+            summary['tasks'][spec.name] = generate_task_demos(
+                world, spec, args.episodes, args.split, args.seed, args.output, progress)
+    summary['wall_time_s'] = round(time.monotonic() - started, 2)
+    summary['rejected_total'] = sum(t['rejected_now'] + t['rejected_before']
+                                    for t in summary['tasks'].values())
+    atomic_write_json(args.output / args.split / 'summary.json', summary)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
