@@ -1,1 +1,1 @@
-"""pybullet stand-in for the Panda, the suction cup and the cameras; TVF tasks, oracle and metrics."""
+"""pybullet stand-in for the Panda, suction cup and cameras; TVF tasks, oracle, metrics."""
