@@ -9,6 +9,9 @@
 
   <exec_depend>tvf_perception</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- pip packages (no rosdep key in every distro): installed from requirements.txt -->
+  <exec_depend>python3-ruckig-pip</exec_depend>
+  <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -10,6 +10,8 @@
   <exec_depend>tvf_perception</exec_depend>
   <exec_depend>tvf_executor</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- pip package (no rosdep key in every distro): installed from requirements.txt -->
+  <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -1,0 +1,199 @@
+"""Joint-space plans for one suction pick-and-place: approach, descend, lift, transfer,
+descend, retreat and optionally home, each a sampled jerk-limited trajectory.
+
+Heights are suction-tip heights in the base frame that the caller computes (the top of the
+block to pick; where the tip must be when the held block sits at its place). The tip points
+straight down throughout. A suction cup is symmetric, so the wrist yaw at the pick is free;
+what matters is that the held block turns by place.yaw - pick.yaw, so the wrist turns by
+exactly that during the transfer. The free pick yaw is chosen so that joint 7 ends up about
+equally far from its centre at the pick and at the place, which leaves room for any turn in
+[-pi, pi).
+"""
+
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+
+from tvf_executor.kinematics import PandaKinematics, tip_yaw_of, UnreachableError
+from tvf_executor.robot import JointLimits
+from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, plan_cartesian_line,
+                                     plan_joint_motion, TrajectoryError)
+from tvf_perception.workspace import PickPlace, Workspace, wrap_angle
+
+
+class MotionRejected(ValueError):
+    """The pick-and-place cannot be planned; nothing was planned. The message says why."""
+
+
+@dataclass(frozen=True)
+class MotionPhase:
+    """One motion of a plan. suction_after: True to switch suction on once the phase ends,
+    False to release, None to leave it as it is."""
+
+    name: str
+    samples: JointTrajectorySamples
+    suction_after: Optional[bool] = None
+
+
+@dataclass(frozen=True)
+class MotionPlan:
+    phases: Tuple[MotionPhase, ...]
+    pick_tip_yaw: float
+    place_tip_yaw: float
+
+    @property
+    def duration(self) -> float:
+        return float(sum(phase.samples.duration for phase in self.phases))
+
+    @property
+    def final_positions(self) -> np.ndarray:
+        return self.phases[-1].samples.final_positions
+
+    @property
+    def phase_names(self) -> Tuple[str, ...]:
+        return tuple(phase.name for phase in self.phases)
+
+    def phase(self, name: str) -> MotionPhase:
+        for phase in self.phases:
+            if phase.name == name:
+                return phase
+        raise KeyError(f'no phase {name!r} in plan {self.phase_names}')
+
+
+PHASE_APPROACH = 'approach'
+PHASE_DESCEND_TO_PICK = 'descend_to_pick'
+PHASE_LIFT = 'lift'
+PHASE_TRANSFER = 'transfer'
+PHASE_DESCEND_TO_PLACE = 'descend_to_place'
+PHASE_RETREAT = 'retreat'
+PHASE_HOME = 'home'
+
+
+def _wrist_yaw_constant(kinematics: PandaKinematics, position: np.ndarray,
+                        seed: np.ndarray) -> float:
+    # With the arm posture fixed, joint 7 turns the tool about the vertical one to one in the
+    # opposite sense, so q7 + tip_yaw is (nearly) a constant of the position. Any tip yaw
+    # whose IK succeeds measures it; some yaws fail because joint 7 spans less than 2 pi.
+    reasons = []
+    for yaw in (0.0, 0.5 * np.pi, -0.5 * np.pi, np.pi):
+        try:
+            return float(wrap_angle(kinematics.ik(position, yaw, seed)[-1] + yaw))
+        except UnreachableError as error:
+            reasons.append(str(error))
+    raise UnreachableError(reasons[0])
+
+
+def choose_tip_yaws(kinematics: PandaKinematics, pick_above: np.ndarray,
+                    place_above: np.ndarray, turn: float, seed: np.ndarray
+                    ) -> Tuple[float, float]:
+    """Pick and place tip yaws differing by exactly `turn` that put joint 7 symmetrically
+    about the centre of its range."""
+    pick_constant = _wrist_yaw_constant(kinematics, pick_above, seed)
+    place_constant = _wrist_yaw_constant(kinematics, place_above, seed)
+    place_constant = pick_constant + float(wrap_angle(place_constant - pick_constant))
+    centre = 0.5 * float(kinematics.limits.position_min[-1] + kinematics.limits.position_max[-1])
+    # q7_pick = c_pick - yaw, q7_place = c_place - (yaw + turn); their mean is the centre.
+    pick_yaw = float(wrap_angle(0.5 * (pick_constant + place_constant - turn) - centre))
+    return pick_yaw, pick_yaw + turn
+
+
+def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: float, q_start,
+                    kinematics: PandaKinematics, limits: JointLimits, workspace: Workspace,
+                    approach_height_m: float = 0.10, q_home=None,
+                    pick_tip_yaw: Optional[float] = None, dt: float = 0.01,
+                    safety_factor: float = 0.9, line_max_deviation_m: float = 0.005,
+                    transfer_max_deviation_m: float = 0.02) -> MotionPlan:
+    """Plan one pick-and-place from q_start (7,), or raise MotionRejected with the reason.
+
+    The tip goes to `approach_height_m` above the pick, straight down to `pick_height_m`
+    (suction on), straight up to the travel height max(pick, place) + approach, across to
+    above the place while the wrist turns by place.yaw - pick.yaw, straight down to
+    `place_height_m` (release) and straight up by `approach_height_m`; then to `q_home` if
+    given. `pick_tip_yaw` fixes the wrist yaw at the pick (default: chosen, see module doc).
+    Every phase is rest-to-rest and passes check_limits.
+    """
+    pick, place = action.pick, action.place
+    for label, pose in (('pick', pick), ('place', place)):
+        if not all(np.isfinite([pose.x, pose.y, pose.yaw])):
+            raise MotionRejected(f'{label} pose {pose} is not finite')
+        if not workspace.contains(pose.x, pose.y):
+            raise MotionRejected(
+                f'{label} position ({pose.x:.4f}, {pose.y:.4f}) m lies outside the workspace '
+                f'x [{workspace.x_min}, {workspace.x_max}], y [{workspace.y_min}, '
+                f'{workspace.y_max}]')
+    if not (np.isfinite(approach_height_m) and approach_height_m > 0):
+        raise MotionRejected(f'approach_height_m must be positive, got {approach_height_m}')
+    for label, height in (('pick', pick_height_m), ('place', place_height_m)):
+        if not (np.isfinite(height) and workspace.z_min <= height <= workspace.z_max):
+            raise MotionRejected(f'{label} height {height} m lies outside the workspace z '
+                                 f'[{workspace.z_min}, {workspace.z_max}]')
+    travel_z = max(pick_height_m, place_height_m) + approach_height_m
+    ceiling = workspace.z_max + approach_height_m
+    if travel_z > ceiling:
+        raise MotionRejected(f'travel height {travel_z} m is above {ceiling} m')
+    q_start = np.asarray(q_start, dtype=np.float64)
+    pick_above = np.array([pick.x, pick.y, pick_height_m + approach_height_m])
+    pick_touch = np.array([pick.x, pick.y, pick_height_m])
+    pick_travel = np.array([pick.x, pick.y, travel_z])
+    place_travel = np.array([place.x, place.y, travel_z])
+    place_touch = np.array([place.x, place.y, place_height_m])
+    place_retreat = np.array([place.x, place.y, place_height_m + approach_height_m])
+    turn = float(wrap_angle(place.yaw - pick.yaw))
+    step = 'choosing the wrist yaw'
+    try:
+        if pick_tip_yaw is None:
+            pick_yaw, place_yaw = choose_tip_yaws(kinematics, pick_above, place_travel, turn,
+                                                  q_start)
+        else:
+            pick_yaw, place_yaw = float(pick_tip_yaw), float(pick_tip_yaw) + turn
+        phases = []
+
+        def line(name, goal, yaw=None, deviation=line_max_deviation_m, suction=None):
+            samples = plan_cartesian_line(
+                kinematics, phases[-1].samples.final_positions, goal, limits,
+                tip_yaw_goal=yaw, dt=dt, safety_factor=safety_factor,
+                max_deviation_m=deviation)
+            phases.append(MotionPhase(name, samples, suction))
+
+        step = PHASE_APPROACH
+        q_pick_above = kinematics.ik(pick_above, pick_yaw, q_start)
+        phases.append(MotionPhase(PHASE_APPROACH, plan_joint_motion(
+            q_start, q_pick_above, limits, dt, safety_factor, straight_line=True)))
+        step = PHASE_DESCEND_TO_PICK
+        line(PHASE_DESCEND_TO_PICK, pick_touch, suction=True)
+        step = PHASE_LIFT
+        line(PHASE_LIFT, pick_travel)
+        step = PHASE_TRANSFER
+        line(PHASE_TRANSFER, place_travel, yaw=place_yaw, deviation=transfer_max_deviation_m)
+        step = PHASE_DESCEND_TO_PLACE
+        line(PHASE_DESCEND_TO_PLACE, place_touch, suction=False)
+        step = PHASE_RETREAT
+        line(PHASE_RETREAT, place_retreat)
+        if q_home is not None:
+            step = PHASE_HOME
+            phases.append(MotionPhase(PHASE_HOME, plan_joint_motion(
+                phases[-1].samples.final_positions, q_home, limits, dt, safety_factor,
+                straight_line=True)))
+    except (UnreachableError, TrajectoryError) as error:
+        raise MotionRejected(f'pick-and-place {action} rejected while planning {step}: '
+                             f'{error}') from error
+    targets = {PHASE_DESCEND_TO_PICK: pick_touch, PHASE_DESCEND_TO_PLACE: place_touch,
+               PHASE_TRANSFER: place_travel}
+    for phase in phases:
+        problems = check_limits(phase.samples, limits, require_rest_at_ends=True)
+        if problems:
+            raise MotionRejected(f'phase {phase.name} breaks the limits: '
+                                 + '; '.join(problems[:5]))
+        if phase.name in targets:
+            end = kinematics.fk(phase.samples.final_positions)
+            miss = float(np.linalg.norm(end[:3, 3] - targets[phase.name]))
+            if miss > kinematics.position_tolerance_m:
+                raise MotionRejected(f'phase {phase.name} ends {miss * 1e3:.2f} mm from its '
+                                     'target')
+    final_yaw = tip_yaw_of(kinematics.fk(
+        next(p for p in phases if p.name == PHASE_DESCEND_TO_PLACE).samples.final_positions))
+    if abs(wrap_angle(final_yaw - place_yaw)) > kinematics.orientation_tolerance_rad:
+        raise MotionRejected(f'the place ends at tip yaw {final_yaw:.4f} rad, not '
+                             f'{place_yaw:.4f} rad')
+    return MotionPlan(tuple(phases), pick_yaw, place_yaw)
