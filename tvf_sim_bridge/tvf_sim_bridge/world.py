@@ -1,0 +1,508 @@
+"""The pybullet world of the TVF block tasks: table, Panda with a suction tip, stand, blocks.
+
+One `SimWorld` owns one pybullet DIRECT client (every call passes its id) and is
+deterministic for a seed: the same task and the same `np.random.Generator` state give the
+same scene and the same outcomes. The table top is z = 0 of the base frame (panda_link0).
+
+Two ways to act on the world:
+- `pick_and_place(action)`, the data-generation primitive, moves a block without the arm;
+- the robot-facing calls (`set_joint_targets`, `step`, `suction_on`, `suction_off`) drive
+  the arm and the suction tip physically, for the ROS bridge and the executor.
+Perception is the real pipeline: `observe()` renders the calibrated sim cameras and fuses
+them with the same `fuse_views` and background filter the real cell uses.
+"""
+
+from dataclasses import dataclass
+import math
+import os
+from typing import List, Optional, Sequence
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from tvf_executor.robot import load_robot_description, RobotDescription
+from tvf_perception.camera import CameraModel
+from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
+                                   load_background_filter)
+from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
+from tvf_sim_bridge.metrics import PlacementScore, score_placement
+from tvf_sim_bridge.oracle import moved_pose
+from tvf_sim_bridge.scene import sample_scene
+from tvf_sim_bridge.sim_cameras import (check_renderable, load_sim_cameras, render_rgbd,
+                                        workspace_window)
+from tvf_sim_bridge.suction import SuctionGripper
+from tvf_sim_bridge.tasks import (BLOCK_FRICTION, BLOCK_MASS_KG, BLOCK_SIZE_M,
+                                  stand_tiles_in_world, targets_in_world, TaskSpec, TILE_SIZE_M)
+
+TIME_STEP_S = 1.0 / 240.0
+GRAVITY_M_S2 = -9.81
+PANDA_URDF = os.path.join('franka_panda', 'panda.urdf')
+PANDA_FINGER_LINKS = ('panda_leftfinger', 'panda_rightfinger')
+
+TABLE_RGBA = (0.80, 0.74, 0.62, 1.0)
+STAND_RGBA = (0.45, 0.47, 0.50, 1.0)
+BLOCK_RGBA = (0.9, 0.1, 0.1, 1.0)
+ROBOT_RGBA = (0.85, 0.85, 0.87, 1.0)
+# The table is a thin static box whose top is z = 0, large enough to fill the camera views.
+TABLE_HALF_EXTENTS_M = (1.5, 1.5, 0.01)
+# The rendered table top sits this far above z = 0. Depth-buffer rounding scatters table
+# points about +-10 um around their true height and the fusion drops every point below the
+# workspace floor, which left about 1 % of the cells unseen; 0.1 mm lifts them all above it
+# and stays far below the background filter's height threshold.
+TABLE_VISUAL_LIFT_M = 1e-4
+
+# Blocks are spawned this far above their resting height, then physics settles them.
+SPAWN_LIFT_M = 0.001
+RESET_SETTLE_STEPS = 24
+# pick_and_place releases a block this far above the highest surface under its footprint
+# and then steps physics until every block is at rest, for at most SETTLE_MAX_STEPS.
+RELEASE_LIFT_M = 0.005
+SETTLE_MIN_STEPS = 12
+SETTLE_MAX_STEPS = 120
+SETTLE_CHECK_EVERY = 6
+SETTLE_LINEAR_SPEED_M_S = 1e-3
+SETTLE_ANGULAR_SPEED_RAD_S = 1e-2
+# Raycasts: from above the workspace down to just below the table; a footprint is probed on
+# a FOOTPRINT_GRID x FOOTPRINT_GRID grid inset from the block's edges.
+RAY_START_ABOVE_M = 0.2
+RAY_END_Z_M = -0.005
+FOOTPRINT_GRID = 5
+FOOTPRINT_INSET_M = 0.001
+# Where a carried block waits, out of every ray's way, while its release height is probed.
+_PARKING_POSITION = (0.0, 0.0, -10.0)
+
+
+@dataclass(frozen=True)
+class PickPlaceOutcome:
+    """What a pick-and-place did: whether the suction gripped a block, which one, why not."""
+
+    picked: bool
+    block_index: Optional[int]
+    message: str
+
+
+def _yaw_quaternion(yaw: float):
+    return (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+
+
+class SimWorld:
+    """pybullet world of the block tasks; see the module docstring. Use as a context manager
+    or call `close()`."""
+
+    def __init__(self, workspace: Workspace = None, cameras: Sequence[CameraModel] = None,
+                 with_robot: bool = True, background: BackgroundFilter = None):
+        self.workspace = workspace if workspace is not None else load_workspace()
+        self.cameras: List[CameraModel] = list(cameras) if cameras is not None \
+            else load_sim_cameras()
+        if not self.cameras:
+            raise ValueError('SimWorld needs at least one camera, got an empty list')
+        for camera in self.cameras:
+            check_renderable(camera)
+        self.background = background if background is not None else load_background_filter()
+        self.robot: Optional[RobotDescription] = None
+        self.client_id = p.connect(p.DIRECT)
+        self.spec: Optional[TaskSpec] = None
+        self.stand_pose: Optional[Pose2D] = None
+        self._stand_ids: List[int] = []
+        self._block_ids: List[int] = []
+        self._robot_id: Optional[int] = None
+        self._suction: Optional[SuctionGripper] = None
+        try:
+            self._build_static_world(with_robot)
+            self._camera_parents = [self._camera_parent_link(camera) for camera in self.cameras]
+        except BaseException:
+            self.close()
+            raise
+
+    # --- construction -----------------------------------------------------------------
+    def _build_static_world(self, with_robot: bool) -> None:
+        client = self.client_id
+        p.setTimeStep(TIME_STEP_S, physicsClientId=client)
+        p.setGravity(0.0, 0.0, GRAVITY_M_S2, physicsClientId=client)
+        self._table_id = p.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=p.createCollisionShape(
+                p.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS_M, physicsClientId=client),
+            baseVisualShapeIndex=p.createVisualShape(
+                p.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS_M, rgbaColor=TABLE_RGBA,
+                visualFramePosition=(0.0, 0.0, TABLE_VISUAL_LIFT_M), physicsClientId=client),
+            basePosition=(0.0, 0.0, -TABLE_HALF_EXTENTS_M[2]), physicsClientId=client)
+        half_block = 0.5 * BLOCK_SIZE_M
+        self._block_collision = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=(half_block,) * 3, physicsClientId=client)
+        self._block_visual = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=(half_block,) * 3, rgbaColor=BLOCK_RGBA,
+            physicsClientId=client)
+        tile_half = tuple(0.5 * s for s in TILE_SIZE_M)
+        self._tile_collision = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=tile_half, physicsClientId=client)
+        self._tile_visual = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=tile_half, rgbaColor=STAND_RGBA, physicsClientId=client)
+        if with_robot:
+            self._load_robot()
+
+    def _load_robot(self) -> None:
+        client = self.client_id
+        self.robot = load_robot_description()
+        self._robot_id = p.loadURDF(
+            os.path.join(pybullet_data.getDataPath(), PANDA_URDF), basePosition=(0, 0, 0),
+            useFixedBase=True, flags=p.URDF_IGNORE_VISUAL_SHAPES, physicsClientId=client)
+        names = {}
+        for joint in range(p.getNumJoints(self._robot_id, physicsClientId=client)):
+            info = p.getJointInfo(self._robot_id, joint, physicsClientId=client)
+            names[info[1].decode()] = joint
+            names[info[12].decode()] = joint  # link names share the joint's index
+        missing = [n for n in self.robot.arm_joint_names + (self.robot.tool_mount_link,)
+                   + PANDA_FINGER_LINKS if n not in names]
+        if missing:
+            raise ValueError(f'{PANDA_URDF}: robot description names {missing} that the URDF '
+                             f'does not have')
+        self._link_index = dict(names)
+        base_name = p.getBodyInfo(self._robot_id, physicsClientId=client)[0].decode()
+        self._link_index[base_name] = -1
+        self._arm_joints = [names[n] for n in self.robot.arm_joint_names]
+        self._finger_joints = [names[n] for n in PANDA_FINGER_LINKS]
+        self._arm_max_force = [p.getJointInfo(self._robot_id, j, physicsClientId=client)[10]
+                               for j in self._arm_joints]
+        for finger in self._finger_joints:
+            # The suction tip is the tool: the fingers touch nothing.
+            p.setCollisionFilterGroupMask(self._robot_id, finger, 0, 0, physicsClientId=client)
+        self._robot_visuals = self._build_robot_visuals()
+        self._suction = SuctionGripper(client, self._robot_id,
+                                       names[self.robot.tool_mount_link],
+                                       self.robot.suction_tool)
+        self._go_home()
+
+    def _build_robot_visuals(self) -> List[tuple]:
+        """Visual-only stand-ins of the arm's links, drawn with the collision meshes.
+
+        The URDF's visual meshes hold about 100k triangles, which made the tiny renderer
+        three times slower than the whole rest of the scene; the collision meshes (about 3k
+        triangles) show the same silhouette to the cameras. Returns (link, body) pairs; the
+        bodies follow their links in `_sync_robot_visuals`.
+        """
+        client = self.client_id
+        pairs = []
+        for link in range(-1, p.getNumJoints(self._robot_id, physicsClientId=client)):
+            shapes = [shape for shape in p.getCollisionShapeData(
+                self._robot_id, link, physicsClientId=client) if shape[2] == p.GEOM_MESH]
+            if not shapes:
+                continue
+            visual = p.createVisualShapeArray(
+                shapeTypes=[p.GEOM_MESH] * len(shapes),
+                fileNames=[shape[4].decode() if isinstance(shape[4], bytes) else shape[4]
+                           for shape in shapes],
+                meshScales=[shape[3] for shape in shapes],
+                visualFramePositions=[shape[5] for shape in shapes],
+                visualFrameOrientations=[shape[6] for shape in shapes],
+                rgbaColors=[ROBOT_RGBA] * len(shapes), physicsClientId=client)
+            body = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1,
+                                     baseVisualShapeIndex=visual, physicsClientId=client)
+            pairs.append((link, body))
+        self._sync_robot_visuals(pairs)
+        return pairs
+
+    def _sync_robot_visuals(self, pairs: Sequence[tuple] = None) -> None:
+        client = self.client_id
+        for link, body in (self._robot_visuals if pairs is None else pairs):
+            if link < 0:
+                position, orientation = p.getBasePositionAndOrientation(
+                    self._robot_id, physicsClientId=client)
+            else:
+                # The collision frames are given relative to the link's inertial frame.
+                position, orientation = p.getLinkState(
+                    self._robot_id, link, computeForwardKinematics=True,
+                    physicsClientId=client)[:2]
+            p.resetBasePositionAndOrientation(body, position, orientation,
+                                              physicsClientId=client)
+
+    def _camera_parent_link(self, camera: CameraModel) -> Optional[int]:
+        """None for a camera fixed in the base frame, else the robot link it rides on."""
+        if camera.parent_frame == self.workspace.frame_id:
+            return None
+        if self._robot_id is not None and camera.parent_frame in self._link_index:
+            return self._link_index[camera.parent_frame]
+        raise ValueError(f'camera {camera.name!r}: parent frame {camera.parent_frame!r} is '
+                         f'neither the base frame {self.workspace.frame_id!r} nor a robot link')
+
+    def _go_home(self) -> None:
+        client = self.client_id
+        self._suction.release()
+        for joint, q in zip(self._arm_joints, self.robot.home_joint_positions):
+            p.resetJointState(self._robot_id, joint, float(q), 0.0, physicsClientId=client)
+        for finger in self._finger_joints:
+            p.resetJointState(self._robot_id, finger, 0.0, 0.0, physicsClientId=client)
+        p.setJointMotorControlArray(self._robot_id, self._finger_joints, p.POSITION_CONTROL,
+                                    targetPositions=[0.0, 0.0], physicsClientId=client)
+        self.set_joint_targets(self.robot.home_joint_positions)
+        self._suction.snap_to_mount()
+
+    # --- scene ------------------------------------------------------------------------
+    def reset(self, spec: TaskSpec, rng: np.random.Generator) -> None:
+        """A new scene of `spec`: the stand, then each block at a random collision-free pose.
+
+        The table and the robot stay loaded (the arm goes back home); only the stand and
+        the blocks are replaced. Physics then settles the blocks briefly.
+        """
+        if not isinstance(spec, TaskSpec):
+            raise ValueError(f'reset needs a TaskSpec, got {type(spec).__name__}')
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f'reset needs an np.random.Generator, got {type(rng).__name__}')
+        stand_pose, block_poses = sample_scene(spec, self.workspace, rng)
+        client = self.client_id
+        if self._suction is not None:
+            self._go_home()
+        for body in self._stand_ids + self._block_ids:
+            p.removeBody(body, physicsClientId=client)
+        self.spec, self.stand_pose = spec, stand_pose
+        self._stand_ids = []
+        for x, y, z, yaw in stand_tiles_in_world(spec, stand_pose):
+            self._stand_ids.append(p.createMultiBody(
+                baseMass=0.0, baseCollisionShapeIndex=self._tile_collision,
+                baseVisualShapeIndex=self._tile_visual, basePosition=(x, y, z),
+                baseOrientation=_yaw_quaternion(yaw), physicsClientId=client))
+        self._block_ids = []
+        rest_z = 0.5 * BLOCK_SIZE_M + SPAWN_LIFT_M
+        for pose in block_poses:
+            block = p.createMultiBody(
+                baseMass=BLOCK_MASS_KG, baseCollisionShapeIndex=self._block_collision,
+                baseVisualShapeIndex=self._block_visual, basePosition=(pose.x, pose.y, rest_z),
+                baseOrientation=_yaw_quaternion(pose.yaw), physicsClientId=client)
+            p.changeDynamics(block, -1, lateralFriction=BLOCK_FRICTION,
+                             physicsClientId=client)
+            self._block_ids.append(block)
+        self.step(RESET_SETTLE_STEPS)
+
+    def _require_scene(self) -> None:
+        if self.spec is None:
+            raise RuntimeError('the world has no scene yet: call reset(spec, rng) first')
+
+    def block_poses(self) -> np.ndarray:
+        """(N, 4) block centres x, y, z and yaw (from the quaternion, wrapped to [-pi, pi))."""
+        self._require_scene()
+        poses = np.empty((len(self._block_ids), 4), dtype=np.float64)
+        for row, block in enumerate(self._block_ids):
+            position, orientation = p.getBasePositionAndOrientation(
+                block, physicsClientId=self.client_id)
+            poses[row, :3] = position
+            poses[row, 3] = p.getEulerFromQuaternion(orientation)[2]
+        poses[:, 3] = wrap_angle(poses[:, 3])
+        return poses
+
+    def target_poses(self) -> np.ndarray:
+        self._require_scene()
+        return targets_in_world(self.spec, self.stand_pose)
+
+    def stand_tile_poses(self) -> np.ndarray:
+        self._require_scene()
+        return stand_tiles_in_world(self.spec, self.stand_pose)
+
+    def score(self) -> PlacementScore:
+        return score_placement(self.block_poses(), self.target_poses())
+
+    @property
+    def block_ids(self) -> tuple:
+        """pybullet body ids of the blocks, in block index order."""
+        return tuple(self._block_ids)
+
+    # --- perception -------------------------------------------------------------------
+    def render_views(self, workspace_only: bool = False) -> List[CameraView]:
+        """One RGB-D capture per camera, each camera's pose resolved into the base frame.
+
+        With `workspace_only`, each camera renders only the window of pixels that can see
+        the workspace box (the rest: colour 0, depth NaN); the heightmap is the same.
+        """
+        if self._robot_id is not None:
+            self._sync_robot_visuals()
+        views = []
+        for camera, parent in zip(self.cameras, self._camera_parents):
+            if parent is not None:
+                state = p.getLinkState(self._robot_id, parent, computeForwardKinematics=True,
+                                       physicsClientId=self.client_id)
+                parent_in_base = np.eye(4)
+                parent_in_base[:3, :3] = np.reshape(
+                    p.getMatrixFromQuaternion(state[5]), (3, 3))
+                parent_in_base[:3, 3] = state[4]
+                camera = camera.with_parent_pose(parent_in_base, self.workspace.frame_id)
+            window = workspace_window(camera, self.workspace) if workspace_only else None
+            color, depth_m = render_rgbd(self.client_id, camera, window)
+            views.append(CameraView(camera=camera, color=color, depth_m=depth_m))
+        return views
+
+    def observe(self) -> FusedHeightmap:
+        """The fused top-down observation, through the same fusion and background filter as
+        the real cell (rendering only the pixels that see the workspace)."""
+        return fuse_views(self.render_views(workspace_only=True), self.workspace,
+                          self.background)
+
+    # --- data-generation primitive ----------------------------------------------------
+    def _top_hits(self, points_xy: np.ndarray) -> List[tuple]:
+        """(body id, hit z) of the first body straight down at each (x, y); body -1 = none."""
+        top = self.workspace.z_max + RAY_START_ABOVE_M
+        starts = [(float(x), float(y), top) for x, y in points_xy]
+        ends = [(float(x), float(y), RAY_END_Z_M) for x, y in points_xy]
+        hits = p.rayTestBatch(starts, ends, physicsClientId=self.client_id)
+        return [(hit[0], hit[3][2]) for hit in hits]
+
+    def pick_and_place(self, action: PickPlace) -> PickPlaceOutcome:
+        """Move the block under `action.pick` rigidly by T_place * inv(T_pick), then let it
+        settle.
+
+        Kinematic: the carry. The block under the suction point (the topmost body straight
+        below the pick point, found by a raycast) is lifted out of the scene and set down
+        at its transformed pose, its bottom RELEASE_LIFT_M above the highest surface under
+        its new footprint; the arm stays at home. Physical: everything after the release:
+        the short drop, contacts, stacking on other blocks, sliding or toppling off an
+        unsupported place, and the settling of every block, stepped until all are at rest
+        (at most SETTLE_MAX_STEPS). A pick that finds no block, or a pick or place outside
+        the workspace, moves nothing and returns picked=False with the reason.
+        """
+        self._require_scene()
+        if not isinstance(action, PickPlace):
+            raise ValueError(f'pick_and_place needs a PickPlace, got {type(action).__name__}')
+        values = np.concatenate([action.pick.as_array(), action.place.as_array()])
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f'pick_and_place needs finite poses, got {action}')
+        for name, pose in (('pick', action.pick), ('place', action.place)):
+            if not self.workspace.contains(pose.x, pose.y):
+                return PickPlaceOutcome(False, None, f'{name} ({pose.x:.3f}, {pose.y:.3f}) is '
+                                        f'outside the workspace')
+        if self._suction is not None and self._suction.holding:
+            return PickPlaceOutcome(False, None, 'the suction tip already holds a block; '
+                                    'call suction_off() first')
+        body, _ = self._top_hits(np.array([[action.pick.x, action.pick.y]]))[0]
+        if body not in self._block_ids:
+            what = 'nothing' if body < 0 else 'the stand' if body in self._stand_ids \
+                else 'the table' if body == self._table_id else 'the robot'
+            return PickPlaceOutcome(False, None, f'no block under the pick point '
+                                    f'({action.pick.x:.3f}, {action.pick.y:.3f}): it hits {what}')
+        index = self._block_ids.index(body)
+        client = self.client_id
+        position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
+
+        # Rigid SE(2) motion T_place * inv(T_pick) of the block's centre, and the same turn
+        # about the vertical applied to its full orientation.
+        moved = moved_pose(action, Pose2D(position[0], position[1], 0.0))
+        new_x, new_y = moved.x, moved.y
+        turn = action.place.yaw - action.pick.yaw
+        _, new_orientation = p.multiplyTransforms((0, 0, 0), _yaw_quaternion(turn),
+                                                  (0, 0, 0), orientation)
+        rotation = np.reshape(p.getMatrixFromQuaternion(new_orientation), (3, 3))
+
+        # Probe the surfaces under the new footprint with the carried block out of the way.
+        half = 0.5 * BLOCK_SIZE_M
+        corners = np.array([[sx, sy, sz] for sx in (-half, half) for sy in (-half, half)
+                            for sz in (-half, half)]) @ rotation.T
+        bottom_below_centre = -corners[:, 2].min()
+        bottom = corners[corners[:, 2] <= corners[:, 2].min() + 1e-9]
+        grid = np.linspace(-half + FOOTPRINT_INSET_M, half - FOOTPRINT_INSET_M, FOOTPRINT_GRID)
+        local = np.array([[gx, gy, -half] for gx in grid for gy in grid])
+        probes = local @ rotation.T
+        if len(bottom) < 4:
+            # A tilted block: probe its lowest corners too.
+            probes = np.concatenate([probes, corners])
+        p.resetBasePositionAndOrientation(body, _PARKING_POSITION, orientation,
+                                          physicsClientId=client)
+        hits = self._top_hits(probes[:, :2] + np.array([new_x, new_y]))
+        surface_z = max(max(z for hit_body, z in hits if hit_body >= 0), 0.0)
+        new_z = surface_z + RELEASE_LIFT_M + bottom_below_centre
+        p.resetBasePositionAndOrientation(body, (new_x, new_y, new_z), new_orientation,
+                                          physicsClientId=client)
+        p.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=client)
+        self.settle()
+        return PickPlaceOutcome(True, index, '')
+
+    def settle(self, max_steps: int = SETTLE_MAX_STEPS) -> int:
+        """Step physics until every block is at rest (or `max_steps`); returns the steps."""
+        steps = 0
+        while steps < max_steps:
+            chunk = min(SETTLE_CHECK_EVERY, max_steps - steps)
+            self.step(chunk)
+            steps += chunk
+            if steps >= SETTLE_MIN_STEPS and self._blocks_at_rest():
+                break
+        return steps
+
+    def _blocks_at_rest(self) -> bool:
+        for block in self._block_ids:
+            linear, angular = p.getBaseVelocity(block, physicsClientId=self.client_id)
+            if np.linalg.norm(linear) >= SETTLE_LINEAR_SPEED_M_S or \
+                    np.linalg.norm(angular) >= SETTLE_ANGULAR_SPEED_RAD_S:
+                return False
+        return True
+
+    # --- robot-facing -----------------------------------------------------------------
+    def _require_robot(self) -> None:
+        if self._robot_id is None:
+            raise RuntimeError('this SimWorld was made with with_robot=False: it has no arm '
+                               'and no suction tip')
+
+    @property
+    def joint_names(self) -> tuple:
+        self._require_robot()
+        return self.robot.arm_joint_names
+
+    def joint_positions(self) -> np.ndarray:
+        """(7,) arm joint positions in rad."""
+        self._require_robot()
+        states = p.getJointStates(self._robot_id, self._arm_joints,
+                                  physicsClientId=self.client_id)
+        return np.array([state[0] for state in states], dtype=np.float64)
+
+    def set_joint_targets(self, q) -> None:
+        """Position-control targets (rad) for the 7 arm joints; reached by stepping."""
+        self._require_robot()
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (len(self._arm_joints),) or not np.all(np.isfinite(q)):
+            raise ValueError(f'joint targets must be {len(self._arm_joints)} finite values, '
+                             f'got {q.tolist()}')
+        if not self.robot.joint_limits.positions_within(q):
+            raise ValueError(f'joint targets {q.tolist()} lie outside the joint limits')
+        p.setJointMotorControlArray(self._robot_id, self._arm_joints, p.POSITION_CONTROL,
+                                    targetPositions=q.tolist(), forces=self._arm_max_force,
+                                    physicsClientId=self.client_id)
+
+    def step(self, n: int = 1) -> None:
+        """Advance physics by `n` fixed steps of TIME_STEP_S."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f'step count must be an integer >= 0, got {n!r}')
+        for _ in range(int(n)):
+            p.stepSimulation(physicsClientId=self.client_id)
+
+    def suction_tip_point(self) -> np.ndarray:
+        """(3,) position of the suction tip point in the base frame."""
+        self._require_robot()
+        return np.array(self._suction.tip_point(), dtype=np.float64)
+
+    def suction_on(self) -> bool:
+        """Grip the block the tip touches (fixed constraint at the current relative pose)."""
+        self._require_robot()
+        return self._suction.activate(self._block_ids)
+
+    def suction_off(self) -> None:
+        self._require_robot()
+        self._suction.release()
+
+    def suction_holding(self) -> bool:
+        self._require_robot()
+        return self._suction.holding
+
+    def held_block_index(self) -> Optional[int]:
+        """Index of the block the suction holds, or None."""
+        self._require_robot()
+        held = self._suction.held_body
+        return None if held is None else self._block_ids.index(held)
+
+    # --- lifetime ---------------------------------------------------------------------
+    def close(self) -> None:
+        if self.client_id is not None and self.client_id >= 0:
+            if p.isConnected(physicsClientId=self.client_id):
+                p.disconnect(physicsClientId=self.client_id)
+        self.client_id = -1
+
+    def __enter__(self) -> 'SimWorld':
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
