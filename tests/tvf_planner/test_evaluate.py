@@ -1,0 +1,195 @@
+"""tvf-evaluate: the evaluation loop in the simulated world, its reports and the benches."""
+
+import json
+import runpy
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from tvf_perception.observation import Observation
+from tvf_planner.evaluate import (evaluate_policy, main, results_markdown, split_averages,
+                                  timing_summary, write_results)
+from tvf_planner.policies import GctnPolicy, OraclePolicy, PlanStep, Policy
+from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.world import SimWorld
+
+
+# A picture panel: an 18-pixel label, colour above height, each map drawn 3 x larger.
+PANEL_ROWS = 18 + 2 * 80 * 3
+PANEL_COLS = 80 * 3
+
+
+@pytest.fixture(scope='module')
+def world():
+    with SimWorld(with_robot=False) as sim:
+        yield sim
+
+
+class CornerGctn:
+    """Always picks the empty corner pixel (0, 0): every pick finds no block."""
+
+    def predict(self, obs, goal):
+        batch, _, height, width = obs.shape
+        q_pick = torch.zeros(batch, height, width)
+        q_pick[:, 0, 0] = 1.0
+        q_place = torch.full((batch, height, width, 4), 1.0 / (height * width * 4))
+        return q_pick, q_place
+
+
+def test_oracle_policy_solves_tower(world, tmp_path):
+    tower = load_task('tower')
+    results = evaluate_policy(OraclePolicy(world), [tower], 2, world,
+                              pictures_dir=tmp_path / 'pictures')
+    task = results['tasks']['tower']
+    assert task['success_rate'] == 1.0 and task['mean_progress'] == 1.0
+    assert task['episodes'] == 2 and len(task['episodes_detail']) == 2
+    seeds = [episode['seed'] for episode in task['episodes_detail']]
+    assert len(set(seeds)) == 2 and all(seed % 2 == 1 for seed in seeds)  # test seeds
+    for episode in task['episodes_detail']:
+        assert episode['success'] and episode['stop_reason'] == 'success'
+        assert 1 <= episode['num_steps'] <= tower.num_blocks
+        assert all(step['picked'] for step in episode['steps'])
+        assert [s['progress'] for s in episode['steps']][-1] == 1.0
+    assert task['planning_time_s']['steps'] == sum(e['num_steps']
+                                                   for e in task['episodes_detail'])
+    assert results['averages'] == {'train': {'tasks': 1, 'success_rate': 1.0,
+                                             'mean_progress': 1.0}}
+    pictures = sorted((tmp_path / 'pictures').glob('*.png'))
+    assert [p.name for p in pictures] == sorted(f'tower_seed{s:06d}.png' for s in seeds)
+    image = cv2.imread(str(pictures[0]))
+    # One row (no imagined observations): goal, then each observation up to the final one.
+    steps = task['episodes_detail'][0]['num_steps']
+    assert image.shape == (PANEL_ROWS, (steps + 2) * PANEL_COLS, 3)
+    json.dumps(results)  # everything is JSON-ready
+
+
+def test_failing_policy_is_scored_and_stopped_at_num_blocks_steps(world):
+    policy = GctnPolicy(CornerGctn(), world.workspace)
+    results = evaluate_policy(policy, [load_task('tower')], 1, world)
+    episode = results['tasks']['tower']['episodes_detail'][0]
+    assert results['tasks']['tower']['success_rate'] == 0.0
+    assert episode['num_steps'] == 3 and episode['stop_reason'] == 'step budget used'
+    assert not any(step['picked'] for step in episode['steps'])
+    assert 'no block under the pick point' in episode['steps'][0]['message']
+    assert episode['steps'][0]['pick_px'] == [0, 0]
+
+
+class RecordingPolicy(Policy):
+    """Plays the oracle and checks what the loop hands it."""
+
+    name = 'recording'
+
+    def __init__(self, world):
+        self.oracle = OraclePolicy(world)
+        self.resets = 0
+        self.goals = []
+
+    def reset(self):
+        self.resets += 1
+
+    def select_action(self, observation, goal):
+        assert isinstance(observation, Observation) and observation.shape == goal.shape
+        self.goals.append(goal)
+        step = self.oracle.select_action(observation, goal)
+        return PlanStep(step.action, imagined_next=observation, info={'note': 'seen'})
+
+
+def test_goal_is_the_oracle_result_and_each_episode_resets_the_policy(world, tmp_path):
+    policy = RecordingPolicy(world)
+    results = evaluate_policy(policy, [load_task('row')], 2, world, base_seed=3,
+                              pictures_dir=tmp_path)
+    assert policy.resets == 2
+    detail = results['tasks']['row']['episodes_detail']
+    assert [e['seed'] for e in detail][0] == 2 * 3 + 1
+    assert detail[0]['steps'][0]['info'] == {'note': 'seen'}
+    # The goal shows the built row: far more block height than the scattered start.
+    goal = policy.goals[0]
+    assert goal.height_m.max() > 0.03
+    # With imagined observations the picture has a second row of panels.
+    picture = cv2.imread(str(sorted(tmp_path.glob('row_*.png'))[0]))
+    assert picture.shape[0] == 2 * PANEL_ROWS
+
+
+def fake_results(policy, rates):
+    tasks = {name: {'split': split, 'success_rate': rate, 'mean_progress': rate / 2 + 0.5}
+             for (name, split), rate in zip([('row', 'train'), ('tower', 'train'),
+                                             ('stair-2', 'unseen')], rates)}
+    return {'policy': policy, 'episodes_per_task': 20, 'base_seed': 0, 'tasks': tasks,
+            'averages': split_averages(tasks),
+            'planning_time_s': timing_summary([0.1, 0.2, 0.3])}
+
+
+def test_markdown_table_groups_tasks_by_split_with_averages(tmp_path):
+    results = {'gctn': fake_results('gctn', [1.0, 0.5, 0.25]),
+               'tvf-large': fake_results('tvf-large', [1.0, 1.0, 0.75])}
+    table = results_markdown(results)
+    lines = table.splitlines()
+    assert lines[0].startswith('| split | task | gctn success % | gctn progress % | '
+                               'tvf-large success %')
+    rows = [line for line in lines if line.startswith('| train') or line.startswith('| unseen')]
+    assert [row.split('|')[2].strip() for row in rows] == [
+        'row', 'tower', '**average**', 'stair-2', '**average**']
+    assert rows[2].split('|')[3].strip() == '**75.0**'  # gctn train average success
+    assert rows[4].split('|')[5].strip() == '**75.0**'  # tvf-large unseen success
+    json_path, md_path = write_results(tmp_path, results, stem='evaluation')
+    assert set(json.loads(json_path.read_text())) == {'gctn', 'tvf-large'}
+    assert md_path.read_text() == table
+
+
+def test_timing_summary_reports_median_and_spread():
+    summary = timing_summary(np.arange(1, 22) / 10.0)
+    assert summary['steps'] == 21
+    assert summary['median_s'] == pytest.approx(1.1)
+    assert summary['p10_s'] == pytest.approx(0.3) and summary['p90_s'] == pytest.approx(1.9)
+    assert timing_summary([])['median_s'] is None
+
+
+def test_cli_writes_results_for_the_oracle(tmp_path, capsys):
+    assert main(['--policy', 'oracle', '--tasks', 'tower', '--episodes', '1',
+                 '--output', str(tmp_path), '--pictures']) == 0
+    results = json.loads((tmp_path / 'results.json').read_text())
+    assert results['policy'] == 'oracle' and results['tasks']['tower']['success_rate'] == 1.0
+    assert '| train | tower | 100.0 | 100.0 |' in (tmp_path / 'results.md').read_text()
+    assert len(list((tmp_path / 'pictures').glob('tower_*.png'))) == 1
+    assert 'tower' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['--policy', 'gctn', '--gctn', 'no/such.pt'], 'no/such.pt'),
+    (['--policy', 'tvf', '--k', '3'], '--k and --depth'),
+    (['--policy', 'tvf-small', '--depth', '2'], 'only with --policy tvf'),
+    (['--policy', 'oracle', '--tasks', 'no-such-task'], 'no-such-task'),
+    (['--policy', 'oracle', '--episodes', '0'], '--episodes'),
+])
+def test_cli_rejects_bad_arguments(tmp_path, capsys, argv, message):
+    assert main(argv + ['--output', str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / 'results.json').exists()
+
+
+@pytest.mark.parametrize('script', ['bench_evaluate.py', 'bench_planning_latency.py'])
+def test_benches_stop_with_a_clear_message_without_checkpoints(repo_root, tmp_path, capsys,
+                                                               script):
+    bench = runpy.run_path(str(repo_root / 'bench' / script))
+    assert bench['main'](['--gctn', str(tmp_path / 'gctn.pt'),
+                          '--vf', str(tmp_path / 'vf.pt')]) == 2
+    err = capsys.readouterr().err
+    assert 'missing checkpoint' in err and 'gctn.pt' in err
+
+
+def test_latency_bench_times_every_policy_on_the_same_states(repo_root, world):
+    bench = runpy.run_path(str(repo_root / 'bench' / 'bench_planning_latency.py'))
+    states = bench['collect_states'](world, ['tower'], 1)
+    assert len(states) == 3 and all(task == 'tower' for task, _, _ in states)
+    policies = {'gctn': GctnPolicy(CornerGctn(), world.workspace),
+                'oracle-like': RecordingPolicy(world)}
+    # The oracle-like policy reads the true poses: give it a scene with work left to do.
+    world.reset(load_task('tower'), np.random.default_rng(0))
+    timings = bench['measure_planning_latency'](policies, states)
+    assert set(timings) == {'gctn', 'oracle-like'}
+    assert all(row['steps'] == 3 and row['p10_s'] <= row['median_s'] <= row['p90_s']
+               for row in timings.values())
+    assert timings['gctn']['model_evaluations_last_step'] == {'gctn_evaluations': 1,
+                                                              'vf_evaluations': 0}

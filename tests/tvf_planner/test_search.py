@@ -1,0 +1,236 @@
+"""The foresight tree search against fake GCTN and foresight models."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tvf_planner.search import (node_value, observation_l1, search, search_unbatched,
+                                SearchConfig)
+
+SIZE = 24
+ROTATIONS = 8
+BLOCK_HALF = 1  # fake blocks are 3 x 3 pixels
+BACKGROUND = -1.0
+
+
+def gaussian(centre, sigma=1.0):
+    rows, cols = torch.meshgrid(torch.arange(SIZE), torch.arange(SIZE), indexing='ij')
+    return torch.exp(-((rows - centre[0]) ** 2 + (cols - centre[1]) ** 2) / (2 * sigma ** 2))
+
+
+class GaussianGctn:
+    """Ignores its input: Q_pick peaks at `pick`, Q_place has one Gaussian per (pixel,
+    rotation bin, weight) mode. Records the batch size of every call."""
+
+    def __init__(self, pick, modes):
+        self.q_pick = gaussian(pick) / gaussian(pick).sum()
+        q_place = torch.zeros(SIZE, SIZE, ROTATIONS)
+        for pixel, rotation, weight in modes:
+            q_place[..., rotation] += weight * gaussian(pixel)
+        self.q_place = q_place / q_place.sum()
+        self.batches = []
+
+    def predict(self, obs, goal):
+        assert obs.shape == goal.shape and obs.shape[1:] == (4, SIZE, SIZE)
+        self.batches.append(obs.shape[0])
+        batch = obs.shape[0]
+        return (self.q_pick.expand(batch, -1, -1),
+                self.q_place.expand(batch, -1, -1, -1))
+
+
+class BlockMover:
+    """Foresight that moves the 3 x 3 patch at the pick onto the place pixel."""
+
+    def __init__(self):
+        self.batches = []
+
+    def predict(self, obs, pick_px, place_px, dtheta):
+        assert pick_px.dtype == torch.long and place_px.dtype == torch.long
+        assert dtheta.shape == (obs.shape[0],)
+        self.batches.append(obs.shape[0])
+        out = obs.clone()
+        for b in range(obs.shape[0]):
+            (pr, pc), (qr, qc) = pick_px[b].tolist(), place_px[b].tolist()
+            patch = obs[b, :, pr - BLOCK_HALF:pr + BLOCK_HALF + 1,
+                        pc - BLOCK_HALF:pc + BLOCK_HALF + 1].clone()
+            out[b, :, pr - BLOCK_HALF:pr + BLOCK_HALF + 1,
+                pc - BLOCK_HALF:pc + BLOCK_HALF + 1] = BACKGROUND
+            out[b, :, qr - BLOCK_HALF:qr + BLOCK_HALF + 1,
+                qc - BLOCK_HALF:qc + BLOCK_HALF + 1] = patch
+        return out
+
+
+def scene_with_blocks(*pixels):
+    obs = torch.full((4, SIZE, SIZE), BACKGROUND)
+    for row, col in pixels:
+        obs[:, row - BLOCK_HALF:row + BLOCK_HALF + 1, col - BLOCK_HALF:col + BLOCK_HALF + 1] = 2.0
+    return obs
+
+
+class RandomGctn:
+    """A fixed random per-pixel linear map of obs and goal, softmaxed: multi-modal maps that
+    change with the node's observation. Per-item arithmetic only, so batching cannot change
+    any value."""
+
+    def __init__(self, seed):
+        generator = torch.Generator().manual_seed(seed)
+        self.pick_weights = torch.randn(8, generator=generator)
+        self.place_weights = torch.randn(4, ROTATIONS, generator=generator)
+        self.batches = []
+
+    def predict(self, obs, goal):
+        self.batches.append(obs.shape[0])
+        batch = obs.shape[0]
+        pick_logits = sum(self.pick_weights[c] * obs[:, c] for c in range(4)) + sum(
+            self.pick_weights[4 + c] * goal[:, c] for c in range(4))
+        place_logits = sum(obs[:, c, :, :, None] * self.place_weights[c] for c in range(4))
+        return (torch.softmax(pick_logits.reshape(batch, -1), -1).view(batch, SIZE, SIZE),
+                torch.softmax(place_logits.reshape(batch, -1), -1).view(place_logits.shape))
+
+
+class RandomForesight:
+    """Copies a 3 x 3 patch from pick to place, turned by dtheta in quarter turns, and
+    shifts the height channel by sin(dtheta): deterministic per item."""
+
+    def __init__(self):
+        self.batches = []
+
+    def predict(self, obs, pick_px, place_px, dtheta):
+        self.batches.append(obs.shape[0])
+        out = obs.clone()
+        padded = torch.nn.functional.pad(obs, (1, 1, 1, 1), value=BACKGROUND)
+        for b in range(obs.shape[0]):
+            (pr, pc), (qr, qc) = pick_px[b].tolist(), place_px[b].tolist()
+            patch = padded[b, :, pr:pr + 3, pc:pc + 3]
+            turned = torch.rot90(patch, int(round(float(dtheta[b]) / (math.pi / 2))), (1, 2))
+            rows = slice(max(qr - 1, 0), min(qr + 2, SIZE))
+            cols = slice(max(qc - 1, 0), min(qc + 2, SIZE))
+            out[b, :, rows, cols] = turned[:, rows.start - qr + 1:rows.stop - qr + 1,
+                                           cols.start - qc + 1:cols.stop - qc + 1]
+            out[b, 3] += 0.1 * math.sin(float(dtheta[b]))
+        return out
+
+
+@pytest.mark.parametrize('k, depth, gctn_calls, vf_calls', [
+    (3, 3, 13, 39), (2, 1, 1, 2), (2, 3, 7, 14), (1, 4, 4, 4), (4, 2, 5, 20)])
+def test_tree_has_the_node_counts_k_and_depth_imply(k, depth, gctn_calls, vf_calls):
+    modes = [((4, 4), 0, 1.0), ((4, 19), 1, 0.9), ((19, 4), 2, 0.8), ((19, 19), 3, 0.7)]
+    gctn, foresight = GaussianGctn((12, 12), modes), BlockMover()
+    config = SearchConfig(k=k, depth=depth)
+    result = search(gctn, foresight, scene_with_blocks((12, 12)), scene_with_blocks((4, 4)),
+                    config)
+    assert config.full_tree_counts() == (gctn_calls, vf_calls)
+    assert (result.gctn_evaluations, result.vf_evaluations) == (gctn_calls, vf_calls)
+    assert result.nodes_expanded == gctn_calls
+    # Batched: one GCTN call per depth for its K^(d-1) nodes, one VF call for their children.
+    assert gctn.batches == [k ** d for d in range(depth)]
+    assert foresight.batches == [k ** d for d in range(1, depth + 1)]
+    assert len(result.root_proposals) == len(result.root_values) == k
+    assert len(result.plan) == result.best_depth
+
+
+def test_max_batch_splits_the_calls_but_not_the_counts():
+    modes = [((4, 4), 0, 1.0), ((4, 19), 1, 0.9), ((19, 4), 2, 0.8)]
+    gctn, foresight = GaussianGctn((12, 12), modes), BlockMover()
+    result = search(gctn, foresight, scene_with_blocks((12, 12)), scene_with_blocks((4, 4)),
+                    SearchConfig(k=3, depth=3, max_batch=4))
+    assert (result.gctn_evaluations, result.vf_evaluations) == (13, 39)
+    assert max(gctn.batches + foresight.batches) <= 4
+    assert sum(foresight.batches) == 39 and sum(gctn.batches) == 13
+
+
+@pytest.mark.parametrize('k, depth', [(2, 1), (3, 3)])
+def test_search_prefers_the_foresight_closest_to_the_goal_over_the_gctn_favourite(k, depth):
+    block, gctn_favourite, right_place = (12, 12), (5, 18), (18, 5)
+    gctn = GaussianGctn(block, [(gctn_favourite, 0, 1.0), (right_place, 2, 0.6)])
+    goal = scene_with_blocks(right_place)
+    result = search(gctn, BlockMover(), scene_with_blocks(block), goal,
+                    SearchConfig(k=k, depth=depth))
+    # GCTN alone ranks the wrong place first ...
+    assert result.root_proposals[0].place_px == gctn_favourite
+    # ... the search takes the place whose imagined result is the goal.
+    assert result.pick_px == block and result.place_px == right_place
+    assert result.rotation_index == 2
+    assert result.best_depth == 1 and result.value == pytest.approx(1.0)
+    assert torch.equal(result.imagined_next, goal)
+    ranks = [p.place_px for p in result.root_proposals]
+    assert result.root_values[ranks.index(right_place)] > result.root_values[0]
+
+
+def test_discount_prefers_reaching_the_goal_sooner():
+    config = SearchConfig(gamma=0.9, value_constant=1.0)
+    l1 = torch.tensor([0.2, 0.2])
+    assert node_value(l1, 1, config).tolist() == pytest.approx([0.8, 0.8])
+    assert node_value(l1, 3, config).tolist() == pytest.approx([0.8 * 0.81] * 2)
+
+
+def test_l1_is_the_mean_absolute_difference_over_all_channels_and_pixels():
+    goal = torch.zeros(4, 5, 6)
+    obs = torch.zeros(2, 4, 5, 6)
+    obs[0, 3, 0, 0] = 12.0  # one height pixel
+    obs[1] = -0.5
+    assert observation_l1(obs, goal).tolist() == pytest.approx([12.0 / 120, 0.5])
+
+
+RANDOM_CASES = [(0, 2, 1), (1, 3, 2), (2, 3, 3), (3, 2, 3), (4, 4, 2)]
+
+
+def random_pair(seed):
+    generator = torch.Generator().manual_seed(100 + seed)
+    return (torch.randn(4, SIZE, SIZE, generator=generator),
+            torch.randn(4, SIZE, SIZE, generator=generator))
+
+
+@pytest.mark.parametrize('seed, k, depth', RANDOM_CASES)
+def test_batched_and_one_by_one_search_agree(seed, k, depth):
+    obs, goal = random_pair(seed)
+    config = SearchConfig(k=k, depth=depth)
+    batched = search(RandomGctn(seed), RandomForesight(), obs, goal, config)
+    naive_gctn, naive_foresight = RandomGctn(seed), RandomForesight()
+    naive = search_unbatched(naive_gctn, naive_foresight, obs, goal, config)
+    assert set(naive_gctn.batches) == {1} and set(naive_foresight.batches) == {1}
+    assert batched.action == naive.action
+    assert batched.plan == naive.plan
+    assert batched.value == pytest.approx(naive.value, abs=1e-9)
+    assert batched.root_proposals == naive.root_proposals
+    assert np.allclose(batched.root_values, naive.root_values, atol=1e-9)
+    assert torch.equal(batched.imagined_next, naive.imagined_next)
+    assert (batched.gctn_evaluations, batched.vf_evaluations) == (
+        naive.gctn_evaluations, naive.vf_evaluations) == config.full_tree_counts()
+    chunked = search(RandomGctn(seed), RandomForesight(), obs, goal,
+                     SearchConfig(k=k, depth=depth, max_batch=3))
+    assert chunked.plan == batched.plan
+
+
+def test_random_cases_exercise_deep_plans_and_negative_values():
+    """The agreement test means something only if its trees are not trivial: best nodes at
+    several depths, and values below zero (L1 > C), where the paper's v_max = 0 start would
+    choose nothing."""
+    depths = set()
+    for seed, k, depth in RANDOM_CASES:
+        obs, goal = random_pair(seed)
+        result = search(RandomGctn(seed), RandomForesight(), obs, goal, SearchConfig(k, depth))
+        assert result.value < 0
+        assert len({p.place_px for p in result.root_proposals}) == k
+        depths.add(result.best_depth)
+    assert depths == {1, 2, 3}
+
+
+@pytest.mark.parametrize('kwargs', [dict(depth=0), dict(gamma=0.0), dict(gamma=1.5),
+                                    dict(value_constant=0.0), dict(max_batch=0), dict(k=0)])
+def test_bad_search_configs_are_rejected(kwargs):
+    with pytest.raises(ValueError):
+        SearchConfig(**kwargs)
+
+
+def test_bad_inputs_are_rejected():
+    gctn = GaussianGctn((12, 12), [((4, 4), 0, 1.0)])
+    obs = scene_with_blocks((12, 12))
+    with pytest.raises(ValueError):
+        search(gctn, BlockMover(), obs[None], obs)
+    with pytest.raises(ValueError):
+        search(gctn, BlockMover(), obs, obs[:, :-1])
+    with pytest.raises(ValueError):
+        search(gctn, BlockMover(), obs, torch.full_like(obs, float('nan')))

@@ -1,0 +1,167 @@
+"""Multi-modal action proposal (the paper's Algorithm 1) from GCTN's action-value maps.
+
+GCTN gives one pick map Q_pick (H, W) and, for the argmax pick, one place map
+Q_place (H, W, R) over R rotation bins. GCTN itself executes the single argmax of each.
+TVF instead proposes K place actions, one per mode of Q_place:
+
+1. Q~(u, v) = max over rotations of Q_place, and theta~(u, v) its argmax bin;
+2. keep the pixels with Q~ > alpha * max(Q_place);
+3. keep the top N of those by Q~;
+4. K-means (on the pixel coordinates) splits them into K clusters;
+5. each cluster's best pixel under Q~, with its best rotation theta~, is one place
+   proposal, paired with the single argmax pick.
+
+When fewer than K pixels survive steps 2-3, every surviving pixel is its own cluster and
+fewer than K proposals come back (a sharply peaked Q_place has a single mode, and
+inventing others would only add noise). The proposals are distinct place pixels, sorted
+by Q~ from best to worst, so the first is always GCTN's own argmax action.
+
+Rotation bin r of R means the block turns by 2 pi r / R between pick and place
+(`rotation_bin_to_radians`, the one place that conversion is written).
+"""
+
+from dataclasses import dataclass
+import math
+from typing import List, Tuple
+import warnings
+
+import numpy as np
+from sklearn.cluster import KMeans
+from sklearn.exceptions import ConvergenceWarning
+from threadpoolctl import threadpool_limits
+
+from tvf_perception.workspace import wrap_angle
+
+# K-means restarts: fixed, with a fixed random_state, so one input gives one answer.
+KMEANS_N_INIT = 10
+
+
+@dataclass(frozen=True)
+class ProposalConfig:
+    """Parameters of the multi-modal proposal, with the paper's defaults.
+
+    k: number of clusters, i.e. place proposals per node (K; TVF-Small 2, TVF-Large 3).
+    alpha: keep place pixels whose value exceeds alpha * the map's maximum, in (0, 1).
+    top_n: at most this many of the kept pixels (the best ones) are clustered (N).
+    rng_seed: K-means random_state, so that proposals are deterministic.
+    """
+
+    k: int = 3
+    alpha: float = 0.01
+    top_n: int = 100
+    rng_seed: int = 0
+
+    def __post_init__(self):
+        if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 1:
+            raise ValueError(f'k must be an integer >= 1, got {self.k!r}')
+        if not 0.0 < self.alpha < 1.0:
+            raise ValueError(f'alpha must lie in (0, 1), got {self.alpha!r}')
+        if isinstance(self.top_n, bool) or not isinstance(self.top_n, int) or self.top_n < 1:
+            raise ValueError(f'top_n must be an integer >= 1, got {self.top_n!r}')
+        if self.top_n < self.k:
+            raise ValueError(f'top_n ({self.top_n}) must be >= k ({self.k}): fewer clustered '
+                             f'pixels than clusters')
+        if isinstance(self.rng_seed, bool) or not isinstance(self.rng_seed, int) \
+                or self.rng_seed < 0:
+            raise ValueError(f'rng_seed must be an integer >= 0, got {self.rng_seed!r}')
+
+
+@dataclass(frozen=True)
+class ProposedAction:
+    """One proposed pick-and-place in pixels: pick and place (row, col), the place rotation
+    bin, and `value` = Q_place at (place pixel, rotation bin)."""
+
+    pick_px: Tuple[int, int]
+    place_px: Tuple[int, int]
+    rotation_index: int
+    value: float
+
+
+def rotation_bin_to_radians(rotation_index: int, num_rotations: int) -> float:
+    """The place rotation of bin `rotation_index` out of `num_rotations`, in [-pi, pi)."""
+    if num_rotations < 1 or not 0 <= rotation_index < num_rotations:
+        raise ValueError(f'rotation bin {rotation_index} is not in 0..{num_rotations - 1}')
+    return float(wrap_angle(2.0 * math.pi * rotation_index / num_rotations))
+
+
+def _check_maps(q_pick: np.ndarray, q_place: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    q_pick = np.asarray(q_pick, dtype=np.float64)
+    q_place = np.asarray(q_place, dtype=np.float64)
+    if q_pick.ndim != 2 or q_pick.size == 0:
+        raise ValueError(f'q_pick must be a non-empty (H, W) map, got shape {q_pick.shape}')
+    if q_place.ndim != 3 or q_place.shape[:2] != q_pick.shape or q_place.shape[2] < 1:
+        raise ValueError(f'q_place must be (H, W, R) with (H, W) = {q_pick.shape}, got '
+                         f'shape {q_place.shape}')
+    for name, values in (('q_pick', q_pick), ('q_place', q_place)):
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f'{name} holds non-finite values')
+        if values.min() < 0.0:
+            raise ValueError(f'{name} must be non-negative (probabilities), got minimum '
+                             f'{values.min()}')
+    if q_place.max() <= 0.0:
+        raise ValueError('q_place is zero everywhere: no place action has any value')
+    return q_pick, q_place
+
+
+def _argmax_pixel(values: np.ndarray) -> Tuple[int, int]:
+    row, col = np.unravel_index(int(np.argmax(values)), values.shape)
+    return int(row), int(col)
+
+
+def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: float = 0.01,
+                    top_n: int = 100, rng_seed: int = 0) -> List[ProposedAction]:
+    """At most `k` distinct pick-and-place proposals from GCTN's maps (module docstring).
+
+    q_pick: (H, W) non-negative; q_place: (H, W, R) non-negative, evaluated at the argmax
+    pick. Returns the proposals sorted by value, best first; fewer than `k` when fewer
+    than `k` place pixels pass the alpha threshold.
+    """
+    config = ProposalConfig(k=k, alpha=alpha, top_n=top_n, rng_seed=rng_seed)
+    q_pick, q_place = _check_maps(q_pick, q_place)
+    pick_px = _argmax_pixel(q_pick)
+    best_value = q_place.max(axis=2)  # (H, W): Q~
+    best_rotation = q_place.argmax(axis=2)  # (H, W): theta~
+    flat_values = best_value.ravel()
+    kept = np.flatnonzero(flat_values > config.alpha * q_place.max())
+    # Best first; ties go to the lower flat index (stable sort), so the order is fixed.
+    kept = kept[np.argsort(-flat_values[kept], kind='stable')][:config.top_n]
+    if len(kept) <= config.k:
+        chosen = kept
+    else:
+        rows, cols = np.unravel_index(kept, best_value.shape)
+        points = np.stack([rows, cols], axis=1).astype(np.float64)  # (N, 2)
+        # One thread: on 100 points OpenMP start-up, and contention with torch's threads,
+        # cost ten times the clustering itself.
+        with warnings.catch_warnings(), threadpool_limits(limits=1):
+            # Duplicate-free points can still collapse into fewer clusters than asked for.
+            warnings.simplefilter('ignore', ConvergenceWarning)
+            labels = KMeans(n_clusters=config.k, n_init=KMEANS_N_INIT,
+                            random_state=config.rng_seed).fit_predict(points)
+        # `kept` is sorted best first, so a cluster's first member is its best pixel.
+        _, first_members = np.unique(labels, return_index=True)
+        chosen = kept[np.sort(first_members)]
+    proposals = []
+    for flat in chosen:
+        row, col = np.unravel_index(int(flat), best_value.shape)
+        proposals.append(ProposedAction(
+            pick_px=pick_px, place_px=(int(row), int(col)),
+            rotation_index=int(best_rotation[row, col]), value=float(best_value[row, col])))
+    return proposals
+
+
+def propose_with_config(q_pick: np.ndarray, q_place: np.ndarray,
+                        config: ProposalConfig) -> List[ProposedAction]:
+    """`propose_actions` with the parameters of `config`."""
+    return propose_actions(q_pick, q_place, config.k, alpha=config.alpha, top_n=config.top_n,
+                           rng_seed=config.rng_seed)
+
+
+def argmax_action(q_pick: np.ndarray, q_place: np.ndarray) -> ProposedAction:
+    """GCTN's own single action: the argmax pick and the argmax (place pixel, rotation).
+    Ties go to the first in (row, col, rotation) order; this is also the first proposal
+    of `propose_actions`."""
+    q_pick, q_place = _check_maps(q_pick, q_place)
+    row, col, rotation = np.unravel_index(int(np.argmax(q_place)), q_place.shape)
+    return ProposedAction(pick_px=_argmax_pixel(q_pick), place_px=(int(row), int(col)),
+                          rotation_index=int(rotation),
+                          value=float(q_place[row, col, rotation]))

@@ -1,0 +1,300 @@
+"""TVF's foresight tree search (the paper's Algorithms 2 and 3), batched per depth.
+
+From the root observation, every node is expanded by the multi-modal proposal
+(`proposals.py`: one GCTN evaluation, up to K actions) and each proposed action by the
+foresight model (one VF evaluation, the imagined next observation), down to depth
+d_max. Every node n at depth d >= 1 gets the value
+
+    V(n) = gamma^(d - 1) * (C - L1(o_n, o_goal))
+
+(`node_value` and `observation_l1`), and the search returns the first action on the path
+to the best node, with that action's imagined next observation (the depth-1 node on the
+path). A full tree with K proposals everywhere costs sum_{d=0..D-1} K^d GCTN and
+sum_{d=1..D} K^d VF evaluations (K = 3, D = 3: 13 and 39).
+
+`search` sends all nodes of one depth through GCTN as one batch and all their children
+through the foresight model as one batch (optionally split into chunks of `max_batch`).
+`search_unbatched` is the naive reference, one node and one model call at a time; the
+two return the same action.
+
+Two choices the paper leaves open. Ties between node values go to the node met first in
+breadth-first order (depth, then proposal rank along the path), like the paper's strict
+`>` comparison. The paper starts from v_max = 0, so with every value <= 0 (L1 >= C) it
+would choose nothing; here the best node is chosen whatever its sign.
+
+Observations are (4, H, W) float tensors in the models' normalised units
+(tvf_planner.normalization). The model interfaces:
+    gctn.predict(obs (B, 4, H, W), goal (B, 4, H, W)) -> (q_pick (B, H, W),
+                                                           q_place (B, H, W, R))
+    foresight.predict(obs (B, 4, H, W), pick_px (B, 2) long, place_px (B, 2) long,
+                      dtheta (B,) radians) -> (B, 4, H, W)
+"""
+
+from dataclasses import dataclass
+from typing import Callable, List, Optional, Protocol, Sequence, Tuple
+
+import torch
+
+from tvf_planner.proposals import (ProposalConfig, propose_with_config, ProposedAction,
+                                   rotation_bin_to_radians)
+
+
+class ActionValueModel(Protocol):
+    def predict(self, obs: torch.Tensor,
+                goal: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        ...
+
+
+class ForesightModel(Protocol):
+    def predict(self, obs: torch.Tensor, pick_px: torch.Tensor, place_px: torch.Tensor,
+                dtheta: torch.Tensor) -> torch.Tensor:
+        ...
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Tree-search parameters (paper defaults; TVF-Large is k=3, depth=3).
+
+    k: place proposals per node (K-means clusters).
+    depth: maximum tree depth d_max >= 1 (depth 1 = one foresight step per proposal).
+    gamma: discount in (0, 1] applied as gamma^(d - 1), favouring short paths.
+    value_constant: C in V = gamma^(d - 1) * (C - L1).
+    alpha, top_n, rng_seed: the proposal's threshold, pixel budget and K-means seed.
+    max_batch: largest batch sent to a model at once; None sends each depth as one batch.
+    """
+
+    k: int = 3
+    depth: int = 3
+    gamma: float = 0.99
+    value_constant: float = 1.0
+    alpha: float = 0.01
+    top_n: int = 100
+    rng_seed: int = 0
+    max_batch: Optional[int] = None
+
+    def __post_init__(self):
+        if isinstance(self.depth, bool) or not isinstance(self.depth, int) or self.depth < 1:
+            raise ValueError(f'depth must be an integer >= 1, got {self.depth!r}')
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f'gamma must lie in (0, 1], got {self.gamma!r}')
+        if not self.value_constant > 0.0:
+            raise ValueError(f'value_constant C must be positive, got {self.value_constant!r}')
+        if self.max_batch is not None and (isinstance(self.max_batch, bool)
+                                           or not isinstance(self.max_batch, int)
+                                           or self.max_batch < 1):
+            raise ValueError(f'max_batch must be None or an integer >= 1, got '
+                             f'{self.max_batch!r}')
+        self.proposal  # validates k, alpha, top_n and rng_seed
+
+    @property
+    def proposal(self) -> ProposalConfig:
+        return ProposalConfig(k=self.k, alpha=self.alpha, top_n=self.top_n,
+                              rng_seed=self.rng_seed)
+
+    def full_tree_counts(self) -> Tuple[int, int]:
+        """(GCTN, VF) evaluations of a tree where every node gets all k proposals."""
+        return (sum(self.k ** d for d in range(self.depth)),
+                sum(self.k ** d for d in range(1, self.depth + 1)))
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """The outcome of one search.
+
+    action: the first action on the path to the best node; imagined_next: its imagined
+    next observation (4, H, W); value and best_depth: the best node's value and depth;
+    plan: the actions from the root to the best node; num_rotations: GCTN's R, the
+    number of rotation bins the actions' rotation_index counts in. root_proposals and root_values:
+    the depth-1 actions and the best value found below each. nodes_expanded counts the
+    nodes whose children were proposed (each took one GCTN evaluation, so it equals
+    gctn_evaluations here); vf_evaluations counts the nodes created (all were scored).
+    """
+
+    action: ProposedAction
+    imagined_next: torch.Tensor
+    value: float
+    best_depth: int
+    plan: Tuple[ProposedAction, ...]
+    num_rotations: int
+    root_proposals: Tuple[ProposedAction, ...]
+    root_values: Tuple[float, ...]
+    nodes_expanded: int
+    gctn_evaluations: int
+    vf_evaluations: int
+
+    @property
+    def pick_px(self) -> Tuple[int, int]:
+        return self.action.pick_px
+
+    @property
+    def place_px(self) -> Tuple[int, int]:
+        return self.action.place_px
+
+    @property
+    def rotation_index(self) -> int:
+        return self.action.rotation_index
+
+
+def observation_l1(observations: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """L1 of the node value: mean absolute difference over the whole image and all four
+    channels (normalised units, background included, as in the paper).
+
+    observations (..., 4, H, W), goal (4, H, W) -> (...) float64.
+    """
+    difference = (observations.double() - goal.double()).abs()  # (..., 4, H, W)
+    return difference.mean(dim=(-3, -2, -1))
+
+
+def node_value(l1: torch.Tensor, depth: int, config: SearchConfig) -> torch.Tensor:
+    """V = gamma^(depth - 1) * (C - L1) for nodes at `depth` >= 1."""
+    return config.gamma ** (depth - 1) * (config.value_constant - l1)
+
+
+def _check_pair(observation: torch.Tensor, goal: torch.Tensor) -> None:
+    for name, tensor in (('observation', observation), ('goal', goal)):
+        if not isinstance(tensor, torch.Tensor) or tensor.ndim != 3 or tensor.shape[0] != 4:
+            shape = tuple(tensor.shape) if isinstance(tensor, torch.Tensor) else type(tensor)
+            raise ValueError(f'{name} must be a (4, H, W) tensor, got {shape}')
+        if not torch.isfinite(tensor).all():
+            raise ValueError(f'{name} holds non-finite values')
+    if observation.shape != goal.shape:
+        raise ValueError(f'observation {tuple(observation.shape)} and goal '
+                         f'{tuple(goal.shape)} differ in shape')
+
+
+def _gctn_maps(gctn: ActionValueModel, obs: torch.Tensor, goal: torch.Tensor):
+    """GCTN on a batch, with its outputs checked; returns numpy (B, H, W), (B, H, W, R)."""
+    batch, _, height, width = obs.shape
+    q_pick, q_place = gctn.predict(obs, goal[None].expand(batch, -1, -1, -1))
+    if tuple(q_pick.shape) != (batch, height, width) or q_place.ndim != 4 \
+            or tuple(q_place.shape[:3]) != (batch, height, width):
+        raise ValueError(f'GCTN returned q_pick {tuple(q_pick.shape)} and q_place '
+                         f'{tuple(q_place.shape)} for a batch of {batch} ({height} x {width}) '
+                         f'observations; expected (B, H, W) and (B, H, W, R)')
+    return q_pick.detach().cpu().numpy(), q_place.detach().cpu().numpy()
+
+
+def _foresight(foresight: ForesightModel, obs: torch.Tensor,
+               actions: Sequence[ProposedAction], num_rotations: int) -> torch.Tensor:
+    """Imagined next observations (B, 4, H, W) of applying actions[i] to obs[i]."""
+    device = obs.device
+    pick = torch.tensor([a.pick_px for a in actions], dtype=torch.long, device=device)
+    place = torch.tensor([a.place_px for a in actions], dtype=torch.long, device=device)
+    dtheta = torch.tensor([rotation_bin_to_radians(a.rotation_index, num_rotations)
+                           for a in actions], dtype=obs.dtype, device=device)
+    imagined = foresight.predict(obs, pick, place, dtheta)
+    if tuple(imagined.shape) != tuple(obs.shape):
+        raise ValueError(f'the foresight model returned {tuple(imagined.shape)} for a batch '
+                         f'of {tuple(obs.shape)}')
+    return imagined
+
+
+def _in_chunks(function: Callable, count: int, max_batch: Optional[int]) -> List:
+    """function(start, stop) over [0, count) in chunks of at most max_batch (None: one)."""
+    step = count if max_batch is None else max_batch
+    return [function(start, min(start + step, count)) for start in range(0, count, step)]
+
+
+@dataclass
+class _Best:
+    value: float
+    depth: int
+    path: Tuple[ProposedAction, ...]
+    root_index: int
+
+
+def _result(best: _Best, num_rotations: int, root_proposals, root_values, first_children,
+            expanded: int, vf: int) -> SearchResult:
+    return SearchResult(action=best.path[0], imagined_next=first_children[best.root_index],
+                        value=best.value, best_depth=best.depth, plan=best.path,
+                        num_rotations=num_rotations,
+                        root_proposals=tuple(root_proposals), root_values=tuple(root_values),
+                        nodes_expanded=expanded, gctn_evaluations=expanded, vf_evaluations=vf)
+
+
+def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch.Tensor,
+           goal: torch.Tensor, config: SearchConfig = SearchConfig()) -> SearchResult:
+    """Batched tree search from `observation` (4, H, W) towards `goal` (4, H, W)."""
+    _check_pair(observation, goal)
+    proposal_config = config.proposal
+    frontier = observation[None]  # (B, 4, H, W), B = nodes of the current depth
+    frontier_paths: List[Tuple[ProposedAction, ...]] = [()]
+    frontier_roots: List[int] = [0]
+    best: Optional[_Best] = None
+    root_proposals: List[ProposedAction] = []
+    root_values: List[float] = []
+    first_children = None
+    expanded = vf_evaluations = 0
+    with torch.inference_mode():
+        for depth in range(1, config.depth + 1):
+            maps = _in_chunks(lambda a, b: _gctn_maps(gctn, frontier[a:b], goal),
+                              len(frontier), config.max_batch)
+            expanded += len(frontier)
+            parents: List[int] = []
+            actions: List[ProposedAction] = []
+            num_rotations = maps[0][1].shape[-1]
+            node = 0
+            for q_pick, q_place in maps:
+                for b in range(len(q_pick)):
+                    proposed = propose_with_config(q_pick[b], q_place[b], proposal_config)
+                    actions.extend(proposed)
+                    parents.extend([node] * len(proposed))
+                    node += 1
+            parent_index = torch.tensor(parents, dtype=torch.long, device=frontier.device)
+            children = torch.cat(_in_chunks(
+                lambda a, b: _foresight(foresight, frontier[parent_index[a:b]], actions[a:b],
+                                        num_rotations),
+                len(actions), config.max_batch))  # (M, 4, H, W)
+            vf_evaluations += len(actions)
+            values = node_value(observation_l1(children, goal), depth, config).tolist()
+            paths = [frontier_paths[p] + (a,) for p, a in zip(parents, actions)]
+            roots = list(range(len(actions))) if depth == 1 else \
+                [frontier_roots[p] for p in parents]
+            if depth == 1:
+                root_proposals, root_values = list(actions), list(values)
+                first_children = children
+            for value, path, root in zip(values, paths, roots):
+                root_values[root] = max(root_values[root], value)
+                if best is None or value > best.value:
+                    best = _Best(value, depth, path, root)
+            frontier, frontier_paths, frontier_roots = children, paths, roots
+    return _result(best, num_rotations, root_proposals, root_values, first_children, expanded,
+                   vf_evaluations)
+
+
+def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
+                     observation: torch.Tensor, goal: torch.Tensor,
+                     config: SearchConfig = SearchConfig()) -> SearchResult:
+    """The naive reference of `search`: depth-first, one node per model call.
+
+    Every node is collected with its depth and the proposal ranks along its path; the
+    best is the highest value, ties going to the lowest (depth, ranks), which is the
+    breadth-first order `search` visits nodes in.
+    """
+    _check_pair(observation, goal)
+    proposal_config = config.proposal
+    nodes = []  # (value, depth, ranks, path, imagined observation)
+    counts = {'gctn': 0, 'vf': 0, 'rotations': 0}
+
+    def expand(obs: torch.Tensor, depth: int, ranks: Tuple[int, ...],
+               path: Tuple[ProposedAction, ...]) -> None:
+        q_pick, q_place = _gctn_maps(gctn, obs[None], goal)
+        counts['gctn'] += 1
+        counts['rotations'] = q_place.shape[-1]
+        proposed = propose_with_config(q_pick[0], q_place[0], proposal_config)
+        for rank, action in enumerate(proposed):
+            child = _foresight(foresight, obs[None], [action], q_place.shape[-1])[0]
+            counts['vf'] += 1
+            value = float(node_value(observation_l1(child[None], goal), depth, config)[0])
+            nodes.append((value, depth, ranks + (rank,), path + (action,), child))
+            if depth < config.depth:
+                expand(child, depth + 1, ranks + (rank,), path + (action,))
+
+    with torch.inference_mode():
+        expand(observation, 1, (), ())
+    value, depth, ranks, path, _ = min(nodes, key=lambda n: (-n[0], n[1], n[2]))
+    first = [n for n in nodes if n[1] == 1]
+    root_values = [max(n[0] for n in nodes if n[2][0] == root[2][0]) for root in first]
+    best = _Best(value, depth, path, ranks[0])
+    return _result(best, counts['rotations'], [n[3][0] for n in first], root_values,
+                   [n[4] for n in first], counts['gctn'], counts['vf'])
