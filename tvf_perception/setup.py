@@ -34,6 +34,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'perception_node = tvf_perception.perception_node:main',
         ],
     },
 )

@@ -40,6 +40,8 @@ SIM_RESET_SERVICE = '/tvf/sim/reset'
 SIM_SHOW_GOAL_SERVICE = '/tvf/sim/show_goal'
 SIM_EVALUATE_SERVICE = '/tvf/sim/evaluate'
 SIM_ORACLE_ACTION_TOPIC = '/tvf/sim/oracle_action'
+# Fault injection: the simulated robot stops answering (std_srvs/SetBool).
+SIM_SET_SILENT_SERVICE = '/tvf/sim/set_silent'
 
 # Teleop.
 CLICKED_POINT_TOPIC = '/clicked_point'
@@ -48,6 +50,12 @@ TELEOP_STATUS_TOPIC = '/tvf/teleop/status'
 # Drivers publish reliable; consumers of raw sensor streams use sensor-data QoS (best
 # effort matches both reliable and best-effort publishers).
 SENSOR_QOS = qos_profile_sensor_data
+
+# What drivers (and the sim bridge standing in for them) publish: reliable, not replayed to
+# late subscribers.
+DRIVER_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 
 # Maps, goals and statuses: a late subscriber (RViz, the planner started after perception)
 # gets the latest message at once.

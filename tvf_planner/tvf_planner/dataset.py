@@ -26,6 +26,7 @@ import numpy as np
 from tvf_perception.atomic_io import atomic_write_bytes
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
+from tvf_sim_bridge.scene import scene_rng  # noqa: F401  (the seeds' scenes; re-exported)
 
 EPISODE_FORMAT_VERSION = 1
 SPLITS = ('train', 'test')
@@ -104,12 +105,6 @@ def episode_seed(split: str, index: int, base_seed: int = 0) -> int:
     if index < 0 or base_seed < 0:
         raise ValueError(f'index and base seed must be >= 0, got {index}, {base_seed}')
     return 2 * (base_seed + index) + (1 if split == 'test' else 0)
-
-
-def scene_rng(task: str, seed: int) -> np.random.Generator:
-    """The generator that lays out (and drives) episode `seed` of `task`: different tasks
-    with the same seed get different scenes."""
-    return np.random.default_rng([int(seed), zlib.crc32(task.encode())])
 
 
 def episode_path(root: Union[str, Path], task: str, split: str, seed: int) -> Path:

@@ -10,6 +10,7 @@ half the clearance each (a slightly conservative test at the corners).
 from dataclasses import dataclass
 import math
 from typing import List, Sequence, Tuple
+import zlib
 
 import numpy as np
 
@@ -144,3 +145,9 @@ def block_tops_in_cell(block_poses: np.ndarray, workspace: Workspace, row: int, 
         inside = np.max(np.abs(local), axis=1) <= footprint.half_x
         tops[inside] = np.maximum(tops[inside], z + 0.5 * BLOCK_SIZE_M)
     return float(tops.min()), float(tops.max())
+
+
+def scene_rng(task: str, seed: int) -> np.random.Generator:
+    """The generator that lays out (and drives) episode `seed` of `task`: different tasks
+    with the same seed get different scenes."""
+    return np.random.default_rng([int(seed), zlib.crc32(task.encode())])

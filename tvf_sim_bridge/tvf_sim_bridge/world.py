@@ -450,18 +450,29 @@ class SimWorld:
                                   physicsClientId=self.client_id)
         return np.array([state[0] for state in states], dtype=np.float64)
 
-    def set_joint_targets(self, q) -> None:
-        """Position-control targets (rad) for the 7 arm joints; reached by stepping."""
+    def set_joint_targets(self, q, velocities=None) -> None:
+        """Position-control targets (rad) for the 7 arm joints, reached by stepping.
+
+        `velocities` (rad/s), when given, is fed forward so the arm tracks a moving
+        trajectory setpoint instead of lagging behind it.
+        """
         self._require_robot()
         q = np.asarray(q, dtype=np.float64)
-        if q.shape != (len(self._arm_joints),) or not np.all(np.isfinite(q)):
-            raise ValueError(f'joint targets must be {len(self._arm_joints)} finite values, '
-                             f'got {q.tolist()}')
+        joints = len(self._arm_joints)
+        if q.shape != (joints,) or not np.all(np.isfinite(q)):
+            raise ValueError(f'joint targets must be {joints} finite values, got {q.tolist()}')
         if not self.robot.joint_limits.positions_within(q):
             raise ValueError(f'joint targets {q.tolist()} lie outside the joint limits')
+        extra = {}
+        if velocities is not None:
+            velocities = np.asarray(velocities, dtype=np.float64)
+            if velocities.shape != (joints,) or not np.all(np.isfinite(velocities)):
+                raise ValueError(f'joint velocities must be {joints} finite values, got '
+                                 f'{velocities.tolist()}')
+            extra['targetVelocities'] = velocities.tolist()
         p.setJointMotorControlArray(self._robot_id, self._arm_joints, p.POSITION_CONTROL,
                                     targetPositions=q.tolist(), forces=self._arm_max_force,
-                                    physicsClientId=self.client_id)
+                                    physicsClientId=self.client_id, **extra)
 
     def step(self, n: int = 1) -> None:
         """Advance physics by `n` fixed steps of TIME_STEP_S."""

@@ -1,0 +1,298 @@
+"""The perception node in-process: synchronised camera messages in, the fused heightmap out,
+bad sets refused; and the sim bridge feeding it in one executor."""
+
+from pathlib import Path
+
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+from sensor_msgs.msg import CameraInfo, Image
+from std_srvs.srv import Trigger
+import yaml
+
+from tests.ros_fixtures import RosHarness
+from tvf_perception import ros_interfaces
+from tvf_perception.config_files import package_config_path
+from tvf_perception.fusion import CameraView, fuse_views, load_background_filter
+from tvf_perception.image_messages import array_to_image, depth_to_metres, image_to_array
+from tvf_perception.perception_node import PerceptionNode
+from tvf_perception.workspace import load_workspace
+from tvf_sim_bridge.oracle import oracle_action
+from tvf_sim_bridge.scene import block_tops_in_cell
+from tvf_sim_bridge.sim_bridge_node import (camera_info_message, depth_to_millimetres,
+                                            DRIVER_QOS, SimBridgeNode)
+from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.world import SimWorld
+
+pytestmark = pytest.mark.ros
+
+SIM_CALIBRATION = str(package_config_path('tvf_sim_bridge', 'sim_cameras.yaml'))
+STAMP_NS = 1_700_000_000_123_456_789
+
+
+@pytest.fixture(scope='module')
+def views():
+    """Renders of a half-built pyramid (two layers) by the three sim cameras."""
+    with SimWorld(with_robot=False) as world:
+        spec = load_task('pyramid')
+        world.reset(spec, np.random.default_rng(7))
+        for _ in range(4):
+            world.pick_and_place(oracle_action(world.block_poses(), world.target_poses(), spec))
+        return world.render_views(workspace_only=True)
+
+
+@pytest.fixture
+def ros():
+    with RosHarness() as harness:
+        yield harness
+
+
+class CameraFeed:
+    """Reliable publishers of colour, depth and camera_info of each camera, as a driver."""
+
+    def __init__(self, ros, names):
+        self.ros = ros
+        self.publishers = {}
+        for name in names:
+            for kind, message_type, template in (
+                    ('color', Image, ros_interfaces.CAMERA_COLOR_TOPIC),
+                    ('depth', Image, ros_interfaces.CAMERA_DEPTH_TOPIC),
+                    ('info', CameraInfo, ros_interfaces.CAMERA_INFO_TOPIC)):
+                publisher = ros.publisher(message_type, template.format(camera=name), DRIVER_QOS)
+                assert ros.wait_for_subscribers(publisher)
+                self.publishers[name, kind] = publisher
+
+    def send_infos(self, node, infos):
+        for name, info in infos.items():
+            self.publishers[name, 'info'].publish(info)
+        assert self.ros.spin_until(lambda: set(infos) <= set(node.cameras_with_info))
+
+    def send_images(self, images):
+        for (name, kind), message in images.items():
+            self.publishers[name, kind].publish(message)
+
+
+def _stamp(offset_ns=0):
+    return Time(nanoseconds=STAMP_NS + offset_ns).to_msg()
+
+
+def _infos(views, stamp):
+    return {view.camera.name: camera_info_message(view.camera, stamp) for view in views}
+
+
+def _images(views, stamp, color_encoding='rgb8', depth_encoding='32FC1'):
+    images = {}
+    for view in views:
+        color = view.color if color_encoding == 'rgb8' else view.color[:, :, ::-1]
+        depth = view.depth_m if depth_encoding == '32FC1' else depth_to_millimetres(view.depth_m)
+        frame = view.camera.frame_id
+        images[view.camera.name, 'color'] = array_to_image(color, color_encoding, stamp, frame)
+        images[view.camera.name, 'depth'] = array_to_image(depth, depth_encoding, stamp, frame)
+    return images
+
+
+def _perception(ros, calibration=SIM_CALIBRATION, **parameters):
+    overrides = [Parameter('calibration_file', value=str(calibration))] + [
+        Parameter(name, value=value) for name, value in parameters.items()]
+    return ros.add_node(PerceptionNode(context=ros.context, parameter_overrides=overrides))
+
+
+def _heightmap_logs(ros):
+    return (ros.subscribe(Image, ros_interfaces.HEIGHTMAP_COLOR_TOPIC, ros_interfaces.LATCHED_QOS),
+            ros.subscribe(Image, ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC,
+                          ros_interfaces.LATCHED_QOS))
+
+
+def _assert_map_equals(color_log, height_log, expected, stamp_ns):
+    workspace = load_workspace()
+    color_message, height_message = color_log.latest, height_log.latest
+    for message in (color_message, height_message):
+        assert message.header.frame_id == workspace.frame_id
+        assert Time.from_msg(message.header.stamp).nanoseconds == stamp_ns
+    color, color_encoding = image_to_array(color_message)
+    height, height_encoding = image_to_array(height_message)
+    assert (color_encoding, height_encoding) == ('rgb8', '32FC1')
+    assert np.array_equal(color, expected.observation.color)
+    assert np.array_equal(height, expected.observation.height_m)
+
+
+def test_the_heightmap_is_the_fusion_of_the_synchronised_views(ros, views):
+    node = _perception(ros)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    color_log, height_log = _heightmap_logs(ros)
+    feed.send_infos(node, _infos(views, _stamp()))
+    # Cameras a few milliseconds apart, as unsynchronised hardware stamps them.
+    images = {}
+    for index, view in enumerate(views):
+        images.update(_images([view], _stamp(index * 3_000_000)))
+    feed.send_images(images)
+    assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
+    expected = fuse_views(views, load_workspace(), load_background_filter())
+    assert expected.observation.height_m.max() > 0.07  # two layers of blocks
+    _assert_map_equals(color_log, height_log, expected, STAMP_NS)  # the oldest stamp
+    assert node.published_count == 1 and node.rejected_count == 0
+
+
+def test_bgr8_colour_and_16uc1_millimetre_depth_subscribed_reliably(ros, views):
+    node = _perception(ros, reliable_images=True)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    color_log, height_log = _heightmap_logs(ros)
+    feed.send_infos(node, _infos(views, _stamp()))
+    feed.send_images(_images(views, _stamp(), 'bgr8', '16UC1'))
+    assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
+    quantised = [CameraView(camera=view.camera, color=view.color,
+                            depth_m=depth_to_metres(depth_to_millimetres(view.depth_m), '16UC1'))
+                 for view in views]
+    expected = fuse_views(quantised, load_workspace(), load_background_filter())
+    _assert_map_equals(color_log, height_log, expected, STAMP_NS)
+
+
+def _wrong_size(infos, images):
+    small = np.zeros((240, 320, 3), dtype=np.uint8)
+    images['left', 'color'] = array_to_image(small, 'rgb8', images['left', 'color'].header.stamp)
+
+
+def _no_camera_info(infos, images):
+    del infos['right']
+
+
+def _all_nan_depth(infos, images):
+    nan = np.full((480, 640), np.nan, dtype=np.float32)
+    images['front', 'depth'] = array_to_image(nan, '32FC1', images['front', 'depth'].header.stamp)
+
+
+def _other_intrinsics(infos, images):
+    k = list(infos['left'].k)
+    k[0] = 500.0
+    infos['left'].k = k
+
+
+def _mono_colour(infos, images):
+    grey = np.zeros((480, 640), dtype=np.uint8)
+    images['front', 'color'] = array_to_image(grey, 'mono8', images['front', 'color'].header.stamp)
+
+
+@pytest.mark.parametrize('corrupt, error', [
+    (_wrong_size, "camera 'left': colour image is 320 x 240, the calibration 640 x 480"),
+    (_no_camera_info, "camera 'right': no camera_info received on /right/color/camera_info"),
+    (_all_nan_depth, "camera 'front': the depth image has no valid pixel"),
+    (_other_intrinsics, "camera 'left': camera_info K"),
+    (_mono_colour, "camera 'front': colour images must be rgb8 or bgr8"),
+])
+def test_a_bad_set_is_refused_with_an_error_and_no_map(ros, views, capfd, corrupt, error):
+    node = _perception(ros, camera_info_grace_s=0.0)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    color_log, height_log = _heightmap_logs(ros)
+    infos, images = _infos(views, _stamp()), _images(views, _stamp())
+    corrupt(infos, images)
+    feed.send_infos(node, infos)
+    feed.send_images(images)
+    assert ros.spin_until(lambda: node.rejected_count > 0, timeout_s=5.0)
+    assert error in node.last_error
+    ros.spin_for(0.2)
+    assert len(color_log) == 0 and len(height_log) == 0 and node.published_count == 0
+    assert error in capfd.readouterr().err  # logged through the node's logger
+
+    # The next good set goes through.
+    feed.send_infos(node, _infos(views, _stamp()))
+    feed.send_images(_images(views, _stamp(1_000_000_000)))
+    assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
+
+
+def test_a_missing_camera_info_is_waited_for_just_after_start(ros, views):
+    node = _perception(ros, camera_info_grace_s=30.0)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    color_log, height_log = _heightmap_logs(ros)
+    infos = _infos(views, _stamp())
+    del infos['left']
+    feed.send_infos(node, infos)
+    feed.send_images(_images(views, _stamp()))
+    ros.spin_for(0.5)
+    assert len(height_log) == 0 and node.rejected_count == 0
+    feed.send_infos(node, _infos(views, _stamp()))
+    feed.send_images(_images(views, _stamp(1_000_000_000)))
+    assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
+
+
+def test_a_calibration_file_is_required(ros):
+    with pytest.raises(ValueError, match='calibration_file is required'):
+        PerceptionNode(context=ros.context)
+
+
+def _wrist_calibration(tmp_path: Path) -> Path:
+    """The front camera as a camera on panda_hand, its optical frame the hand's own."""
+    data = yaml.safe_load(Path(SIM_CALIBRATION).read_text())
+    entry = dict(data['cameras'][0], camera_name='wrist', frame_id='wrist_optical_frame',
+                 parent_frame='panda_hand',
+                 pose_in_parent={'position': [0.0, 0.0, 0.0], 'quat_xyzw': [0.0, 0.0, 0.0, 1.0]})
+    path = tmp_path / 'wrist.yaml'
+    path.write_text(yaml.safe_dump({'cameras': [entry]}))
+    return path
+
+
+def test_a_wrist_camera_takes_the_hand_pose_nearest_its_stamp(ros, views, tmp_path):
+    front = views[0]
+    node = _perception(ros, _wrist_calibration(tmp_path))
+    feed = CameraFeed(ros, ['wrist'])
+    color_log, height_log = _heightmap_logs(ros)
+    poses = ros.publisher(PoseStamped, ros_interfaces.HAND_POSE_TOPIC, DRIVER_QOS)
+    assert ros.wait_for_subscribers(poses)
+    wrist = node.cameras[0]
+    infos = {'wrist': camera_info_message(wrist, _stamp())}
+    wrist_view = CameraView(camera=wrist, color=front.color, depth_m=front.depth_m)
+    feed.send_infos(node, infos)
+
+    # No hand pose yet: the set is skipped.
+    feed.send_images(_images([wrist_view], _stamp()))
+    assert ros.spin_until(lambda: node.rejected_count > 0, timeout_s=5.0)
+    assert "camera 'wrist': no hand pose within" in node.last_error
+
+    # The pose of the front camera 10 ms after the image, and a wrong one 200 ms before.
+    position = front.camera.optical_in_base()[:3, 3]
+    quat = yaml.safe_load(Path(SIM_CALIBRATION).read_text())['cameras'][0]['pose_in_parent'][
+        'quat_xyzw']
+    for offset_ns, shift in ((800_000_000, 0.3), (1_010_000_000, 0.0)):
+        message = PoseStamped()
+        message.header.stamp = _stamp(offset_ns)
+        message.header.frame_id = 'panda_link0'
+        message.pose.position.x = float(position[0]) + shift
+        message.pose.position.y, message.pose.position.z = float(position[1]), float(position[2])
+        (message.pose.orientation.x, message.pose.orientation.y, message.pose.orientation.z,
+         message.pose.orientation.w) = quat
+        poses.publish(message)
+    ros.spin_for(0.1)
+    feed.send_images(_images([wrist_view], _stamp(1_000_000_000)))
+    assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
+    expected = fuse_views([front], load_workspace(), load_background_filter())
+    _assert_map_equals(color_log, height_log, expected, STAMP_NS + 1_000_000_000)
+
+
+def test_the_sim_bridge_feeds_perception_in_one_executor(ros):
+    bridge = ros.add_node(SimBridgeNode(context=ros.context, parameter_overrides=[
+        Parameter('task', value='pyramid'), Parameter('seed', value=3),
+        Parameter('camera_rate_hz', value=4.0), Parameter('joint_state_rate_hz', value=50.0)]))
+    node = _perception(ros)
+    color_log, height_log = _heightmap_logs(ros)
+    shown = ros.call(Trigger, ros_interfaces.SIM_SHOW_GOAL_SERVICE, Trigger.Request())
+    assert shown.success, shown.message
+    built_ns = bridge.get_clock().now().nanoseconds
+
+    def fresh_map():
+        return len(height_log) > 0 and \
+            Time.from_msg(height_log.latest.header.stamp).nanoseconds >= built_ns
+    assert ros.spin_until(fresh_map, timeout_s=6.0)
+    height, _ = image_to_array(height_log.latest)
+    workspace = node.workspace
+    poses = bridge.world.block_poses()
+    clean = 0
+    for x, y, _, _ in poses:
+        row, col = workspace.world_to_pixel(x, y)
+        low, high = block_tops_in_cell(poses, workspace, row, col)
+        assert low - 0.003 <= height[row, col] <= high + 0.003
+        if low == high:  # the cell lies on one top face
+            clean += 1
+            assert height[row, col] == pytest.approx(high, abs=0.003)
+    assert clean >= len(poses) - 1
+    assert node.rejected_count == 0

@@ -1,0 +1,295 @@
+"""Fuse the RGB-D cameras of the cell into the top-down colour and height maps.
+
+For every camera of the calibration file (parameter `calibration_file`, required: the sim
+bridge and the demo pass tvf_sim_bridge's sim_cameras.yaml, a real cell its own) the node
+subscribes, with sensor-data QoS, to colour (rgb8 or bgr8), depth (32FC1 metres or 16UC1
+millimetres, 0 = no data) and camera_info on the `{camera}` topic templates. Colour and
+depth images of all cameras are matched by approximate time (frame_sync.FrameSync: every
+stamp of a set within `sync_tolerance_s` of the others); camera_info is not part of the
+set, the latest one of each camera is used.
+
+Subscriptions are best effort by default, which matches reliable and best-effort drivers.
+Between processes, Fast DDS sends a message larger than its shared-memory segment (512 KiB
+by default; a 640 x 480 image is 0.9 to 1.2 MB) over UDP, where a best-effort reader loses
+most of them with the default socket buffers; `reliable_images: true` subscribes reliably
+instead (the publisher must then be reliable, as drivers are). Within one process nothing
+is lost either way.
+
+Every complete set is checked before anything is published: image encodings, image sizes
+against the calibration, a camera_info received for each camera, whose size and K agree
+with the calibration (within K_TOLERANCE_PX), and at least one valid depth pixel per camera.
+A set that fails gets one throttled error naming the camera and the problem and is skipped:
+a corrupted map is never published. Intrinsics are the calibration file's, always: the file
+also holds the extrinsics the fusion needs, so it is the one source of truth and a driver
+whose camera_info disagrees with it is reported (its images do not fit the calibration)
+rather than silently followed.
+
+A camera whose parent frame is not the workspace (base) frame rides on the arm: its pose at
+capture time comes from geometry_msgs/PoseStamped on `hand_pose_topic` (the pose of that
+parent link in the base frame, which the executor publishes from joint states). The pose
+nearest the camera's colour stamp, within `hand_pose_tolerance_s`, is used; without one the
+set is skipped. All such cameras must share one parent frame.
+
+For `camera_info_grace_s` after start, a set that lacks a camera_info is skipped quietly
+(the camera_info topics may be discovered after the image topics); after that, it is an
+error like the others.
+
+Output: the fused map (tvf_perception.fusion.fuse_views with the background filter of the
+parameters min_height_m and min_value) on `heightmap_color_topic` (rgb8) and
+`heightmap_height_topic` (32FC1, metres above the table), both latched, with ONE stamp,
+the oldest stamp of the set (every image of the map was taken at or after it), and
+frame_id = the workspace frame.
+"""
+
+from typing import Dict, List, Optional
+
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from sensor_msgs.msg import CameraInfo, Image
+
+from tvf_perception import ros_interfaces
+from tvf_perception.camera import CameraModel, load_calibration, pose_matrix
+from tvf_perception.frame_sync import FrameSync, StampedHistory, SyncedSet
+from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
+                                   load_background_filter)
+from tvf_perception.image_messages import (array_to_image, color_to_rgb, depth_to_metres,
+                                           image_to_array, ImageEncodingError)
+from tvf_perception.workspace import load_workspace
+
+# Images subscribed reliably (parameter reliable_images): best effort drops most
+# megabyte-sized images between processes unless the DDS transport is tuned (see the module
+# docstring).
+RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE)
+# camera_info's K may differ from the calibration's by float rounding only.
+K_TOLERANCE_PX = 1e-3
+_NS_PER_S = 1_000_000_000
+_THROTTLE_S = 2.0
+_COLOR, _DEPTH = 'color', 'depth'
+
+
+class FrameSetError(ValueError):
+    """A synchronised set of images that cannot be fused; the message names the camera."""
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
+
+
+class PerceptionNode(Node):
+    """See the module docstring. `published_count`, `rejected_count` and `last_error` are
+    public for tests and diagnostics."""
+
+    def __init__(self, **kwargs):
+        super().__init__('perception', **kwargs)
+        read_only = ParameterDescriptor(read_only=True)
+        default_filter = load_background_filter()
+
+        def declare(name, default):
+            return self.declare_parameter(name, default, read_only).value
+
+        calibration_file = str(declare('calibration_file', ''))
+        workspace_file = str(declare('workspace_file', ''))
+        color_topic = declare('color_topic', ros_interfaces.CAMERA_COLOR_TOPIC)
+        depth_topic = declare('depth_topic', ros_interfaces.CAMERA_DEPTH_TOPIC)
+        info_topic = declare('camera_info_topic', ros_interfaces.CAMERA_INFO_TOPIC)
+        hand_pose_topic = declare('hand_pose_topic', ros_interfaces.HAND_POSE_TOPIC)
+        sync_tolerance_s = float(declare('sync_tolerance_s', 0.05))
+        hand_pose_tolerance_s = float(declare('hand_pose_tolerance_s', 0.05))
+        info_grace_s = float(declare('camera_info_grace_s', 1.0))
+        reliable_images = declare('reliable_images', False)
+        sync_queue_size = int(declare('sync_queue_size', 8))
+        min_height_m = float(declare('min_height_m', default_filter.min_height_m))
+        min_value = float(declare('min_value', default_filter.min_value))
+        color_out = declare('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC)
+        height_out = declare('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC)
+
+        if not calibration_file:
+            raise ValueError('parameter calibration_file is required: the camera calibration '
+                             'YAML of this cell (tvf_sim_bridge/config/sim_cameras.yaml in '
+                             'simulation)')
+        if not isinstance(reliable_images, bool):
+            raise ValueError(f'parameter reliable_images must be a bool, got {reliable_images!r}')
+        for name, value in (('sync_tolerance_s', sync_tolerance_s),
+                            ('hand_pose_tolerance_s', hand_pose_tolerance_s),
+                            ('camera_info_grace_s', info_grace_s)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f'parameter {name} must be a finite number >= 0, got {value}')
+        self.cameras: List[CameraModel] = load_calibration(calibration_file)
+        self.workspace = load_workspace(workspace_file or None)
+        self.background = BackgroundFilter(min_height_m=min_height_m, min_value=min_value)
+        base = self.workspace.frame_id
+        wrist_parents = sorted({c.parent_frame for c in self.cameras if c.parent_frame != base})
+        if len(wrist_parents) > 1:
+            raise ValueError(f'{calibration_file}: cameras not fixed in {base!r} must share one '
+                             f'parent frame (one hand pose topic), got {wrist_parents}')
+        self._sync = FrameSync([(c.name, kind) for c in self.cameras for kind in (_COLOR, _DEPTH)],
+                               tolerance_ns=int(round(sync_tolerance_s * _NS_PER_S)),
+                               queue_size=sync_queue_size)
+        self._hand_pose_tolerance_ns = int(round(hand_pose_tolerance_s * _NS_PER_S))
+        self._hand_poses = StampedHistory()
+        self._infos: Dict[str, CameraInfo] = {}
+        self._info_grace_ns = int(round(info_grace_s * _NS_PER_S))
+        self._started_ns = self.get_clock().now().nanoseconds
+        self._info_topics = {c.name: info_topic.format(camera=c.name) for c in self.cameras}
+        self.published_count = 0
+        self.rejected_count = 0
+        self.last_error = ''
+
+        self._color_pub = self.create_publisher(Image, color_out, ros_interfaces.LATCHED_QOS)
+        self._height_pub = self.create_publisher(Image, height_out, ros_interfaces.LATCHED_QOS)
+        qos = RELIABLE_SENSOR_QOS if reliable_images else ros_interfaces.SENSOR_QOS
+        for camera in self.cameras:
+            name = camera.name
+            self.create_subscription(
+                Image, color_topic.format(camera=name),
+                lambda message, name=name: self._on_image(name, _COLOR, message), qos)
+            self.create_subscription(
+                Image, depth_topic.format(camera=name),
+                lambda message, name=name: self._on_image(name, _DEPTH, message), qos)
+            self.create_subscription(
+                CameraInfo, self._info_topics[name],
+                lambda message, name=name: self._infos.__setitem__(name, message), qos)
+        self._hand_parent: Optional[str] = wrist_parents[0] if wrist_parents else None
+        if self._hand_parent is not None:
+            self.create_subscription(PoseStamped, hand_pose_topic, self._on_hand_pose,
+                                     ros_interfaces.SENSOR_QOS)
+        self.get_logger().info(
+            f'fusing {[c.name for c in self.cameras]} into a {self.workspace.rows} x '
+            f'{self.workspace.cols} map on {color_out} and {height_out}')
+
+    @property
+    def cameras_with_info(self) -> List[str]:
+        """Names of the cameras whose camera_info has arrived."""
+        return sorted(self._infos)
+
+    # --- inputs -------------------------------------------------------------------------
+    def _on_image(self, camera: str, kind: str, message: Image) -> None:
+        synced = self._sync.push((camera, kind), stamp_to_ns(message.header.stamp), message)
+        if synced is not None:
+            self._process(synced)
+
+    def _on_hand_pose(self, message: PoseStamped) -> None:
+        if message.header.frame_id != self.workspace.frame_id:
+            self._reject(f'hand pose is given in frame {message.header.frame_id!r}, not the '
+                         f'base frame {self.workspace.frame_id!r}; ignored')
+            return
+        position, orientation = message.pose.position, message.pose.orientation
+        quat = (orientation.x, orientation.y, orientation.z, orientation.w)
+        values = (position.x, position.y, position.z, *quat)
+        if not np.all(np.isfinite(values)) or abs(np.linalg.norm(quat) - 1.0) > 1e-3:
+            self._reject(f'hand pose is not finite with a unit quaternion: {values}; ignored')
+            return
+        self._hand_poses.add(stamp_to_ns(message.header.stamp),
+                             pose_matrix((position.x, position.y, position.z), quat))
+
+    # --- a synchronised set -------------------------------------------------------------
+    def _reject(self, message: str) -> None:
+        self.rejected_count += 1
+        self.last_error = message
+        self.get_logger().error(message, throttle_duration_sec=_THROTTLE_S)
+
+    def _process(self, synced: SyncedSet) -> None:
+        missing = [c.name for c in self.cameras if c.name not in self._infos]
+        if missing and self.get_clock().now().nanoseconds - self._started_ns \
+                < self._info_grace_ns:
+            # Just started: camera_info topics may be discovered after the image topics.
+            self.get_logger().info(f'waiting for camera_info of {missing}',
+                                   throttle_duration_sec=_THROTTLE_S)
+            return
+        try:
+            fused = self.fuse(synced)
+        except (FrameSetError, ImageEncodingError) as error:
+            self._reject(f'heightmap skipped: {error}')
+            return
+        stamp = Time(nanoseconds=synced.stamp_ns).to_msg()
+        frame = self.workspace.frame_id
+        observation = fused.observation
+        self._color_pub.publish(array_to_image(observation.color, 'rgb8', stamp, frame))
+        self._height_pub.publish(array_to_image(observation.height_m, '32FC1', stamp, frame))
+        self.published_count += 1
+
+    def fuse(self, synced: SyncedSet) -> FusedHeightmap:
+        """The heightmap of a synchronised set; FrameSetError when it must not be fused."""
+        views = [self._view(camera, synced) for camera in self.cameras]
+        try:
+            return fuse_views(views, self.workspace, self.background)
+        except ValueError as error:
+            raise FrameSetError(str(error)) from error
+
+    def _check_info(self, camera: CameraModel) -> None:
+        info = self._infos.get(camera.name)
+        if info is None:
+            raise FrameSetError(f'camera {camera.name!r}: no camera_info received on '
+                                f'{self._info_topics[camera.name]}')
+        k = camera.intrinsics
+        if (info.width, info.height) != (k.width, k.height):
+            raise FrameSetError(f'camera {camera.name!r}: camera_info is {info.width} x '
+                                f'{info.height}, the calibration {k.width} x {k.height}')
+        info_k = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
+        if not np.allclose(info_k, k.matrix, rtol=0.0, atol=K_TOLERANCE_PX):
+            raise FrameSetError(f'camera {camera.name!r}: camera_info K {info_k.ravel().tolist()}'
+                                f' disagrees with the calibration K {k.matrix.ravel().tolist()}')
+
+    def _view(self, camera: CameraModel, synced: SyncedSet) -> CameraView:
+        self._check_info(camera)
+        size = (camera.intrinsics.height, camera.intrinsics.width)
+        color_message = synced.items[(camera.name, _COLOR)]
+        depth_message = synced.items[(camera.name, _DEPTH)]
+        color, color_encoding = image_to_array(color_message)
+        depth, depth_encoding = image_to_array(depth_message)
+        for what, array in (('colour', color), ('depth', depth)):
+            if array.shape[:2] != size:
+                raise FrameSetError(f'camera {camera.name!r}: {what} image is '
+                                    f'{array.shape[1]} x {array.shape[0]}, the calibration '
+                                    f'{size[1]} x {size[0]}')
+        try:
+            color = color_to_rgb(color, color_encoding)
+            depth_m = depth_to_metres(depth, depth_encoding)
+        except ImageEncodingError as error:
+            raise FrameSetError(f'camera {camera.name!r}: {error}') from error
+        near, far = camera.depth_range_m
+        with np.errstate(invalid='ignore'):
+            valid = np.count_nonzero((depth_m > near) & (depth_m < far))
+        if valid == 0:
+            raise FrameSetError(f'camera {camera.name!r}: the depth image has no valid pixel '
+                                f'(all NaN, 0 or outside {near}..{far} m)')
+        if camera.parent_frame != self.workspace.frame_id:
+            stamp_ns = synced.stamps_ns[(camera.name, _COLOR)]
+            parent_in_base = self._hand_poses.nearest(stamp_ns, self._hand_pose_tolerance_ns)
+            if parent_in_base is None:
+                raise FrameSetError(
+                    f'camera {camera.name!r}: no hand pose within '
+                    f'{self._hand_pose_tolerance_ns * 1e-9:.3f} s of its image stamp')
+            camera = camera.with_parent_pose(parent_in_base, self.workspace.frame_id)
+        return CameraView(camera=camera, color=np.ascontiguousarray(color),
+                          depth_m=np.ascontiguousarray(depth_m))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PerceptionNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        get_logger('perception').fatal(str(error))
+        raise SystemExit(1)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

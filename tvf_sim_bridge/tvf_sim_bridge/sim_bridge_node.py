@@ -1,0 +1,553 @@
+"""The simulated cell behind the topics a real Panda, its suction cup and RGB-D cameras offer.
+
+The node owns a `SimWorld` (with the arm) and steps its physics in real time on the node's
+clock: a timer at `joint_state_rate_hz` runs every 1/240 s step that is due, commanding the
+arm's position targets from the latest trajectory at each step, then publishes the joint
+states stamped with the physics time.
+
+Robot interface (what a ros2_control Panda with a suction gripper offers):
+- publishes sensor_msgs/JointState on `joint_states_topic` (arm joint names of
+  tvf_executor's robot description; positions, and velocities as the mean over the last
+  tick), stamped with the physics time. While the cameras render (about 0.15 s, see
+  below) physics and joint states pause and then catch up;
+- follows trajectory_msgs/JointTrajectory on `trajectory_topic` like a
+  JointTrajectoryController (see trajectory_follower.py): time_from_start counts from
+  header.stamp, or from receipt when the stamp is 0; positions are interpolated linearly,
+  or by cubic splines when every point has velocities; a new trajectory replaces the
+  current one. A trajectory with unknown joint names, non-increasing times, NaN, points
+  outside the joint limits or one that ended before it arrived is rejected (error logged,
+  the current motion goes on). Accelerations and efforts of the points are ignored;
+- serves std_srvs/SetBool on `suction_service`: true grips the block the tip touches
+  (success False and the reason when there is none), false releases; publishes
+  std_msgs/Bool "a block is gripped" on `suction_grasped_topic` (latched) when it changes
+  and at `suction_state_rate_hz`.
+
+Cameras: every camera of the calibration (default tvf_sim_bridge's sim_cameras.yaml) is
+rendered at `camera_rate_hz` (only the pixels that see the workspace; the rest is colour 0
+and no depth) and published, all with the physics time of the capture as stamp, on the
+`{camera}` topic templates: colour rgb8, depth 32FC1 metres (NaN = no data) or 16UC1
+millimetres (0 = no data) as `depth_encoding` says, and camera_info (K, P, size,
+frame_id = the camera's frame_id). Rendering three cameras takes about 0.15 s, during which
+physics waits and then catches up.
+
+Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
+and `seed`: set them first, e.g. with rclpy's AsyncParameterClient):
+- `reset_service`: a new scene, world.reset(load_task(task), scene_rng(task, seed)), arm
+  at home, suction off;
+- `show_goal_service`: the goal of (task, seed) laid out by the oracle, kinematically (the
+  arm stays home), so the cameras see the built structure; success = the oracle built it;
+- `evaluate_service`: always success True, message JSON
+  {"success": bool, "progress": float, "matched": int, "blocks": int}.
+- `set_silent_service` (std_srvs/SetBool, default SIM_SET_SILENT_SERVICE), which sets
+  the parameter `silent` (setting it directly does the same): while silent the bridge
+  publishes no joint states and ignores trajectories, and the arm stops and holds where
+  it is (the robot "going silent" of the fault tests). Physics, suction and cameras go on.
+
+Oracle action: geometry_msgs/PoseArray [pick, place] on `oracle_action_topic` (latched),
+the scripted oracle's next action for the current scene, published after each reset and
+after show_goal, and whenever the blocks have come to rest after the suction released a
+block; an empty PoseArray when the oracle has nothing left to do. Pose convention (shared
+with the executor, frame_id = the workspace frame):
+- position x, y: the SE(2) position of the pick or place (metres, base frame);
+- position z: the suction tip height to reach. Pick: the top of the block (its centre z
+  + half a block). Place: the top of the block once placed, i.e. the target centre z +
+  half a block (the tip height at release);
+- orientation: a rotation by yaw about +z. Pick yaw is 0; place yaw is the turn of the
+  block between pick and place (the PickPlace action semantics of tvf_sim_bridge.oracle).
+"""
+
+import json
+import math
+from typing import Optional, Tuple
+
+from geometry_msgs.msg import Pose, PoseArray
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from tvf_perception import ros_interfaces
+from tvf_perception.camera import CameraModel, load_calibration
+from tvf_perception.image_messages import array_to_image
+from tvf_sim_bridge.oracle import oracle_action
+from tvf_sim_bridge.oracle_rollout import run_oracle_episode
+from tvf_sim_bridge.scene import scene_rng
+from tvf_sim_bridge.sim_cameras import load_sim_cameras
+from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task
+from tvf_sim_bridge.trajectory_follower import JointTrajectoryCommand, TrajectoryFollower
+from tvf_sim_bridge.world import (SETTLE_ANGULAR_SPEED_RAD_S, SETTLE_LINEAR_SPEED_M_S, SimWorld,
+                                  TIME_STEP_S)
+
+SIM_SET_SILENT_SERVICE = ros_interfaces.SIM_SET_SILENT_SERVICE
+DRIVER_QOS = ros_interfaces.DRIVER_QOS
+DEPTH_ENCODINGS = ('32FC1', '16UC1')
+# After the suction releases, the blocks count as settled once they have moved slower than
+# the world's rest thresholds over one physics tick, no sooner than this after the release
+# (the block is still motionless at the instant of release) and no later than the timeout.
+SETTLE_MIN_DELAY_S = 0.1
+SETTLE_TIMEOUT_S = 3.0
+_NS_PER_S = 1_000_000_000
+_STEPS_PER_S = round(1.0 / TIME_STEP_S)
+_THROTTLE_S = 2.0
+
+
+def _yaw_quaternion(yaw: float) -> Tuple[float, float, float, float]:
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def command_from_message(message: JointTrajectory) -> JointTrajectoryCommand:
+    """The trajectory of a JointTrajectory message; ValueError on inconsistent points."""
+    if not message.points:
+        raise ValueError('joint trajectory has no points')
+    joints = len(message.joint_names)
+    times, positions, velocities = [], [], []
+    for index, point in enumerate(message.points):
+        if len(point.positions) != joints:
+            raise ValueError(f'point {index} has {len(point.positions)} positions for '
+                             f'{joints} joints')
+        if len(point.velocities) not in (0, joints):
+            raise ValueError(f'point {index} has {len(point.velocities)} velocities for '
+                             f'{joints} joints')
+        times.append(point.time_from_start.sec + point.time_from_start.nanosec * 1e-9)
+        positions.append(list(point.positions))
+        velocities.append(list(point.velocities))
+    with_velocities = [bool(v) for v in velocities]
+    if any(with_velocities) and not all(with_velocities):
+        raise ValueError('either every point or no point of a joint trajectory must have '
+                         'velocities')
+    return JointTrajectoryCommand(joint_names=tuple(message.joint_names), times_s=times,
+                                  positions=positions,
+                                  velocities=velocities if all(with_velocities) else None)
+
+
+def camera_info_message(camera: CameraModel, stamp) -> CameraInfo:
+    """CameraInfo of a rectified pinhole camera (no distortion), frame_id = its frame."""
+    k = camera.intrinsics
+    info = CameraInfo()
+    info.header.stamp = stamp
+    info.header.frame_id = camera.frame_id
+    info.width, info.height = k.width, k.height
+    info.distortion_model = 'plumb_bob'
+    info.d = [0.0] * 5
+    info.k = [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]
+    info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    info.p = [k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return info
+
+
+def depth_to_millimetres(depth_m: np.ndarray) -> np.ndarray:
+    """16UC1 millimetres of a float depth image in metres; no data (NaN, inf, <= 0 or beyond
+    the uint16 range) becomes 0, as RealSense drivers write it."""
+    with np.errstate(invalid='ignore'):
+        millimetres = np.round(depth_m.astype(np.float64) * 1000.0)
+        valid = np.isfinite(millimetres) & (millimetres > 0) & (millimetres <= 65535)
+    return np.where(valid, millimetres, 0).astype(np.uint16)
+
+
+class SimBridgeNode(Node):
+    """See the module docstring. `world` is public for in-process tests."""
+
+    def __init__(self, **kwargs):
+        super().__init__('sim_bridge', **kwargs)
+        read_only = ParameterDescriptor(read_only=True)
+        declare = self.declare_parameter
+        self._task = str(declare('task', 'tower').value)
+        self._seed = int(declare('seed', 0).value)
+        calibration_file = declare('calibration_file', '', read_only).value
+        joint_states_topic = declare('joint_states_topic', ros_interfaces.JOINT_STATES_TOPIC,
+                                     read_only).value
+        trajectory_topic = declare('trajectory_topic', ros_interfaces.JOINT_TRAJECTORY_TOPIC,
+                                   read_only).value
+        suction_service = declare('suction_service', ros_interfaces.SUCTION_SERVICE,
+                                  read_only).value
+        grasped_topic = declare('suction_grasped_topic', ros_interfaces.SUCTION_GRASPED_TOPIC,
+                                read_only).value
+        color_topic = declare('color_topic', ros_interfaces.CAMERA_COLOR_TOPIC, read_only).value
+        depth_topic = declare('depth_topic', ros_interfaces.CAMERA_DEPTH_TOPIC, read_only).value
+        info_topic = declare('camera_info_topic', ros_interfaces.CAMERA_INFO_TOPIC,
+                             read_only).value
+        camera_rate_hz = float(declare('camera_rate_hz', 2.0, read_only).value)
+        self._depth_encoding = str(declare('depth_encoding', '32FC1').value)
+        joint_state_rate_hz = float(declare('joint_state_rate_hz', 100.0, read_only).value)
+        suction_rate_hz = float(declare('suction_state_rate_hz', 10.0, read_only).value)
+        self._max_catch_up_s = float(declare('max_catch_up_s', 0.25, read_only).value)
+        services = {
+            name: declare(name, default, read_only).value for name, default in (
+                ('reset_service', ros_interfaces.SIM_RESET_SERVICE),
+                ('show_goal_service', ros_interfaces.SIM_SHOW_GOAL_SERVICE),
+                ('evaluate_service', ros_interfaces.SIM_EVALUATE_SERVICE),
+                ('set_silent_service', SIM_SET_SILENT_SERVICE))}
+        oracle_topic = declare('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC,
+                               read_only).value
+        self._silent = bool(declare('silent', False).value)
+
+        for name, value in (('camera_rate_hz', camera_rate_hz),
+                            ('joint_state_rate_hz', joint_state_rate_hz),
+                            ('suction_state_rate_hz', suction_rate_hz)):
+            if not (math.isfinite(value) and value >= 0) or \
+                    (value == 0 and name == 'joint_state_rate_hz'):
+                raise ValueError(f'parameter {name} must be a finite rate > 0 (camera and '
+                                 f'suction rates: >= 0, 0 = off), got {value}')
+        if not (math.isfinite(self._max_catch_up_s) and self._max_catch_up_s > 0):
+            raise ValueError(f'parameter max_catch_up_s must be > 0, got {self._max_catch_up_s}')
+        problem = self._check_parameter('task', self._task) or \
+            self._check_parameter('seed', self._seed) or \
+            self._check_parameter('depth_encoding', self._depth_encoding)
+        if problem:
+            raise ValueError(problem)
+
+        cameras = load_calibration(calibration_file) if calibration_file else load_sim_cameras()
+        self.world = SimWorld(cameras=cameras)
+        self.last_error = ''
+        robot = self.world.robot
+        self._joint_names = robot.arm_joint_names
+        self._follower = TrajectoryFollower(self._joint_names, robot.joint_limits,
+                                            robot.home_joint_positions)
+        self._origin_ns = self.get_clock().now().nanoseconds
+        self._physics_epoch_ns = self._origin_ns
+        self._physics_steps = 0
+        self._last_q: Optional[np.ndarray] = None
+        self._grasped_published: Optional[bool] = None
+        self._settle_since_ns: Optional[int] = None
+        self._last_block_poses: Optional[np.ndarray] = None
+        try:
+            self._new_scene()
+        except BaseException:
+            self.world.close()
+            raise
+
+        self._joint_state_pub = self.create_publisher(JointState, joint_states_topic,
+                                                      DRIVER_QOS)
+        self._grasped_pub = self.create_publisher(Bool, grasped_topic,
+                                                  ros_interfaces.LATCHED_QOS)
+        self._oracle_pub = self.create_publisher(PoseArray, oracle_topic,
+                                                 ros_interfaces.LATCHED_QOS)
+        self._camera_pubs = [
+            (camera,
+             self.create_publisher(CameraInfo, info_topic.format(camera=camera.name),
+                                   DRIVER_QOS),
+             self.create_publisher(Image, color_topic.format(camera=camera.name),
+                                   DRIVER_QOS),
+             self.create_publisher(Image, depth_topic.format(camera=camera.name),
+                                   DRIVER_QOS))
+            for camera in self.world.cameras]
+        self.create_subscription(JointTrajectory, trajectory_topic, self._on_trajectory,
+                                 ros_interfaces.COMMAND_QOS)
+        self.create_service(SetBool, suction_service, self._on_suction)
+        self.create_service(Trigger, services['reset_service'], self._on_reset)
+        self.create_service(Trigger, services['show_goal_service'], self._on_show_goal)
+        self.create_service(Trigger, services['evaluate_service'], self._on_evaluate)
+        self.create_service(SetBool, services['set_silent_service'], self._on_set_silent)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+
+        self.create_timer(1.0 / joint_state_rate_hz, self._on_physics_tick)
+        if camera_rate_hz > 0:
+            self.create_timer(1.0 / camera_rate_hz, self._on_camera_tick)
+        if suction_rate_hz > 0:
+            self.create_timer(1.0 / suction_rate_hz, self._publish_grasped)
+        self._publish_grasped()
+        self._publish_oracle_action()
+        self.get_logger().info(
+            f'sim bridge up: task {self._task!r} seed {self._seed}, '
+            f'{len(self.world.cameras)} cameras at {camera_rate_hz} Hz, joint states at '
+            f'{joint_state_rate_hz} Hz on {joint_states_topic}, trajectories on '
+            f'{trajectory_topic}')
+
+    # --- parameters ---------------------------------------------------------------------
+    @staticmethod
+    def _check_parameter(name: str, value) -> str:
+        """Why `value` is not acceptable for parameter `name` ('' when it is)."""
+        if name == 'task':
+            try:
+                load_task(str(value))
+            except ValueError as error:
+                return f'parameter task: {error}'
+        elif name == 'seed':
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                return f'parameter seed must be an integer >= 0, got {value!r}'
+        elif name == 'depth_encoding':
+            if value not in DEPTH_ENCODINGS:
+                return f'parameter depth_encoding must be one of {DEPTH_ENCODINGS}, got {value!r}'
+        elif name == 'silent':
+            if not isinstance(value, bool):
+                return f'parameter silent must be a bool, got {value!r}'
+        return ''
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            problem = self._check_parameter(parameter.name, parameter.value)
+            if problem:
+                return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters) -> None:
+        for parameter in parameters:
+            if parameter.name == 'task':
+                self._task = str(parameter.value)
+            elif parameter.name == 'seed':
+                self._seed = int(parameter.value)
+            elif parameter.name == 'depth_encoding':
+                self._depth_encoding = str(parameter.value)
+            elif parameter.name == 'silent':
+                self._apply_silent(bool(parameter.value))
+
+    # --- time and physics ---------------------------------------------------------------
+    def _physics_ns(self) -> int:
+        return self._physics_epoch_ns + self._physics_steps * _NS_PER_S // _STEPS_PER_S
+
+    def _seconds(self, stamp_ns: int) -> float:
+        """Follower time: seconds since the node started."""
+        return (stamp_ns - self._origin_ns) * 1e-9
+
+    def _on_physics_tick(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        due = (now_ns - self._physics_ns()) * _STEPS_PER_S // _NS_PER_S
+        max_steps = max(1, int(self._max_catch_up_s * _STEPS_PER_S))
+        if due > max_steps:
+            self.get_logger().warn(
+                f'physics fell {due * TIME_STEP_S:.3f} s behind real time; skipping ahead',
+                throttle_duration_sec=_THROTTLE_S)
+            self._physics_epoch_ns = now_ns - max_steps * _NS_PER_S // _STEPS_PER_S
+            self._physics_steps = 0
+            due = max_steps
+        for _ in range(max(int(due), 0)):
+            self._physics_steps += 1
+            if not self._silent:
+                setpoint = self._follower.sample(self._seconds(self._physics_ns()))
+                self.world.set_joint_targets(setpoint.positions, setpoint.velocities)
+            self.world.step(1)
+        if due <= 0:
+            return
+        stamp = Time(nanoseconds=self._physics_ns()).to_msg()
+        q = self.world.joint_positions()
+        previous, self._last_q = self._last_q, q
+        if not self._silent:
+            state = JointState()
+            state.header.stamp = stamp
+            state.name = list(self._joint_names)
+            state.position = q.tolist()
+            if previous is not None:
+                state.velocity = ((q - previous) / (due * TIME_STEP_S)).tolist()
+            self._joint_state_pub.publish(state)
+        if self._grasped_published != self.world.suction_holding():
+            self._publish_grasped()
+        if self._settle_since_ns is not None:
+            self._watch_settling(due)
+
+    def _watch_settling(self, steps: int) -> None:
+        poses = self.world.block_poses()
+        previous, self._last_block_poses = self._last_block_poses, poses
+        elapsed_s = (self._physics_ns() - self._settle_since_ns) * 1e-9
+        if previous is None or previous.shape != poses.shape or elapsed_s < SETTLE_MIN_DELAY_S:
+            return
+        dt = steps * TIME_STEP_S
+        speed = np.linalg.norm(poses[:, :3] - previous[:, :3], axis=1) / dt
+        turn = np.abs(np.angle(np.exp(1j * (poses[:, 3] - previous[:, 3])))) / dt
+        resting = bool(np.all(speed < SETTLE_LINEAR_SPEED_M_S)
+                       and np.all(turn < SETTLE_ANGULAR_SPEED_RAD_S))
+        if resting or elapsed_s > SETTLE_TIMEOUT_S:
+            self._settle_since_ns = None
+            self._last_block_poses = None
+            self._publish_oracle_action()
+
+    # --- robot interface ----------------------------------------------------------------
+    def _error(self, message: str) -> None:
+        self.last_error = message
+        self.get_logger().error(message, throttle_duration_sec=_THROTTLE_S)
+
+    def _on_trajectory(self, message: JointTrajectory) -> None:
+        if self._silent:
+            self.get_logger().warn('silent: ignoring a joint trajectory',
+                                   throttle_duration_sec=_THROTTLE_S)
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        stamp_ns = message.header.stamp.sec * _NS_PER_S + message.header.stamp.nanosec
+        start_ns = stamp_ns if stamp_ns > 0 else now_ns
+        try:
+            command = command_from_message(message)
+            self._follower.start(command, self._seconds(start_ns), self._seconds(now_ns))
+        except ValueError as error:
+            self._error(f'rejected joint trajectory: {error}')
+
+    def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
+        world = self.world
+        if request.data:
+            if world.suction_holding():
+                response.success = True
+                response.message = f'already holding block {world.held_block_index()}'
+            elif world.suction_on():
+                response.success = True
+                response.message = f'gripped block {world.held_block_index()}'
+            else:
+                x, y, z = world.suction_tip_point()
+                response.success = False
+                response.message = (f'the suction tip at ({x:.3f}, {y:.3f}, {z:.3f}) m touches '
+                                    f'no block')
+        else:
+            held = world.held_block_index()
+            world.suction_off()
+            response.success = True
+            response.message = 'suction off (nothing was held)' if held is None \
+                else f'released block {held}'
+            if held is not None:
+                self._settle_since_ns = self._physics_ns()
+                self._last_block_poses = None
+        self._publish_grasped()
+        return response
+
+    def _publish_grasped(self) -> None:
+        holding = self.world.suction_holding()
+        self._grasped_pub.publish(Bool(data=holding))
+        self._grasped_published = holding
+
+    def _apply_silent(self, silent: bool) -> None:
+        if silent and not self._silent:
+            # The arm stops where it is.
+            limits = self.world.robot.joint_limits
+            self._follower.hold(np.clip(self.world.joint_positions(), limits.position_min,
+                                        limits.position_max))
+            self.get_logger().warn('silent: no joint states, trajectories ignored')
+        elif not silent and self._silent:
+            self.get_logger().info('silent mode off')
+        self._silent = silent
+
+    def _on_set_silent(self, request: SetBool.Request, response: SetBool.Response):
+        # Through the parameter, so that it always tells the mode.
+        result = self.set_parameters([Parameter('silent', value=bool(request.data))])[0]
+        response.success = bool(result.successful)
+        response.message = ('silent' if self._silent else 'publishing') if result.successful \
+            else result.reason
+        return response
+
+    # --- cameras ------------------------------------------------------------------------
+    def _on_camera_tick(self) -> None:
+        stamp = Time(nanoseconds=self._physics_ns()).to_msg()
+        encoding = self._depth_encoding
+        views = self.world.render_views(workspace_only=True)
+        for (camera, info_pub, color_pub, depth_pub), view in zip(self._camera_pubs, views):
+            depth = view.depth_m if encoding == '32FC1' else depth_to_millimetres(view.depth_m)
+            info_pub.publish(camera_info_message(camera, stamp))
+            color_pub.publish(array_to_image(view.color, 'rgb8', stamp, camera.frame_id))
+            depth_pub.publish(array_to_image(depth, encoding, stamp, camera.frame_id))
+
+    # --- simulation services ------------------------------------------------------------
+    def _new_scene(self) -> None:
+        self.world.reset(load_task(self._task), scene_rng(self._task, self._seed))
+        self._after_world_change()
+
+    def _after_world_change(self) -> None:
+        """The world was reset or rearranged: the arm holds home, nothing waits to settle."""
+        self._follower.hold(self.world.robot.home_joint_positions)
+        self._settle_since_ns = None
+        self._last_block_poses = None
+        self._last_q = None
+        # The rearrangement took wall time but is instantaneous for the arm: physics resumes
+        # from now instead of catching up.
+        self._physics_epoch_ns = max(self.get_clock().now().nanoseconds, self._physics_ns())
+        self._physics_steps = 0
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        try:
+            self._new_scene()
+        except ValueError as error:
+            self._error(f'reset failed: {error}')
+            response.success, response.message = False, str(error)
+            return response
+        self._publish_grasped()
+        self._publish_oracle_action()
+        response.success = True
+        response.message = (f'task {self._task!r} seed {self._seed}: '
+                            f'{len(self.world.block_ids)} blocks')
+        return response
+
+    def _on_show_goal(self, request: Trigger.Request, response: Trigger.Response):
+        try:
+            spec = load_task(self._task)
+            rollout = run_oracle_episode(self.world, spec, scene_rng(self._task, self._seed),
+                                         observe=False)
+        except ValueError as error:
+            self._error(f'show_goal failed: {error}')
+            response.success, response.message = False, str(error)
+            return response
+        self._after_world_change()
+        self._publish_grasped()
+        self._publish_oracle_action()
+        response.success = bool(rollout.score.success) and not rollout.failure
+        response.message = rollout.failure or (
+            f'goal of task {self._task!r} seed {self._seed}: progress '
+            f'{rollout.score.progress:.2f}')
+        return response
+
+    def _on_evaluate(self, request: Trigger.Request, response: Trigger.Response):
+        score = self.world.score()
+        response.success = True
+        response.message = json.dumps({'success': bool(score.success),
+                                       'progress': float(score.progress),
+                                       'matched': len(score.matches),
+                                       'blocks': len(self.world.block_ids)})
+        return response
+
+    def oracle_poses(self) -> Optional[Tuple[Pose, Pose]]:
+        """The oracle's next (pick, place) as poses in the convention of the module
+        docstring, or None when it has nothing to do."""
+        blocks, targets = self.world.block_poses(), self.world.target_poses()
+        action = oracle_action(blocks, targets, self.world.spec)
+        if action is None:
+            return None
+        half = 0.5 * BLOCK_SIZE_M
+        block = int(np.argmin(np.hypot(blocks[:, 0] - action.pick.x,
+                                       blocks[:, 1] - action.pick.y)))
+        target = int(np.argmin(np.hypot(targets[:, 0] - action.place.x,
+                                        targets[:, 1] - action.place.y)))
+        poses = []
+        for pose2d, z in ((action.pick, blocks[block, 2] + half),
+                          (action.place, targets[target, 2] + half)):
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = pose2d.x, pose2d.y, float(z)
+            (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+             pose.orientation.w) = _yaw_quaternion(pose2d.yaw)
+            poses.append(pose)
+        return poses[0], poses[1]
+
+    def _publish_oracle_action(self) -> None:
+        message = PoseArray()
+        message.header.stamp = Time(nanoseconds=self._physics_ns()).to_msg()
+        message.header.frame_id = self.world.workspace.frame_id
+        poses = self.oracle_poses()
+        if poses is not None:
+            message.poses = list(poses)
+        self._oracle_pub.publish(message)
+
+    def destroy_node(self):
+        self.world.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimBridgeNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        get_logger('sim_bridge').fatal(str(error))
+        raise SystemExit(1)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
