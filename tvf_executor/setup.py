@@ -34,6 +34,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'executor_node = tvf_executor.executor_node:main',
         ],
     },
 )

@@ -1,0 +1,352 @@
+"""executor_node in-process against the fake Panda (tests/tvf_executor/fake_robot.py).
+
+Every JointTrajectory the executor sends is rebuilt into samples and checked against the
+Franka limits with trajectory.check_limits.
+"""
+
+import math
+from pathlib import Path
+import re
+import threading
+import time
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+import numpy as np
+import pytest
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+import yaml
+
+from tests.ros_fixtures import RosHarness
+from tests.tvf_executor.fake_robot import FakePanda, samples_from_trajectory
+from tvf_executor.executor_node import ExecutorNode
+from tvf_executor.kinematics import PandaKinematics
+from tvf_executor.robot import load_robot_description
+from tvf_executor.trajectory import check_limits
+from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_STATUS_TOPIC, HAND_POSE_TOPIC,
+                                           LATCHED_QOS, PICK_PLACE_TOPIC)
+
+pytestmark = pytest.mark.ros
+
+STATUS_RECORD_QOS = QoSProfile(depth=100, reliability=LATCHED_QOS.reliability,
+                               durability=LATCHED_QOS.durability)
+
+DESCRIPTION = load_robot_description()
+LIMITS = DESCRIPTION.joint_limits
+# Generous enough for a loaded 2-core CI machine, short enough to keep the suite fast.
+FAST = {'joint_state_timeout_s': 1.0}
+PICK = (0.50, 0.00, 0.04)
+PLACE = (0.50, 0.10, 0.04)
+FULL_PHASES = ['approach', 'descend_to_pick', 'lift', 'transfer', 'descend_to_place', 'retreat',
+               'home']
+
+
+def pose(x, y, z, yaw=0.0, quat=None) -> Pose:
+    result = Pose()
+    result.position.x, result.position.y, result.position.z = float(x), float(y), float(z)
+    qx, qy, qz, qw = quat if quat is not None else (0.0, 0.0, math.sin(yaw / 2),
+                                                    math.cos(yaw / 2))
+    result.orientation.x, result.orientation.y = float(qx), float(qy)
+    result.orientation.z, result.orientation.w = float(qz), float(qw)
+    return result
+
+
+def command(sec: int, poses, frame_id='panda_link0') -> PoseArray:
+    message = PoseArray()
+    message.header.stamp = Time(sec=sec, nanosec=250)
+    message.header.frame_id = frame_id
+    message.poses = list(poses)
+    return message
+
+
+def pick_place(sec: int, pick=PICK, place=PLACE, place_yaw=0.4) -> PoseArray:
+    return command(sec, [pose(*pick), pose(*place, yaw=place_yaw)])
+
+
+class ExecutorRig:
+    """The executor node and the fake robot on a RosHarness, with the probe's command
+    publisher and logs of statuses and hand poses; `wait` spins the harness."""
+
+    def __init__(self, ros: RosHarness, parameters=None, **robot_options):
+        self.ros = ros
+        self.robot = ros.add_node(FakePanda(DESCRIPTION, context=ros.context, **robot_options))
+        overrides = [Parameter(k, value=v) for k, v in {**FAST, **(parameters or {})}.items()]
+        self.node = ros.add_node(ExecutorNode(context=ros.context,
+                                              parameter_overrides=overrides))
+        # Deeper than LATCHED_QOS's 1: a refusal while busy is followed at once by the
+        # executing status, and the test wants to see both.
+        self.status_log = ros.subscribe(DiagnosticArray, EXECUTOR_STATUS_TOPIC,
+                                        STATUS_RECORD_QOS)
+        self.hand_log = ros.subscribe(PoseStamped, HAND_POSE_TOPIC)
+        self.commands = ros.publisher(PoseArray, PICK_PLACE_TOPIC, COMMAND_QOS)
+
+    def stop(self):
+        """Nothing to stop: the RosHarness spins (and closes) everything."""
+
+    def ready(self) -> 'ExecutorRig':
+        self.wait(lambda: self.commands.get_subscription_count() > 0, 10.0, 'the executor')
+        self.wait(lambda: len(self.hand_log) > 0, 10.0, 'hand poses (joint states arriving)')
+        return self
+
+    def wait(self, predicate, timeout_s: float, what: str):
+        assert self.ros.spin_until(predicate, timeout_s), \
+            f'timed out after {timeout_s} s waiting for {what}'
+
+    def hand_poses(self):
+        return list(self.hand_log.messages)
+
+    def statuses(self, sec=None):
+        """(message, values dict, level) of each status received, optionally only those of
+        the command stamped `sec`."""
+        result = []
+        for array in list(self.status_log.messages):
+            assert len(array.status) == 1 and array.status[0].name == 'tvf_executor'
+            status = array.status[0]
+            if sec is None or array.header.stamp.sec == sec:
+                result.append((status.message, {v.key: v.value for v in status.values},
+                               status.level))
+        return result
+
+    def send(self, message: PoseArray):
+        self.commands.publish(message)
+
+    def wait_final(self, sec: int, timeout_s: float = 20.0):
+        """The first status of command `sec` that is not 'executing'."""
+        def final():
+            return [s for s in self.statuses(sec) if s[1]['state'] != 'executing']
+        self.wait(final, timeout_s, f'the outcome of command {sec}')
+        return final()[0]
+
+    def phases(self, sec: int):
+        """Distinct executing phases reported for a command, in order."""
+        phases = []
+        for message, values, _ in self.statuses(sec):
+            if values['state'] == 'executing' and (not phases or phases[-1] != values['phase']):
+                phases.append(values['phase'])
+        return phases
+
+
+class MultiThreadedRig(ExecutorRig):
+    """The same nodes spun as main() spins the executor: a MultiThreadedExecutor in a
+    background thread (the test thread only polls)."""
+
+    def __init__(self, ros: RosHarness, parameters=None, **robot_options):
+        super().__init__(ros, parameters, **robot_options)
+        self._nodes = (self.robot, self.node, ros.probe)
+        self.executor = MultiThreadedExecutor(num_threads=4, context=ros.context)
+        for node in self._nodes:
+            ros.executor.remove_node(node)
+            self.executor.add_node(node)
+        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spin.start()
+
+    def wait(self, predicate, timeout_s: float, what: str):
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            assert time.monotonic() < deadline, \
+                f'timed out after {timeout_s} s waiting for {what}'
+            time.sleep(0.01)
+
+    def stop(self):
+        # rclpy (Jazzy) Executor.shutdown does not wait for the callbacks already handed to
+        # its thread pool, whose tasks then touch its destroyed guard condition: stop
+        # dispatching first and let those callbacks finish.
+        for node in self._nodes:
+            self.executor.remove_node(node)
+        time.sleep(0.2)
+        self.executor.shutdown(timeout_sec=5.0)
+        self._spin.join(timeout=5.0)
+
+
+@pytest.fixture
+def ros():
+    # Function scope: one executor node alive at a time (every context shares the session's
+    # DDS domain, so two would both take each command).
+    with RosHarness() as harness:
+        yield harness
+
+
+@pytest.fixture
+def rig(ros):
+    """rig(kind=ExecutorRig, parameters=None, **robot_options): a ready rig on `ros`."""
+    made = []
+
+    def make(kind=ExecutorRig, parameters=None, **robot_options):
+        made.append(kind(ros, parameters, **robot_options).ready())
+        return made[-1]
+
+    yield make
+    for each in made:
+        each.stop()
+
+
+def at_home(robot: FakePanda) -> bool:
+    return bool(np.allclose(robot.positions, DESCRIPTION.home_joint_positions, atol=1e-9,
+                            rtol=0))
+
+
+def assert_trajectories_within_limits(robot: FakePanda):
+    messages = robot.trajectories()
+    for message in messages:
+        assert list(message.joint_names) == list(DESCRIPTION.arm_joint_names)
+        assert message.header.stamp.sec > 0 or message.header.stamp.nanosec > 0
+        samples = samples_from_trajectory(message, DESCRIPTION.arm_joint_names)
+        assert check_limits(samples, LIMITS, require_rest_at_ends=True) == []
+    return messages
+
+
+@pytest.mark.parametrize('kind', [ExecutorRig, MultiThreadedRig], ids=['single', 'multi'])
+def test_pick_and_place_succeeds_and_reports_each_phase(rig, kind):
+    harness = rig(kind)
+    harness.send(pick_place(101))
+    message, values, level = harness.wait_final(101)
+    assert (message, values['state'], level) == ('succeeded', 'succeeded', DiagnosticStatus.OK)
+    assert values['command_stamp'] == '101.000000250'
+    assert values['completion_time'] != ''
+    assert harness.phases(101) == FULL_PHASES
+    executing = [m for m, v, _ in harness.statuses(101) if v['state'] == 'executing']
+    assert set(executing) == {f'executing {phase}' for phase in FULL_PHASES}
+    messages = assert_trajectories_within_limits(harness.robot)
+    assert len(messages) == len(FULL_PHASES)
+    assert all(len(m.points) > 10 for m in messages)  # every 10 ms sample is sent
+    # Suction on after the pick descent (before the lift), off after the place descent.
+    events = [what if what == 'trajectory' else ('on' if on else 'off')
+              for what, on in harness.robot.events]
+    assert events == ['trajectory'] * 2 + ['on'] + ['trajectory'] * 3 + ['off'] + \
+        ['trajectory'] * 2
+    harness.wait(lambda: at_home(harness.robot), 1.0, 'the robot at home')
+    with PandaKinematics(DESCRIPTION) as kinematics:
+        descent = samples_from_trajectory(messages[1], DESCRIPTION.arm_joint_names)
+        tip = kinematics.fk(descent.final_positions)
+        np.testing.assert_allclose(tip[:3, 3], PICK, atol=1e-3)
+        placed = samples_from_trajectory(messages[4], DESCRIPTION.arm_joint_names)
+        np.testing.assert_allclose(kinematics.fk(placed.final_positions)[:3, 3], PLACE,
+                                   atol=1e-3)
+        # The hand pose of each joint-state message (here every 10th, at rest and moving):
+        # the mount link, stamped like the joint states it was computed from, tip_offset_m
+        # above the tip along the tool axis.
+        offset = DESCRIPTION.suction_tool.tip_offset_m
+        for hand in harness.hand_poses()[::10]:
+            assert hand.header.frame_id == 'panda_link0'
+            q = harness.robot.published[(hand.header.stamp.sec, hand.header.stamp.nanosec)]
+            tip = kinematics.fk(q)
+            position = np.array([hand.pose.position.x, hand.pose.position.y,
+                                 hand.pose.position.z])
+            np.testing.assert_allclose(position + offset * tip[:3, 2], tip[:3, 3], atol=1e-9)
+            x, y, z, w = (hand.pose.orientation.x, hand.pose.orientation.y,
+                          hand.pose.orientation.z, hand.pose.orientation.w)
+            rotation = np.array([
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            np.testing.assert_allclose(rotation, tip[:3, :3], atol=1e-9)
+    # The status is repeated at 1 Hz while nothing changes.
+    count = len(harness.statuses(101))
+    harness.wait(lambda: len(harness.statuses(101)) > count, 3.0, 'a periodic status')
+
+
+@pytest.mark.parametrize('sec, message, reason', [
+    (201, pick_place(201, pick=(0.80, 0.0, 0.04)), 'pick position .* outside the workspace'),
+    (202, pick_place(202, place=(0.5, -0.30, 0.04)), 'place position .* outside the workspace'),
+    (203, pick_place(203, pick=(0.5, 0.0, 0.40)), 'pick height'),
+    # Inside the workspace, but the arm cannot point down there (IK breaks joint 4's limit).
+    (204, pick_place(204, pick=(0.25, 0.0, 0.04)), 'unreachable.*joint 4'),
+    (205, command(205, [pose(*PICK), pose(*PLACE)], frame_id='world'), "frame 'world'"),
+    (206, command(206, [pose(*PICK)]), 'exactly 2 poses'),
+    (207, command(207, [pose(*PICK), pose(*PLACE), pose(*PLACE)]), 'exactly 2 poses'),
+    (208, command(208, [pose(0.5, float('nan'), 0.04), pose(*PLACE)]), 'non-finite'),
+    (209, command(209, [pose(*PICK, quat=(0.2, 0.0, 0.0, 0.98)), pose(*PLACE)]), 'tilted'),
+])
+def test_bad_commands_are_rejected_without_motion(rig, sec, message, reason):
+    harness = rig()
+    harness.send(message)
+    text, values, level = harness.wait_final(sec, 10.0)
+    assert values['state'] == 'rejected' and level == DiagnosticStatus.WARN
+    assert text.startswith('rejected: ')
+    assert values['reason'] and text == f'rejected: {values["reason"]}'
+    assert re.search(reason, text), text
+    harness.ros.spin_for(0.2)
+    assert harness.robot.events == []
+
+
+def test_command_while_busy_is_rejected_and_the_first_completes(rig):
+    harness = rig()
+    harness.send(pick_place(301))
+    harness.wait(lambda: 'lift' in harness.phases(301), 10.0, 'the lift of the first command')
+    harness.send(pick_place(302, pick=(0.45, 0.1, 0.04)))
+    text, values, _ = harness.wait_final(302, 5.0)
+    assert values['state'] == 'rejected' and 'busy' in text, text
+    assert harness.wait_final(301)[1]['state'] == 'succeeded'
+    assert harness.phases(301) == FULL_PHASES
+    assert len(assert_trajectories_within_limits(harness.robot)) == len(FULL_PHASES)
+    assert harness.robot.suction_calls() == [True, False]
+
+
+def test_silent_robot_fails_the_command_and_the_node_recovers(rig):
+    harness = rig()
+    harness.send(pick_place(401))
+    harness.wait(lambda: len(harness.robot.trajectories()) == 4, 10.0, 'the transfer')
+    harness.robot.go_silent()
+    text, values, level = harness.wait_final(401, 5.0)
+    assert values['state'] == 'failed' and level == DiagnosticStatus.ERROR
+    assert 'no joint_states' in text, text
+    # No hold trajectory towards a robot that does not answer; the suction went off.
+    assert len(harness.robot.trajectories()) == 4
+    assert harness.phases(401)[-1] == values['phase'] == 'transfer'
+    assert harness.robot.suction_calls() == [True, False]
+    harness.robot.go_silent(False)
+    seen = len(harness.hand_poses())
+    harness.wait(lambda: len(harness.hand_poses()) > seen, 5.0, 'joint states again')
+    harness.send(pick_place(402, pick=(0.45, -0.1, 0.04), place=(0.55, 0.05, 0.08)))
+    assert harness.wait_final(402)[0] == 'succeeded'
+    assert_trajectories_within_limits(harness.robot)
+
+
+def test_missing_suction_service_fails_and_holds(rig):
+    harness = rig(parameters={'suction_timeout_s': 0.5}, offer_suction=False)
+    harness.send(pick_place(501))
+    text, values, _ = harness.wait_final(501)
+    assert values['state'] == 'failed' and 'suction service did not answer' in text, text
+    assert values['phase'] == 'descend_to_pick'
+    messages = assert_trajectories_within_limits(harness.robot)
+    # Approach and descent, then a one-point hold at the last known position.
+    assert len(messages) == 3 and len(messages[2].points) == 1
+    np.testing.assert_allclose(messages[2].points[0].positions, harness.robot.positions,
+                               atol=1e-9)
+    # The node accepts the next command (here it fails the same way, after moving).
+    harness.send(pick_place(502, pick=(0.45, -0.1, 0.04)))
+    assert harness.wait_final(502)[1]['state'] == 'failed'
+    assert len(assert_trajectories_within_limits(harness.robot)) == 6
+
+
+@pytest.mark.parametrize('switch', ['grasp_works', 'refuse_suction'])
+def test_no_grasp_retreats_straight_up_without_lifting(rig, switch):
+    harness = rig()
+    setattr(harness.robot, switch, switch == 'refuse_suction')
+    harness.send(pick_place(601))
+    text, values, _ = harness.wait_final(601)
+    assert values['state'] == 'failed' and text.startswith('failed: no grasp'), text
+    assert harness.phases(601) == ['approach', 'descend_to_pick', 'retreat_from_pick', 'home']
+    messages = assert_trajectories_within_limits(harness.robot)
+    assert len(messages) == 4
+    approach, descent, retreat, _ = (samples_from_trajectory(m, DESCRIPTION.arm_joint_names)
+                                     for m in messages)
+    # Back up the descent's own path: the same straight vertical line, reversed.
+    np.testing.assert_allclose(retreat.positions, descent.positions[::-1], atol=1e-12)
+    np.testing.assert_allclose(retreat.final_positions, approach.final_positions, atol=1e-12)
+    assert harness.robot.suction_calls() == [True, False]
+    harness.wait(lambda: at_home(harness.robot), 1.0, 'the robot at home')
+
+
+def test_parameter_file_holds_the_node_defaults(repo_root, ros):
+    path = Path(repo_root) / 'tvf_executor' / 'config' / 'executor.yaml'
+    parameters = yaml.safe_load(path.read_text())['executor_node']['ros__parameters']
+    node = ros.add_node(ExecutorNode(context=ros.context))
+    declared = set(node.list_parameters([], 0).names)
+    declared -= {'use_sim_time', 'start_type_description_service'}  # every node has them
+    assert declared == set(parameters)
+    for name, value in parameters.items():
+        assert node.get_parameter(name).value == value, name

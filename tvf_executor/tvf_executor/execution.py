@@ -1,0 +1,534 @@
+"""The executor's ROS-free core: commands, the status it reports, and one pick-and-place run.
+
+A command is a pick pose and a place pose in the base frame (position x, y: the SE(2)
+position; position z: the suction-tip height to reach; orientation: a yaw about the
+vertical). `command_from_poses` turns the raw numbers into a `PickPlaceCommand` or raises
+`CommandRejected`; `plan_command` plans it (`motion.plan_pick_place`) and checks every
+sample against the limits once more, still before anything moves.
+
+`PickPlaceRun` executes a plan through a `RobotLink` (the node's publishers, subscriptions
+and suction client; a plain fake in the tests): per phase it sends the samples, waits until
+the trajectory's duration has passed and the joint states show its final point reached
+(within duration + motion_timeout_s), and switches the suction at the bottom of the
+descents. The grasp is checked before lifting; without one the suction is switched off and
+the tip goes straight back up (and home). When the robot or the suction service stops
+answering the run aborts: nothing more is sent, the arm is told to hold where it was last
+seen (only while its joint states are live) and the suction is switched off if it may be on.
+
+`StatusBoard` owns the state the node reports (idle, executing <phase>, succeeded,
+rejected, failed), thread-safe, so the worker thread and the node's callbacks share it.
+Watchdog times are steady-clock seconds (`time.monotonic` in the node): a robot that stops
+answering is a wall-clock matter even when the ROS clock runs on simulation time.
+"""
+
+from dataclasses import dataclass, replace
+import math
+import threading
+from typing import Callable, List, Optional, Protocol, Sequence, Tuple
+
+import numpy as np
+
+from tvf_executor.kinematics import PandaKinematics
+from tvf_executor.motion import MotionPlan, MotionRejected, plan_pick_place
+from tvf_executor.robot import JointLimits, RobotDescription
+from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, plan_joint_motion,
+                                     TrajectoryError)
+from tvf_perception.workspace import PickPlace, Pose2D, Workspace
+
+STATE_IDLE = 'idle'
+STATE_EXECUTING = 'executing'
+STATE_SUCCEEDED = 'succeeded'
+STATE_REJECTED = 'rejected'
+STATE_FAILED = 'failed'
+# The planner may send a new command in these states (after a newer observation).
+READY_STATES = (STATE_IDLE, STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED)
+
+# diagnostic_msgs/DiagnosticStatus levels, kept here as plain numbers (no ROS import).
+LEVEL_OK = 0
+LEVEL_WARN = 1
+LEVEL_ERROR = 2
+
+# Phases the run adds to the plan's own (motion.PHASE_*) after a failed grasp.
+PHASE_RETREAT_FROM_PICK = 'retreat_from_pick'
+PHASE_HOME_AFTER_MISS = 'home'
+
+REASON_NO_GRASP = 'no grasp'
+
+
+class CommandRejected(ValueError):
+    """A command that is refused before anything moves; the message says why."""
+
+
+class ExecutionFailed(RuntimeError):
+    """A run that had to stop; the message is the reason reported as 'failed: <reason>'."""
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """Tuning of the executor (the node's parameters of the same names).
+
+    goal_tolerance_rad: a phase is done when every joint is this close to its final point
+        (and the trajectory's duration has passed).
+    motion_timeout_s: extra time beyond a trajectory's duration to reach its final point.
+    joint_state_timeout_s: joint states older than this mean the robot stopped answering.
+    suction_timeout_s: how long a suction service call (and finding the service) may take.
+    grasp_timeout_s: how long to wait for the grasp sensor to report a grip.
+    approach_height_m: the tip's height above pick and place before and after a descent.
+    safety_factor: fraction of the Franka velocity, acceleration and jerk limits planned to.
+    sample_dt_s: trajectory sample period (every sample is sent).
+    max_tilt_rad: the largest tilt of a command's orientation from a pure yaw.
+    hold_time_s: time_from_start of the single point of a hold trajectory.
+    return_home: end each command (and a missed grasp) at the home pose, clear of the cameras.
+    poll_period_s: how often a waiting run looks at the joint states.
+    """
+
+    goal_tolerance_rad: float = 5e-3
+    motion_timeout_s: float = 2.0
+    joint_state_timeout_s: float = 0.5
+    suction_timeout_s: float = 1.0
+    grasp_timeout_s: float = 0.5
+    approach_height_m: float = 0.10
+    safety_factor: float = 0.9
+    sample_dt_s: float = 0.01
+    max_tilt_rad: float = 0.01
+    hold_time_s: float = 0.2
+    return_home: bool = True
+    poll_period_s: float = 0.005
+
+    def __post_init__(self):
+        for name in ('goal_tolerance_rad', 'motion_timeout_s', 'joint_state_timeout_s',
+                     'suction_timeout_s', 'grasp_timeout_s', 'approach_height_m',
+                     'sample_dt_s', 'max_tilt_rad', 'hold_time_s', 'poll_period_s'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f'executor {name} must be a positive number, got {value!r}')
+        if not (isinstance(self.safety_factor, (int, float))
+                and 0 < self.safety_factor <= 1):
+            raise ValueError(f'executor safety_factor must be in (0, 1], got '
+                             f'{self.safety_factor!r}')
+        if not isinstance(self.return_home, bool):
+            raise ValueError(f'executor return_home must be a bool, got {self.return_home!r}')
+
+
+@dataclass(frozen=True, order=True)
+class Stamp:
+    """A ROS time (builtin_interfaces/Time) without ROS: whole seconds and nanoseconds."""
+
+    sec: int = 0
+    nanosec: int = 0
+
+    def __post_init__(self):
+        if not (0 <= int(self.nanosec) < 1_000_000_000):
+            raise ValueError(f'nanosec must be in [0, 1e9), got {self.nanosec}')
+        object.__setattr__(self, 'sec', int(self.sec))
+        object.__setattr__(self, 'nanosec', int(self.nanosec))
+
+    @classmethod
+    def from_nanoseconds(cls, nanoseconds: int) -> 'Stamp':
+        sec, nanosec = divmod(int(nanoseconds), 1_000_000_000)
+        return cls(sec, nanosec)
+
+    def __str__(self) -> str:
+        return f'{self.sec}.{self.nanosec:09d}'
+
+
+@dataclass(frozen=True)
+class PickPlaceCommand:
+    """A checked command: the SE(2) action and the two suction-tip heights (m)."""
+
+    action: PickPlace
+    pick_height_m: float
+    place_height_m: float
+
+
+def _tilt_and_yaw(quat_xyzw: np.ndarray) -> Tuple[float, float]:
+    x, y, z, w = quat_xyzw / np.linalg.norm(quat_xyzw)
+    # The rotated z axis has z component 1 - 2 (x^2 + y^2): its angle from vertical is the tilt.
+    tilt = float(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+    return tilt, float(2.0 * np.arctan2(z, w))
+
+
+def command_from_poses(positions, quats_xyzw, frame_id: str, workspace: Workspace,
+                       max_tilt_rad: float) -> PickPlaceCommand:
+    """The command of a [pick, place] pose pair given as positions (N, 3) and orientations
+    (N, 4, xyzw) in `frame_id` ('' means the workspace frame).
+
+    Raises CommandRejected for another frame, not exactly two poses, non-finite numbers, a
+    zero quaternion or an orientation tilted from a pure yaw by more than `max_tilt_rad`.
+    Workspace bounds and reachability are judged by `plan_command`.
+    """
+    if frame_id not in ('', workspace.frame_id):
+        raise CommandRejected(f'frame {frame_id!r} is not the workspace frame '
+                              f'{workspace.frame_id!r}')
+    positions = np.asarray(positions, dtype=np.float64)
+    quats = np.asarray(quats_xyzw, dtype=np.float64)
+    count = len(positions)
+    if count != 2 or positions.shape != (2, 3) or quats.shape != (2, 4):
+        raise CommandRejected(f'a command needs exactly 2 poses [pick, place], got {count}')
+    poses = []
+    for label, position, quat in zip(('pick', 'place'), positions, quats):
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat))):
+            raise CommandRejected(f'{label} pose has non-finite values: position '
+                                  f'{position.tolist()}, orientation {quat.tolist()}')
+        if np.linalg.norm(quat) < 1e-6:
+            raise CommandRejected(f'{label} orientation {quat.tolist()} is not a rotation')
+        tilt, yaw = _tilt_and_yaw(quat)
+        if tilt > max_tilt_rad:
+            raise CommandRejected(f'{label} orientation is tilted by {tilt:.4f} rad from a '
+                                  f'yaw about z (limit {max_tilt_rad:.4f} rad)')
+        poses.append((Pose2D(float(position[0]), float(position[1]), yaw), float(position[2])))
+    (pick, pick_height), (place, place_height) = poses
+    return PickPlaceCommand(PickPlace(pick, place), pick_height, place_height)
+
+
+def plan_command(command: PickPlaceCommand, q_start, kinematics: PandaKinematics,
+                 workspace: Workspace, config: ExecutorConfig) -> MotionPlan:
+    """The motion plan of `command` from q_start, every phase re-checked against the limits;
+    CommandRejected (with the planner's reason) if there is none."""
+    description = kinematics.description
+    q_home = description.home_joint_positions if config.return_home else None
+    try:
+        plan = plan_pick_place(command.action, command.pick_height_m, command.place_height_m,
+                               q_start, kinematics, description.joint_limits, workspace,
+                               approach_height_m=config.approach_height_m, q_home=q_home,
+                               dt=config.sample_dt_s, safety_factor=config.safety_factor)
+    except MotionRejected as error:
+        raise CommandRejected(str(error)) from error
+    for phase in plan.phases:
+        problems = check_limits(phase.samples, description.joint_limits,
+                                require_rest_at_ends=True)
+        if problems:
+            raise CommandRejected(f'phase {phase.name} fails the limit check: '
+                                  + '; '.join(problems[:3]))
+    return plan
+
+
+def reversed_samples(samples: JointTrajectorySamples) -> JointTrajectorySamples:
+    """The same motion played backwards: same path, limits and duration (velocity flips sign,
+    acceleration does not, jerk flips sign)."""
+    times = samples.times[-1] - samples.times[::-1]
+    return JointTrajectorySamples(times, samples.positions[::-1], -samples.velocities[::-1],
+                                  samples.accelerations[::-1])
+
+
+def hold_samples(q, hold_time_s: float) -> JointTrajectorySamples:
+    """A one-point trajectory: stay at q, at rest, `hold_time_s` after the message stamp."""
+    q = np.asarray(q, dtype=np.float64)
+    zeros = np.zeros((1, q.size))
+    return JointTrajectorySamples(np.array([hold_time_s]), q[None], zeros, zeros)
+
+
+# --- status --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ExecutorStatus:
+    """What the executor reports: its state, the phase, why (rejected/failed), the stamp of
+    the command it refers to and, once that command is over, when (node clock)."""
+
+    state: str = STATE_IDLE
+    phase: str = ''
+    reason: str = ''
+    command_stamp: Stamp = Stamp()
+    completion_time: Optional[Stamp] = None
+
+    def __post_init__(self):
+        if self.state not in (STATE_EXECUTING, *READY_STATES):
+            raise ValueError(f'unknown executor state {self.state!r}')
+
+    @property
+    def message(self) -> str:
+        if self.state == STATE_EXECUTING:
+            return f'executing {self.phase}'
+        if self.state in (STATE_REJECTED, STATE_FAILED):
+            return f'{self.state}: {self.reason}'
+        return self.state
+
+    @property
+    def level(self) -> int:
+        return {STATE_REJECTED: LEVEL_WARN, STATE_FAILED: LEVEL_ERROR}.get(self.state, LEVEL_OK)
+
+    @property
+    def busy(self) -> bool:
+        return self.state == STATE_EXECUTING
+
+    def key_values(self) -> List[Tuple[str, str]]:
+        completion = '' if self.completion_time is None else str(self.completion_time)
+        return [('state', self.state), ('phase', self.phase),
+                ('command_stamp', str(self.command_stamp)), ('completion_time', completion),
+                ('reason', self.reason)]
+
+
+class StatusBoard:
+    """The current ExecutorStatus; every change goes to `publish` (called under the lock, so
+    published statuses keep their order)."""
+
+    def __init__(self, publish: Callable[[ExecutorStatus], None]):
+        self._publish = publish
+        self._lock = threading.Lock()
+        self._status = ExecutorStatus()
+
+    @property
+    def status(self) -> ExecutorStatus:
+        with self._lock:
+            return self._status
+
+    def _set(self, status: ExecutorStatus):
+        self._status = status
+        self._publish(status)
+
+    def republish(self):
+        with self._lock:
+            self._publish(self._status)
+
+    def begin(self, command_stamp: Stamp, phase: str):
+        with self._lock:
+            if self._status.busy:
+                raise RuntimeError('a command is already executing')
+            self._set(ExecutorStatus(STATE_EXECUTING, phase, '', command_stamp))
+
+    def executing(self, phase: str):
+        with self._lock:
+            if not self._status.busy:
+                raise RuntimeError('no command is executing')
+            self._set(replace(self._status, phase=phase))
+
+    def finish(self, succeeded: bool, reason: str, completion_time: Stamp):
+        with self._lock:
+            if not self._status.busy:
+                raise RuntimeError('no command is executing')
+            state = STATE_SUCCEEDED if succeeded else STATE_FAILED
+            self._set(replace(self._status, state=state, reason='' if succeeded else reason,
+                              completion_time=completion_time))
+
+    def reject(self, command_stamp: Stamp, reason: str, completion_time: Stamp) -> bool:
+        """Report a refused command. While another one executes, the refusal is published
+        once and the executing status right after it (so the running command stays the
+        current state); returns whether a command was executing."""
+        with self._lock:
+            refusal = ExecutorStatus(STATE_REJECTED, '', reason, command_stamp,
+                                     completion_time)
+            if self._status.busy:
+                self._publish(refusal)
+                self._publish(self._status)
+                return True
+            self._set(refusal)
+            return False
+
+
+# --- one run ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class JointReading:
+    """The latest joint states: arm positions (7,) and when they arrived (steady clock, s)."""
+
+    positions: np.ndarray
+    received_s: float
+
+
+@dataclass(frozen=True)
+class SuctionReply:
+    """The answer of the suction service (std_srvs/SetBool response)."""
+
+    success: bool
+    message: str = ''
+
+
+class RobotLink(Protocol):
+    """What a run needs from the robot. Implemented by the node over ROS."""
+
+    def now_s(self) -> float:
+        """Steady-clock seconds."""
+
+    def wait_s(self, seconds: float) -> bool:
+        """Sleep; True if the executor is shutting down (the run must stop)."""
+
+    def send_trajectory(self, samples: JointTrajectorySamples) -> None:
+        """Send the samples as one joint trajectory starting now."""
+
+    def latest_joint_reading(self) -> Optional[JointReading]:
+        """The newest joint states, or None if none arrived yet."""
+
+    def call_suction(self, on: bool, timeout_s: float) -> Optional[SuctionReply]:
+        """Switch the suction; None if the service did not answer within timeout_s."""
+
+    def wait_for_grasp(self, since_s: float, timeout_s: float) -> Optional[bool]:
+        """Whether the grasp sensor reported a grip after `since_s` (waiting up to timeout_s
+        for True); None if there is no grasp sensor."""
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    succeeded: bool
+    phase: str
+    reason: str = ''
+
+
+class PickPlaceRun:
+    """Executes one MotionPlan through a RobotLink; `report_phase(name)` announces each
+    phase. Not reusable: one object per command."""
+
+    def __init__(self, plan: MotionPlan, robot: RobotLink, limits: JointLimits,
+                 description: RobotDescription, config: ExecutorConfig,
+                 report_phase: Callable[[str], None],
+                 log: Callable[[str], None] = lambda message: None):
+        self._plan = plan
+        self._robot = robot
+        self._limits = limits
+        self._description = description
+        self._config = config
+        self._report_phase = report_phase
+        self._log = log
+        self._suction_maybe_on = False
+        self._phase = plan.phases[0].name if plan.phases else ''
+        self.sent: List[JointTrajectorySamples] = []
+
+    # --- motion -----------------------------------------------------------------------
+    def _fresh_reading(self) -> JointReading:
+        reading = self._robot.latest_joint_reading()
+        now = self._robot.now_s()
+        limit = self._config.joint_state_timeout_s
+        if reading is None:
+            raise ExecutionFailed(f'no joint_states received (during {self._phase})')
+        age = now - reading.received_s
+        if age > limit:
+            raise ExecutionFailed(f'robot stopped answering: no joint_states for {age:.2f} s '
+                                  f'(limit {limit:.2f} s) during {self._phase}')
+        return reading
+
+    def _send(self, samples: JointTrajectorySamples):
+        problems = check_limits(samples, self._limits)
+        if problems:
+            raise ExecutionFailed(f'refused to send {self._phase}: ' + '; '.join(problems[:3]))
+        self._robot.send_trajectory(samples)
+        self.sent.append(samples)
+
+    def _move(self, phase: str, samples: JointTrajectorySamples):
+        self._phase = phase
+        self._report_phase(phase)
+        self._fresh_reading()
+        self._send(samples)
+        target = samples.final_positions
+        allowed = samples.duration + self._config.motion_timeout_s
+        sent_s = self._robot.now_s()
+        end_s, deadline = sent_s + samples.duration, sent_s + allowed
+        while True:
+            error = float(np.max(np.abs(self._fresh_reading().positions - target)))
+            # Done once the joints are there and the controller's own trajectory is over
+            # (its command is at rest), so the next phase starts from rest without a jump.
+            if error <= self._config.goal_tolerance_rad and self._robot.now_s() >= end_s:
+                return
+            if self._robot.now_s() > deadline:
+                raise ExecutionFailed(f'{phase}: final point not reached within {allowed:.2f} s '
+                                      f'(still {error:.4f} rad away, tolerance '
+                                      f'{self._config.goal_tolerance_rad:.4f} rad)')
+            if self._robot.wait_s(self._config.poll_period_s):
+                raise ExecutionFailed(f'executor shut down during {phase}')
+
+    # --- suction ----------------------------------------------------------------------
+    def _suction(self, on: bool) -> SuctionReply:
+        if on:
+            self._suction_maybe_on = True
+        timeout = self._config.suction_timeout_s
+        reply = self._robot.call_suction(on, timeout)
+        if reply is None:
+            raise ExecutionFailed(f'suction service did not answer within {timeout:.2f} s '
+                                  f'(switching it {"on" if on else "off"} after {self._phase})')
+        if not on and reply.success:
+            self._suction_maybe_on = False
+        return reply
+
+    def _grasp_problem(self, reply: SuctionReply, since_s: float) -> Optional[str]:
+        """None if the suction holds something, else what went wrong."""
+        if not reply.success:
+            return f'the suction service refused: {reply.message or "no message"}'
+        sensed = self._robot.wait_for_grasp(since_s, self._config.grasp_timeout_s)
+        if sensed is None:
+            self._log('no grasp sensor publishes: trusting the suction service answer')
+            return None
+        if not sensed:
+            return (f'the grasp sensor reported no grip within '
+                    f'{self._config.grasp_timeout_s:.2f} s of switching the suction on')
+        return None
+
+    def _after_missed_grasp(self, descent: JointTrajectorySamples, problem: str) -> RunOutcome:
+        reason = f'{REASON_NO_GRASP}: {problem}'
+        self._log(f'{reason}; switching the suction off and retreating straight up')
+        reply = self._robot.call_suction(False, self._config.suction_timeout_s)
+        if reply is not None and reply.success:
+            self._suction_maybe_on = False
+        else:
+            reason += ' (switching the suction off got no confirmation)'
+        try:
+            self._move(PHASE_RETREAT_FROM_PICK, reversed_samples(descent))
+            if self._config.return_home:
+                try:
+                    home = plan_joint_motion(
+                        descent.start_positions, self._description.home_joint_positions,
+                        self._limits, self._config.sample_dt_s, self._config.safety_factor,
+                        straight_line=True)
+                except TrajectoryError as error:
+                    raise ExecutionFailed(f'cannot plan the way home: {error}') from error
+                self._move(PHASE_HOME_AFTER_MISS, home)
+        except ExecutionFailed as error:
+            raise ExecutionFailed(f'{reason}; then {error}') from error
+        return RunOutcome(False, self._phase, reason)
+
+    # --- the run ----------------------------------------------------------------------
+    def execute(self) -> RunOutcome:
+        """Run every phase; never raises for robot trouble (a failed RunOutcome instead)."""
+        try:
+            for phase in self._plan.phases:
+                self._move(phase.name, phase.samples)
+                if phase.suction_after is True:
+                    request_s = self._robot.now_s()
+                    problem = self._grasp_problem(self._suction(True), request_s)
+                    if problem is not None:
+                        return self._after_missed_grasp(phase.samples, problem)
+                elif phase.suction_after is False:
+                    reply = self._suction(False)
+                    if not reply.success:
+                        raise ExecutionFailed('the suction service refused to release: '
+                                              f'{reply.message or "no message"}')
+            return RunOutcome(True, self._phase)
+        except ExecutionFailed as failure:
+            return self._abort(str(failure))
+
+    def _abort(self, reason: str) -> RunOutcome:
+        self._log(f'aborting: {reason}')
+        reading = self._robot.latest_joint_reading()
+        live = (reading is not None and self._robot.now_s() - reading.received_s
+                <= self._config.joint_state_timeout_s)
+        if live:
+            hold = hold_samples(reading.positions, self._config.hold_time_s)
+            if not check_limits(hold, self._limits):
+                self._robot.send_trajectory(hold)
+                self.sent.append(hold)
+        if self._suction_maybe_on:
+            reply = self._robot.call_suction(False, self._config.suction_timeout_s)
+            if reply is None or not reply.success:
+                reason += '; switching the suction off got no confirmation'
+            else:
+                self._suction_maybe_on = False
+        return RunOutcome(False, self._phase, reason)
+
+
+def joint_positions_by_name(names: Sequence[str], positions: Sequence[float],
+                            wanted: Sequence[str]) -> np.ndarray:
+    """The positions of the `wanted` joints, in that order, from a joint-state name list;
+    ValueError naming what is missing or malformed."""
+    if len(names) != len(positions):
+        raise ValueError(f'joint state has {len(names)} names but {len(positions)} positions')
+    index = {name: i for i, name in enumerate(names)}
+    missing = [name for name in wanted if name not in index]
+    if missing:
+        raise ValueError(f'joint state lacks joints {missing}')
+    values = np.array([positions[index[name]] for name in wanted], dtype=np.float64)
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f'joint state has non-finite positions {values.tolist()}')
+    return values
+
+
+def hand_pose_from_tip(tip_pose: np.ndarray, tip_offset_m: float) -> np.ndarray:
+    """4x4 pose of the tool mount link given the suction tip's (tip = mount + offset along the
+    mount's z axis)."""
+    hand = np.array(tip_pose, dtype=np.float64)
+    hand[:3, 3] -= hand[:3, :3] @ np.array([0.0, 0.0, tip_offset_m])
+    return hand
