@@ -36,6 +36,10 @@ setup(
     entry_points={
         'console_scripts': [
             'tvf-generate-demos = tvf_planner.generate_demos:main',
+            'tvf-train = tvf_planner.train:main',
+            'tvf-evaluate = tvf_planner.evaluate:main',
+            'planner_node = tvf_planner.planner_node:main',
+            'tvf-demo = tvf_planner.demo:main',
         ],
     },
 )

@@ -1,0 +1,243 @@
+"""The planner's ROS-free core: goal test, tip heights from the height map, and the loop's
+decisions (when to plan, finish and wait) with its step accounting."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tvf_perception.observation import Observation
+from tvf_perception.workspace import PickPlace, Pose2D
+from tvf_planner.planning_loop import (ExecutorReport, FINISH, goal_difference, goal_reached,
+                                       GoalTest, HeightConfig, LoopConfig, PLAN, PlanningLoop,
+                                       stamp_text_to_ns, tip_heights, WAIT)
+from tvf_sim_bridge.tasks import BLOCK_SIZE_M
+
+S = 1_000_000_000
+
+
+def scene(workspace, blocks):
+    """An observation with square blocks: (x, y, yaw, bottom_m) each, BLOCK_SIZE_M tall;
+    a pixel belongs to a block when its centre lies inside the footprint."""
+    rows, cols = np.indices(workspace.shape)
+    px, py = workspace.pixel_to_world(rows, cols)
+    height = np.zeros(workspace.shape, dtype=np.float32)
+    for x, y, yaw, bottom in blocks:
+        c, s = math.cos(yaw), math.sin(yaw)
+        u = c * (px - x) + s * (py - y)
+        v = -s * (px - x) + c * (py - y)
+        inside = (np.abs(u) <= BLOCK_SIZE_M / 2) & (np.abs(v) <= BLOCK_SIZE_M / 2)
+        height = np.where(inside, np.maximum(height, bottom + BLOCK_SIZE_M), height)
+    color = np.where(height[..., None] > 0, [230, 25, 25], [0, 0, 0]).astype(np.uint8)
+    return Observation(color, height.astype(np.float32))
+
+
+GOAL_BLOCKS = [(0.50, 0.00, 0.3, 0.0), (0.50, 0.05, 0.3, 0.0), (0.50, 0.00, 0.3, 0.04)]
+
+
+# --- goal test -----------------------------------------------------------------------------
+def test_the_goal_itself_and_placements_within_tolerance_reach_the_goal(workspace):
+    test = GoalTest.for_workspace(workspace)
+    goal = scene(workspace, GOAL_BLOCKS)
+    assert goal_reached(goal, goal, test)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        # Every block off by up to 1 cm in xy (0.7 cm per axis) and 15 degrees in yaw.
+        moved = [(x + rng.uniform(-0.007, 0.007), y + rng.uniform(-0.007, 0.007),
+                  yaw + rng.uniform(-0.26, 0.26), z) for x, y, yaw, z in GOAL_BLOCKS]
+        assert goal_reached(scene(workspace, moved), goal, test), moved
+
+
+@pytest.mark.parametrize('change', ['missing top', 'missing bottom', 'shifted 2.5 cm',
+                                    'shifted 3 cm diagonally', 'on the wrong block'])
+def test_a_missing_or_misplaced_block_does_not_reach_the_goal(workspace, change):
+    test = GoalTest.for_workspace(workspace)
+    goal = scene(workspace, GOAL_BLOCKS)
+    blocks = list(GOAL_BLOCKS)
+    if change == 'missing top':
+        blocks[2] = (0.35, -0.15, 0.0, 0.0)
+    elif change == 'missing bottom':
+        blocks = [blocks[0], (0.35, -0.15, 1.0, 0.0)]
+    elif change == 'shifted 2.5 cm':
+        blocks[1] = (0.50, 0.075, 0.3, 0.0)
+    elif change == 'shifted 3 cm diagonally':
+        blocks[1] = (0.52, 0.07, 0.3, 0.0)
+    else:
+        blocks[2] = (0.50, 0.05, 0.3, 0.04)
+    observation = scene(workspace, blocks)
+    assert not goal_reached(observation, goal, test)
+    if change == 'missing top':
+        # The differences: where the top block should be and where it is instead.
+        rows, cols = np.nonzero(goal_difference(observation, goal, test))
+        x, y = workspace.pixel_to_world(rows, cols)
+        at_target = np.hypot(x - 0.50, y - 0.00) < 0.03
+        at_stray = np.hypot(x - 0.35, y + 0.15) < 0.03
+        assert np.all(at_target | at_stray) and at_target.sum() > 6 and at_stray.sum() > 6
+
+
+def test_goal_test_scales_its_match_radius_with_the_grid(workspace):
+    assert GoalTest.for_workspace(workspace).match_radius_px == pytest.approx(2.6)
+    assert GoalTest.for_workspace(workspace.scaled(2)).match_radius_px == pytest.approx(1.8)
+    with pytest.raises(ValueError, match='max_pixels'):
+        GoalTest(max_pixels=-1)
+    with pytest.raises(ValueError, match='level_step_m'):
+        GoalTest(level_step_m=0.0)
+
+
+def test_goal_test_rejects_observations_of_another_shape(workspace):
+    goal = scene(workspace, GOAL_BLOCKS)
+    small = Observation(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8), np.float32))
+    with pytest.raises(ValueError, match='goal is'):
+        goal_reached(small, goal)
+
+
+# --- heights -------------------------------------------------------------------------------
+def test_pick_is_the_block_top_and_place_the_surface_plus_block_plus_clearance(workspace):
+    observation = scene(workspace, [(0.40, -0.10, 0.5, 0.0), (0.60, 0.10, 0.0, 0.0),
+                                    (0.60, 0.10, 0.2, 0.04)])
+    config = HeightConfig()
+    # Onto the two-block tower: the tip releases 5 mm above its top + one block.
+    onto = tip_heights(observation.height_m, PickPlace(Pose2D(0.40, -0.10), Pose2D(
+        0.60, 0.10, 1.0)), workspace, config)
+    assert onto.pick_m == pytest.approx(BLOCK_SIZE_M, abs=1e-6)
+    assert onto.place_surface_m == pytest.approx(2 * BLOCK_SIZE_M, abs=1e-6)
+    assert onto.place_m == pytest.approx(3 * BLOCK_SIZE_M + 0.005, abs=1e-6)
+    # The top of the tower onto the table.
+    down = tip_heights(observation.height_m, PickPlace(Pose2D(0.60, 0.10), Pose2D(
+        0.40, 0.10)), workspace, config)
+    assert down.pick_m == pytest.approx(2 * BLOCK_SIZE_M, abs=1e-6)
+    assert down.place_m == pytest.approx(BLOCK_SIZE_M + 0.005, abs=1e-6)
+
+
+def test_the_picked_block_is_not_its_own_support(workspace):
+    observation = scene(workspace, [(0.50, 0.00, 0.0, 0.0)])
+    # Shifted by 2 cm: half the new footprint lies where the block stands now.
+    heights = tip_heights(observation.height_m, PickPlace(Pose2D(0.50, 0.00), Pose2D(
+        0.50, 0.02, 0.3)), workspace)
+    assert heights.place_surface_m == pytest.approx(0.0)
+    # ...but a neighbour 5 cm away under the new footprint is a support.
+    observation = scene(workspace, [(0.50, 0.00, 0.0, 0.0), (0.50, 0.05, 0.0, 0.0)])
+    heights = tip_heights(observation.height_m, PickPlace(Pose2D(0.50, 0.00), Pose2D(
+        0.50, 0.04)), workspace)
+    assert heights.place_surface_m == pytest.approx(BLOCK_SIZE_M, abs=1e-6)
+
+
+def test_a_bridge_block_rests_on_the_taller_side(workspace):
+    observation = scene(workspace, [(0.50, 0.000, 0.0, 0.0), (0.50, 0.050, 0.0, 0.0),
+                                    (0.50, 0.050, 0.0, 0.04), (0.30, -0.2, 0.0, 0.0)])
+    heights = tip_heights(observation.height_m, PickPlace(Pose2D(0.30, -0.2), Pose2D(
+        0.50, 0.025)), workspace)
+    assert heights.place_surface_m == pytest.approx(2 * BLOCK_SIZE_M, abs=1e-6)
+
+
+def test_heights_reject_actions_off_the_grid_and_bad_maps(workspace):
+    observation = scene(workspace, GOAL_BLOCKS)
+    with pytest.raises(ValueError, match='place'):
+        tip_heights(observation.height_m, PickPlace(Pose2D(0.5, 0.0), Pose2D(0.9, 0.0)),
+                    workspace)
+    with pytest.raises(ValueError, match='pick'):
+        tip_heights(observation.height_m, PickPlace(Pose2D(0.5, -0.3), Pose2D(0.5, 0.0)),
+                    workspace)
+    with pytest.raises(ValueError, match='height map'):
+        tip_heights(np.zeros((4, 4)), PickPlace(Pose2D(0.5, 0.0), Pose2D(0.5, 0.0)), workspace)
+    with pytest.raises(ValueError, match='release_clearance_m'):
+        HeightConfig(release_clearance_m=-0.001)
+
+
+# --- the loop ------------------------------------------------------------------------------
+def test_stamp_text():
+    assert stamp_text_to_ns('12.000000250') == 12 * S + 250
+    assert stamp_text_to_ns('') is None
+    for bad in ('12', '12.25', 'a.000000000', '-1.000000000'):
+        with pytest.raises(ValueError, match='stamp'):
+            stamp_text_to_ns(bad)
+
+
+def done(state, command_s, completion_s):
+    return ExecutorReport(state, int(command_s * S), int(completion_s * S))
+
+
+@pytest.fixture
+def loop(workspace):
+    loop = PlanningLoop(LoopConfig(max_steps=2, command_ack_timeout_s=3.0),
+                        GoalTest.for_workspace(workspace))
+    loop.observe(scene(workspace, GOAL_BLOCKS), 10 * S)
+    loop.set_goal(loop.observation)
+    loop.report(ExecutorReport('idle', 0))
+    return loop
+
+
+def test_the_loop_plans_only_from_fresh_observations_while_the_executor_is_idle(loop,
+                                                                                workspace):
+    start = scene(workspace, GOAL_BLOCKS[:2] + [(0.3, -0.2, 0.0, 0.0)])
+    assert loop.next_decision(11 * S).reason == 'not running'
+    loop.start(11 * S)
+    assert loop.next_decision(11 * S).reason == 'waiting for a fresh observation'
+    loop.observe(start, 12 * S)
+    decision = loop.next_decision(12 * S)
+    assert decision.kind == PLAN and decision.step == 1 and decision.observation is start
+    run = loop.begin_planning()
+    assert loop.next_decision(13 * S).kind == WAIT
+    assert loop.command_sent(run, 14 * S, 14 * S) == 1
+    # Another command's status, or ours still executing: wait.
+    assert loop.report(done('succeeded', 5, 6)) is None
+    loop.report(ExecutorReport('executing', 14 * S))
+    assert loop.next_decision(20 * S).reason == 'executing step 1'
+    assert loop.report(done('succeeded', 14, 30)) is not None
+    # Observations older than the completion do not count.
+    loop.observe(start, 29 * S)
+    assert loop.next_decision(31 * S).reason == 'waiting for a fresh observation'
+    loop.observe(start, 31 * S)
+    assert loop.next_decision(31 * S).step == 2
+    run = loop.begin_planning()
+    loop.command_sent(run, 32 * S, 32 * S)
+    loop.report(done('failed', 32, 40))
+    loop.observe(start, 41 * S)
+    decision = loop.next_decision(41 * S)
+    assert (decision.kind, decision.reason) == (FINISH, 'finished: step limit')
+    assert loop.steps == 2
+
+
+def test_the_loop_finishes_at_the_goal_and_a_busy_executor_blocks_planning(loop, workspace):
+    loop.start(11 * S)
+    loop.report(ExecutorReport('executing', 3 * S))
+    loop.observe(loop.goal, 12 * S)
+    assert loop.next_decision(12 * S).reason == 'the executor is busy'
+    loop.report(done('rejected', 3, 12))
+    decision = loop.next_decision(12 * S)
+    assert (decision.kind, decision.reason) == (FINISH, 'finished: goal reached')
+    assert loop.steps == 0
+
+
+def test_an_unanswered_command_ends_the_run_and_stop_drops_a_plan(loop, workspace):
+    loop.start(11 * S)
+    loop.observe(scene(workspace, GOAL_BLOCKS[:1]), 12 * S)
+    run = loop.begin_planning()
+    loop.command_sent(run, 13 * S, 13 * S)
+    assert loop.next_decision(15 * S).kind == WAIT
+    decision = loop.next_decision(17 * S)
+    assert decision.kind == FINISH and decision.reason.startswith('error: the executor')
+    loop.finish()
+    loop.start(20 * S)
+    loop.observe(scene(workspace, GOAL_BLOCKS[:1]), 21 * S)
+    run = loop.begin_planning()
+    assert loop.stop()
+    assert not loop.plan_is_current(run)
+    with pytest.raises(RuntimeError, match='over'):
+        loop.command_sent(run, 22 * S, 22 * S)
+
+
+def test_start_needs_a_goal_and_the_goal_is_fixed_while_running(workspace):
+    loop = PlanningLoop()
+    with pytest.raises(ValueError, match='no goal'):
+        loop.start(0)
+    loop.set_goal(scene(workspace, GOAL_BLOCKS))
+    loop.start(0)
+    with pytest.raises(ValueError, match='already running'):
+        loop.start(1)
+    with pytest.raises(ValueError, match='while running'):
+        loop.set_goal(scene(workspace, GOAL_BLOCKS))
+    with pytest.raises(ValueError, match='max_steps'):
+        LoopConfig(max_steps=0)
+    with pytest.raises(ValueError, match='executor state'):
+        ExecutorReport('sleeping', 0)

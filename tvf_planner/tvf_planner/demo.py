@@ -1,0 +1,470 @@
+"""tvf-demo: the whole TVF graph in simulation, headless, on one block task.
+
+    tvf-demo [--policy tvf-large] [--task stair-2] [--seed 1] [--output runs/demo]
+
+Starts, as a launch file would, sim_bridge_node, perception_node (with the sim camera
+calibration), executor_node and planner_node as subprocesses of their console scripts, on
+a private random ROS_DOMAIN_ID with discovery kept on this host; their logs go to
+OUTPUT/logs. An in-process driver node then sets the bridge's task and seed, shows the
+goal (the oracle builds it), captures it as the planner's goal once a fresh heightmap
+shows it, resets the scene, starts the planner, prints every pick-and-place it sends, waits
+for it to finish, and asks the bridge to score the structure. It writes OUTPUT/rollout.png
+(the goal, the observation before each action with the action drawn on it, and under each
+real observation the one TVF imagined for it) and OUTPUT/summary.json, both atomically.
+Every child process is stopped on exit, on Ctrl-C and on errors.
+"""
+
+import argparse
+from dataclasses import dataclass
+import json
+import math
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import time
+from typing import Dict, List, Optional, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from tvf_perception import ros_interfaces
+from tvf_perception.atomic_io import atomic_write_json
+from tvf_perception.config_files import package_config_path
+from tvf_perception.image_messages import image_to_array, ImageEncodingError
+from tvf_perception.observation import Observation
+from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
+from tvf_planner.dataset import episode_seed
+from tvf_planner.evaluate import rollout_picture, write_picture
+from tvf_planner.policies import POLICY_NAMES
+from tvf_planner.shipped_models import default_gctn_path, default_vf_path
+from tvf_sim_bridge.tasks import load_task
+
+DEFAULT_TASK = 'stair-2'
+DEFAULT_SEED = episode_seed('test', 0)
+# Node names of the children (their default names), for parameter services.
+BRIDGE_NODE = 'sim_bridge'
+STARTUP_TIMEOUT_S = 90.0
+SERVICE_TIMEOUT_S = 30.0
+FRESH_MAP_TIMEOUT_S = 15.0
+STOP_GRACE_S = 5.0
+_NS_PER_S = 1_000_000_000
+_SPIN_SLICE_S = 0.02
+
+
+class DemoError(RuntimeError):
+    """The demo cannot go on; the message says why."""
+
+
+@dataclass(frozen=True)
+class ChildSpec:
+    name: str
+    script: str
+    module: str
+    parameters: Dict[str, object]
+
+
+@dataclass
+class Child:
+    name: str
+    process: subprocess.Popen
+    log_path: Path
+
+
+def _stamp_ns(stamp) -> int:
+    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
+
+
+def _command_line(spec: ChildSpec) -> List[str]:
+    """The child's console script beside this interpreter, else `python -m module`."""
+    script = Path(sys.executable).parent / spec.script
+    base = [str(script)] if script.is_file() else [sys.executable, '-m', spec.module]
+    arguments = ['--ros-args']
+    for name, value in spec.parameters.items():
+        text = ('true' if value else 'false') if isinstance(value, bool) else str(value)
+        arguments += ['-p', f'{name}:={text}']
+    return base + arguments
+
+
+def start_children(specs: Sequence[ChildSpec], env: Dict[str, str],
+                   log_dir: Path) -> List[Child]:
+    log_dir.mkdir(parents=True, exist_ok=True)
+    children = []
+    try:
+        for spec in specs:
+            log_path = log_dir / f'{spec.name}.log'
+            with open(log_path, 'wb') as log:
+                process = subprocess.Popen(_command_line(spec), env=env, stdout=log,
+                                           stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                           start_new_session=True)
+            children.append(Child(spec.name, process, log_path))
+    except BaseException:
+        stop_children(children)
+        raise
+    return children
+
+
+def _signal_group(child: Child, sig: int) -> None:
+    try:
+        os.killpg(child.process.pid, sig)  # the group the child leads (start_new_session)
+    except ProcessLookupError:
+        pass
+
+
+def stop_children(children: Sequence[Child]) -> None:
+    """SIGINT (rclpy shuts down cleanly), then SIGTERM, then SIGKILL for what is left."""
+    for sig, grace in ((signal.SIGINT, STOP_GRACE_S), (signal.SIGTERM, 2.0),
+                       (signal.SIGKILL, 2.0)):
+        alive = [child for child in children if child.process.poll() is None]
+        if not alive:
+            return
+        for child in alive:
+            _signal_group(child, sig)
+        deadline = time.monotonic() + grace
+        for child in alive:
+            try:
+                child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def log_tail(child: Child, lines: int = 15) -> str:
+    try:
+        text = child.log_path.read_text(errors='replace').splitlines()
+    except OSError:
+        return ''
+    return '\n'.join(f'    {line}' for line in text[-lines:])
+
+
+class ImagePairs:
+    """Colour + height Image messages with the same stamp, paired into Observations."""
+
+    def __init__(self):
+        self._pending: Dict[str, Dict[int, object]] = {'color': {}, 'height': {}}
+        self.by_stamp: Dict[int, Observation] = {}
+        self.latest_stamp_ns: Optional[int] = None
+        self.count = 0
+        self.longest_gap_s = 0.0
+        self._last_arrival: Optional[float] = None
+
+    def add(self, kind: str, message: Image) -> None:
+        try:
+            array, _ = image_to_array(message)
+        except ImageEncodingError:
+            return
+        stamp = _stamp_ns(message.header.stamp)
+        other = self._pending['height' if kind == 'color' else 'color']
+        if stamp not in other:
+            self._pending[kind][stamp] = array
+            return
+        partner = other.pop(stamp)
+        color, height = (array, partner) if kind == 'color' else (partner, array)
+        try:
+            self.by_stamp[stamp] = Observation(color, height.astype('float32'))
+        except ValueError:
+            return
+        if self.latest_stamp_ns is None or stamp > self.latest_stamp_ns:
+            self.latest_stamp_ns = stamp
+        now = time.monotonic()
+        if self._last_arrival is not None:
+            self.longest_gap_s = max(self.longest_gap_s, now - self._last_arrival)
+        self._last_arrival = now
+        self.count += 1
+        for old in sorted(self.by_stamp)[:-8]:
+            del self.by_stamp[old]
+
+    @property
+    def latest(self) -> Optional[Observation]:
+        return None if self.latest_stamp_ns is None else self.by_stamp[self.latest_stamp_ns]
+
+
+class DemoDriver(Node):
+    """Watches the graph's topics and calls its services (module docstring)."""
+
+    def __init__(self, children: Sequence[Child], **kwargs):
+        super().__init__('tvf_demo_driver', **kwargs)
+        self.children = list(children)
+        self.spinner = SingleThreadedExecutor(context=self.context)
+        self.spinner.add_node(self)
+        latched = ros_interfaces.LATCHED_QOS
+        self.maps, self.goal_maps, self.imagined = ImagePairs(), ImagePairs(), ImagePairs()
+        for pairs, color_topic, height_topic in (
+                (self.maps, ros_interfaces.HEIGHTMAP_COLOR_TOPIC,
+                 ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
+                (self.goal_maps, ros_interfaces.GOAL_COLOR_TOPIC,
+                 ros_interfaces.GOAL_HEIGHT_TOPIC),
+                (self.imagined, ros_interfaces.IMAGINED_COLOR_TOPIC,
+                 ros_interfaces.IMAGINED_HEIGHT_TOPIC)):
+            self.create_subscription(Image, color_topic,
+                                     lambda m, p=pairs: p.add('color', m), latched)
+            self.create_subscription(Image, height_topic,
+                                     lambda m, p=pairs: p.add('height', m), latched)
+        self.commands: List[PoseArray] = []
+        self.command_observations: List[Optional[Observation]] = []
+        self.planner_status = ''
+        self.create_subscription(PoseArray, ros_interfaces.PICK_PLACE_TOPIC, self._on_command,
+                                 ros_interfaces.COMMAND_QOS)
+        self.create_subscription(String, ros_interfaces.PLANNER_STATUS_TOPIC,
+                                 self._on_planner_status, latched)
+        self._executor_said: Dict[int, str] = {}
+        self.create_subscription(DiagnosticArray, ros_interfaces.EXECUTOR_STATUS_TOPIC,
+                                 self._on_executor_status, 10)
+        self._started = time.monotonic()
+
+    # --- printing -----------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        print(f'[{time.monotonic() - self._started:6.1f} s] {text}', flush=True)
+
+    def _on_command(self, message: PoseArray) -> None:
+        self.commands.append(message)
+        self.command_observations.append(self.maps.latest)
+        if len(message.poses) == 2:
+            pick, place = message.poses
+            yaw = math.degrees(2.0 * math.atan2(place.orientation.z, place.orientation.w))
+            self.say(f'step {len(self.commands)}: pick ({pick.position.x:.3f}, '
+                     f'{pick.position.y:.3f}, z {pick.position.z:.3f}) -> place '
+                     f'({place.position.x:.3f}, {place.position.y:.3f}, z '
+                     f'{place.position.z:.3f}, yaw {yaw:.0f} deg)')
+
+    def _on_planner_status(self, message: String) -> None:
+        if message.data != self.planner_status:
+            self.planner_status = message.data
+            self.say(f'planner: {message.data}')
+
+    def _on_executor_status(self, message: DiagnosticArray) -> None:
+        if not message.status:
+            return
+        status = message.status[0]
+        stamp = _stamp_ns(message.header.stamp)
+        final = not status.message.startswith('executing') and status.message != 'idle'
+        if final and self._executor_said.get(stamp) != status.message:
+            self._executor_said[stamp] = status.message
+            self.say(f'executor: {status.message}')
+
+    # --- waiting ------------------------------------------------------------------------
+    def check_children(self) -> None:
+        for child in self.children:
+            if child.process.poll() is not None:
+                raise DemoError(f'{child.name} exited with code {child.process.returncode}; '
+                                f'the end of {child.log_path}:\n{log_tail(child)}')
+
+    def spin_until(self, predicate, timeout_s: float, what: str):
+        deadline = time.monotonic() + timeout_s
+        while True:
+            value = predicate()
+            if value:
+                return value
+            self.check_children()
+            if time.monotonic() > deadline:
+                raise DemoError(f'timed out after {timeout_s:.0f} s waiting for {what}')
+            self.spinner.spin_once(timeout_sec=_SPIN_SLICE_S)
+
+    def call(self, service_type, name: str, request, timeout_s: float = SERVICE_TIMEOUT_S):
+        client = self.create_client(service_type, name)
+        try:
+            self.spin_until(client.service_is_ready, timeout_s, f'service {name}')
+            future = client.call_async(request)
+            self.spin_until(future.done, timeout_s, f'the answer of {name}')
+            return future.result()
+        finally:
+            self.destroy_client(client)
+
+    def trigger(self, name: str, timeout_s: float = SERVICE_TIMEOUT_S) -> str:
+        response = self.call(Trigger, name, Trigger.Request(), timeout_s)
+        if not response.success:
+            raise DemoError(f'{name} failed: {response.message}')
+        return response.message
+
+    def set_parameters(self, node: str, values: Dict[str, object]) -> None:
+        request = SetParameters.Request()
+        request.parameters = [Parameter(name, value=value).to_parameter_msg()
+                              for name, value in values.items()]
+        results = self.call(SetParameters, f'/{node}/set_parameters', request).results
+        refused = [result.reason for result in results if not result.successful]
+        if refused:
+            raise DemoError(f'{node} refused parameters {values}: {refused}')
+
+    def fresh_map(self, after_ns: int) -> Observation:
+        """The first heightmap stamped after `after_ns`."""
+        self.spin_until(lambda: (self.maps.latest_stamp_ns or 0) > after_ns,
+                        FRESH_MAP_TIMEOUT_S, 'a fresh heightmap')
+        return self.maps.latest
+
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+
+def _action_of(message: PoseArray) -> PickPlace:
+    pick, place = message.poses
+
+    def pose(p):
+        return Pose2D(p.position.x, p.position.y,
+                      wrap_angle(2.0 * math.atan2(p.orientation.z, p.orientation.w)))
+    return PickPlace(pose(pick), pose(place))
+
+
+def run_demo(args, driver: DemoDriver) -> Dict[str, object]:
+    """The scripted episode (module docstring); returns the summary."""
+    timings = {}
+    began = time.monotonic()
+    driver.say('waiting for the nodes')
+    for service in (ros_interfaces.SIM_SHOW_GOAL_SERVICE, ros_interfaces.START_SERVICE):
+        client = driver.create_client(Trigger, service)
+        driver.spin_until(client.service_is_ready, STARTUP_TIMEOUT_S, f'service {service}')
+        driver.destroy_client(client)
+    driver.spin_until(lambda: driver.maps.latest is not None, STARTUP_TIMEOUT_S,
+                      'the first heightmap')
+    timings['startup_s'] = time.monotonic() - began
+
+    driver.set_parameters(BRIDGE_NODE, {'task': args.task, 'seed': args.seed})
+    shown = driver.trigger(ros_interfaces.SIM_SHOW_GOAL_SERVICE)
+    driver.say(f'task {args.task}, seed {args.seed}: {shown}')
+    driver.fresh_map(driver.now_ns())
+    driver.say(f'capture goal: {driver.trigger(ros_interfaces.CAPTURE_GOAL_SERVICE)}')
+    driver.say(f'reset: {driver.trigger(ros_interfaces.SIM_RESET_SERVICE)}')
+    driver.fresh_map(driver.now_ns())
+    driver.say(f'start: {driver.trigger(ros_interfaces.START_SERVICE)}')
+
+    run_began = time.monotonic()
+    driver.spin_until(lambda: driver.planner_status.startswith(('finished', 'error',
+                                                                'stopped')),
+                      args.timeout, 'the planner to finish')
+    timings['run_s'] = time.monotonic() - run_began
+    final = driver.maps.latest
+    score = json.loads(driver.trigger(ros_interfaces.SIM_EVALUATE_SERVICE))
+    driver.say(f'evaluation: success {score["success"]}, progress {score["progress"]:.2f} '
+               f'({score["matched"]} of {score["blocks"]} blocks on their targets)')
+
+    goal = driver.spin_until(lambda: driver.goal_maps.latest, 5.0, 'the goal on its topic')
+    commands = [c for c in driver.commands if len(c.poses) == 2]
+    frames = {'observations': [o if o is not None else final
+                               for o in driver.command_observations[:len(commands)]] + [final],
+              'imagined': [driver.imagined.by_stamp.get(_stamp_ns(c.header.stamp))
+                           for c in commands],
+              'actions': [_action_of(c) for c in commands]}
+    picture_path = args.output / 'rollout.png'
+    write_picture(picture_path, rollout_picture(goal, frames, load_workspace()))
+    timings['total_s'] = time.monotonic() - began
+    summary = {
+        'policy': args.policy, 'task': args.task, 'seed': args.seed,
+        'planner_status': driver.planner_status, 'evaluation': score,
+        'steps': [{'pick': [p.position.x, p.position.y, p.position.z],
+                   'place': [q.position.x, q.position.y, q.position.z],
+                   'place_yaw': wrap_angle(2.0 * math.atan2(q.orientation.z,
+                                                            q.orientation.w))}
+                  for p, q in (c.poses for c in commands)],
+        'heightmaps': {'received': driver.maps.count,
+                       'longest_gap_s': driver.maps.longest_gap_s},
+        'timings_s': timings, 'picture': str(picture_path)}
+    atomic_write_json(args.output / 'summary.json', summary)
+    driver.say(f'wrote {picture_path} and {args.output / "summary.json"}')
+    return summary
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='tvf-demo', description=__doc__.split('\n')[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('--policy', choices=POLICY_NAMES, default='tvf-large')
+    parser.add_argument('--task', default=DEFAULT_TASK, help='block task name')
+    parser.add_argument('--seed', type=int, default=DEFAULT_SEED,
+                        help='scene seed (odd seeds are test seeds)')
+    parser.add_argument('--max-steps', type=int, default=None,
+                        help='planner step limit (default: the number of blocks)')
+    parser.add_argument('--gctn', type=Path, default=default_gctn_path())
+    parser.add_argument('--vf', type=Path, default=default_vf_path())
+    parser.add_argument('--output', type=Path, default=Path('runs/demo'))
+    parser.add_argument('--timeout', type=float, default=240.0,
+                        help='seconds the planner may take to finish')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID (default: random in 1..101)')
+    return parser
+
+
+def _child_specs(args, max_steps: int) -> List[ChildSpec]:
+    planner = {'policy': args.policy, 'max_steps': max_steps}
+    if args.policy != 'oracle':
+        planner.update(gctn_checkpoint=str(args.gctn.resolve()),
+                       vf_checkpoint=str(args.vf.resolve()))
+    cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
+    return [
+        ChildSpec('sim_bridge', 'sim_bridge_node', 'tvf_sim_bridge.sim_bridge_node',
+                  {'task': args.task, 'seed': args.seed}),
+        ChildSpec('perception', 'perception_node', 'tvf_perception.perception_node',
+                  # Between processes only reliable delivery gets megabyte images through.
+                  {'calibration_file': str(cameras), 'reliable_images': True}),
+        ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node', {}),
+        ChildSpec('planner', 'planner_node', 'tvf_planner.planner_node', planner),
+    ]
+
+
+def _raise_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    started = time.monotonic()
+    try:
+        spec = load_task(args.task)
+        if args.seed < 0:
+            raise ValueError(f'--seed must be >= 0, got {args.seed}')
+        max_steps = args.max_steps if args.max_steps is not None else spec.num_blocks
+        if max_steps < 1:
+            raise ValueError(f'--max-steps must be >= 1, got {max_steps}')
+        needed = {'oracle': (), 'gctn': (args.gctn,)}.get(args.policy, (args.gctn, args.vf))
+        for path in needed:
+            if not path.is_file():
+                raise ValueError(f'checkpoint {path} does not exist (train the models, or '
+                                 f'pass --gctn / --vf, or --policy oracle)')
+    except ValueError as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 2
+    domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 101)
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    args.output.mkdir(parents=True, exist_ok=True)
+    print(f'tvf-demo: policy {args.policy}, task {args.task} ({spec.num_blocks} blocks, '
+          f'{spec.split}), seed {args.seed}, at most {max_steps} steps; ROS_DOMAIN_ID='
+          f'{domain_id}; logs in {args.output / "logs"}', flush=True)
+    previous_handler = signal.signal(signal.SIGTERM, _raise_on_sigterm)
+    children: List[Child] = []
+    context = None
+    driver = None
+    code = 1
+    try:
+        children = start_children(_child_specs(args, max_steps), env, args.output / 'logs')
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        driver = DemoDriver(children, context=context)
+        summary = run_demo(args, driver)
+        code = 0 if str(summary['planner_status']).startswith('finished') else 1
+    except DemoError as error:
+        print(f'error: {error}', file=sys.stderr)
+    except KeyboardInterrupt:
+        print('interrupted', file=sys.stderr)
+        code = 130
+    finally:
+        if driver is not None:
+            driver.spinner.shutdown(timeout_sec=1.0)
+            driver.destroy_node()
+        if context is not None:
+            rclpy.try_shutdown(context=context)
+        stop_children(children)
+        signal.signal(signal.SIGTERM, previous_handler)
+        print(f'tvf-demo: wall time {time.monotonic() - started:.1f} s', flush=True)
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

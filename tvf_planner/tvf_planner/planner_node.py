@@ -1,0 +1,476 @@
+"""The TVF planner as a ROS 2 node: observe, plan one pick-and-place, let the executor run
+it, observe again, until the goal is reached or `max_steps` commands were sent.
+
+Inputs: the fused maps (sensor_msgs/Image rgb8 on `heightmap_color_topic` and 32FC1 metres
+on `heightmap_height_topic`, latched; a colour and a height image with the same stamp make
+one observation) and the executor's diagnostic_msgs/DiagnosticArray status (header.stamp =
+the command it refers to, key values state / command_stamp / completion_time). With
+`policy` 'oracle' (simulation only) the actions are the sim bridge's oracle actions
+(geometry_msgs/PoseArray [pick, place] on `oracle_action_topic`; empty = nothing left).
+
+Services (std_srvs/Trigger): `capture_goal_service` stores the latest observation as the
+goal (refused without one, or when it is older than `max_observation_age_s`) and publishes
+it on the goal topics (latched); `start_service` starts a run (refused without a goal);
+`stop_service` ends it (a command already sent still runs to its end on the executor).
+
+When to plan, the goal test and the tip heights are the ROS-free planning_loop's. Planning
+runs on a worker thread, so the services stay responsive while TVF-Large thinks. The
+command goes out on `pick_place_topic` (command QoS) as geometry_msgs/PoseArray [pick,
+place] stamped now in the workspace frame: position x, y the SE(2) position, z the
+suction-tip height (pick: the block top; place: surface under the held block + block height
++ release clearance), orientation the yaw about z. The predicted next observation (TVF)
+goes out on the imagined topics with the command's stamp. std_msgs/String statuses on
+`status_topic` (latched): 'waiting for goal', 'goal captured', 'running step i',
+'finished: goal reached', 'finished: step limit', 'finished: the oracle has nothing left to
+do', 'stopped', 'error: ...'.
+"""
+
+from dataclasses import dataclass, field
+import math
+import threading
+import time
+from typing import Any, Dict, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Pose, PoseArray
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from tvf_perception import ros_interfaces
+from tvf_perception.image_messages import array_to_image, image_to_array, ImageEncodingError
+from tvf_perception.observation import Observation
+from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
+from tvf_planner.planning_loop import (Decision, ExecutorReport, FINISH, GoalTest,
+                                       HeightConfig, LoopConfig, PLAN, PlanningLoop,
+                                       stamp_text_to_ns, tip_heights, WAIT)
+from tvf_planner.policies import load_policy, NoActionError, POLICY_NAMES
+from tvf_planner.shipped_models import default_gctn_path, default_vf_path
+
+_NS_PER_S = 1_000_000_000
+_THROTTLE_S = 2.0
+# While running, what the loop waits for is logged this often.
+_WAIT_LOG_PERIOD_S = 10.0
+# Colour and height images wait this many stamps for their partner.
+_PAIRING_DEPTH = 4
+# Executor statuses: reliable and latched like the publisher, deep enough to keep a refusal
+# published right before the status of the command that is executing.
+EXECUTOR_STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_WAITING = 'waiting for goal'
+STATUS_GOAL = 'goal captured'
+STATUS_STOPPED = 'stopped'
+FINISHED_ORACLE_DONE = 'finished: the oracle has nothing left to do'
+
+
+def stamp_ns(stamp) -> int:
+    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
+
+
+def yaw_of(orientation) -> float:
+    """Yaw about z of a geometry_msgs/Quaternion (assumed a pure yaw)."""
+    return wrap_angle(2.0 * math.atan2(orientation.z, orientation.w))
+
+
+def tip_pose(pose: Pose2D, z: float) -> Pose:
+    message = Pose()
+    message.position.x, message.position.y, message.position.z = (
+        float(pose.x), float(pose.y), float(z))
+    message.orientation.z = math.sin(0.5 * pose.yaw)
+    message.orientation.w = math.cos(0.5 * pose.yaw)
+    return message
+
+
+def executor_report(message: DiagnosticArray) -> ExecutorReport:
+    """The executor status in a DiagnosticArray; ValueError when it is not one."""
+    if not message.status:
+        raise ValueError('executor status array is empty')
+    status = message.status[0]
+    values = {item.key: item.value for item in status.values}
+    if 'state' not in values:
+        raise ValueError(f'executor status {status.message!r} has no state value')
+    return ExecutorReport(state=values['state'], command_stamp_ns=stamp_ns(message.header.stamp),
+                          completion_ns=stamp_text_to_ns(values.get('completion_time', '')),
+                          message=status.message)
+
+
+@dataclass(frozen=True)
+class PlannedCommand:
+    """A finished plan: the action, both tip heights, the imagined next observation."""
+
+    action: PickPlace
+    pick_height_m: float
+    place_height_m: float
+    imagined: Optional[Observation] = None
+    info: Dict[str, Any] = field(default_factory=dict)
+
+
+class PlannerNode(Node):
+    """See the module docstring. `loop` (the planning state) is public for tests."""
+
+    def __init__(self, **kwargs):
+        super().__init__('planner', **kwargs)
+        read_only = ParameterDescriptor(read_only=True)
+
+        def declare(name, default):
+            return self.declare_parameter(name, default, read_only).value
+
+        self.policy_name = str(declare('policy', 'tvf-large'))
+        k = int(declare('k', 0))
+        depth = int(declare('depth', 0))
+        gctn_path = str(declare('gctn_checkpoint', str(default_gctn_path())))
+        vf_path = str(declare('vf_checkpoint', str(default_vf_path())))
+        max_steps = int(declare('max_steps', 8))
+        self._max_age_s = float(declare('max_observation_age_s', 5.0))
+        ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
+        self._oracle_timeout_s = float(declare('oracle_timeout_s', 5.0))
+        decide_period_s = float(declare('decide_period_s', 0.05))
+        heights = HeightConfig(
+            pick_window_px=int(declare('pick_window_px', HeightConfig.pick_window_px)),
+            block_height_m=float(declare('block_height_m', HeightConfig.block_height_m)),
+            release_clearance_m=float(declare('release_clearance_m',
+                                              HeightConfig.release_clearance_m)))
+        goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.01))
+        goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
+        workspace_file = str(declare('workspace_file', ''))
+        topics = {name: str(declare(name, default)) for name, default in (
+            ('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC),
+            ('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
+            ('executor_status_topic', ros_interfaces.EXECUTOR_STATUS_TOPIC),
+            ('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC),
+            ('pick_place_topic', ros_interfaces.PICK_PLACE_TOPIC),
+            ('imagined_color_topic', ros_interfaces.IMAGINED_COLOR_TOPIC),
+            ('imagined_height_topic', ros_interfaces.IMAGINED_HEIGHT_TOPIC),
+            ('goal_color_topic', ros_interfaces.GOAL_COLOR_TOPIC),
+            ('goal_height_topic', ros_interfaces.GOAL_HEIGHT_TOPIC),
+            ('status_topic', ros_interfaces.PLANNER_STATUS_TOPIC),
+            ('capture_goal_service', ros_interfaces.CAPTURE_GOAL_SERVICE),
+            ('start_service', ros_interfaces.START_SERVICE),
+            ('stop_service', ros_interfaces.STOP_SERVICE))}
+
+        if self.policy_name not in POLICY_NAMES:
+            raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
+                             f'{self.policy_name!r}')
+        for name, value in (('max_observation_age_s', self._max_age_s),
+                            ('oracle_timeout_s', self._oracle_timeout_s),
+                            ('decide_period_s', decide_period_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'parameter {name} must be positive, got {value}')
+        self.workspace = load_workspace(workspace_file or None)
+        self.heights = heights
+        self.loop = PlanningLoop(
+            LoopConfig(max_steps=max_steps, command_ack_timeout_s=ack_timeout_s),
+            GoalTest.for_workspace(self.workspace, goal_xy_tolerance_m,
+                                   max_pixels=goal_max_pixels))
+        self.policy = None
+        if self.policy_name != 'oracle':
+            try:
+                self.policy = load_policy(
+                    self.policy_name, gctn_path=gctn_path, vf_path=vf_path,
+                    k=k if self.policy_name == 'tvf' else None,
+                    depth=depth if self.policy_name == 'tvf' else None,
+                    workspace=self.workspace)
+            except FileNotFoundError as error:
+                raise ValueError(str(error)) from error
+        self._topics = topics
+        self._lock = threading.Lock()
+        self._pending_images: Dict[str, Dict[int, np.ndarray]] = {'color': {}, 'height': {}}
+        self._oracle_condition = threading.Condition()
+        self._oracle: Optional[PoseArray] = None
+        self._oracle_received_ns = 0
+        self._last_sent_ns = 0
+        self._worker: Optional[threading.Thread] = None
+        self._status = ''
+        self.last_error = ''
+
+        latched = ros_interfaces.LATCHED_QOS
+        self._command_pub = self.create_publisher(PoseArray, topics['pick_place_topic'],
+                                                  ros_interfaces.COMMAND_QOS)
+        self._imagined_pubs = (
+            self.create_publisher(Image, topics['imagined_color_topic'], latched),
+            self.create_publisher(Image, topics['imagined_height_topic'], latched))
+        self._goal_pubs = (self.create_publisher(Image, topics['goal_color_topic'], latched),
+                           self.create_publisher(Image, topics['goal_height_topic'], latched))
+        self._status_pub = self.create_publisher(String, topics['status_topic'], latched)
+        self.create_subscription(Image, topics['heightmap_color_topic'],
+                                 lambda message: self._on_map('color', message), latched)
+        self.create_subscription(Image, topics['heightmap_height_topic'],
+                                 lambda message: self._on_map('height', message), latched)
+        self.create_subscription(DiagnosticArray, topics['executor_status_topic'],
+                                 self._on_executor_status, EXECUTOR_STATUS_QOS)
+        if self.policy_name == 'oracle':
+            self.create_subscription(PoseArray, topics['oracle_action_topic'],
+                                     self._on_oracle_action, latched)
+        self.create_service(Trigger, topics['capture_goal_service'], self._on_capture_goal)
+        self.create_service(Trigger, topics['start_service'], self._on_start)
+        self.create_service(Trigger, topics['stop_service'], self._on_stop)
+        self.create_timer(decide_period_s, self._on_decide)
+        self._set_status(STATUS_WAITING)
+        self.get_logger().info(
+            f'planner up: policy {self.policy_name}, at most {max_steps} steps, commands on '
+            f'{topics["pick_place_topic"]}')
+
+    # --- status -------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _set_status(self, text: str) -> None:
+        if text == self._status:
+            return
+        self._status = text
+        self._status_pub.publish(String(data=text))
+        if text.startswith('error'):
+            self.last_error = text
+            self.get_logger().error(text)
+        else:
+            self.get_logger().info(f'status: {text}')
+
+    @property
+    def status(self) -> str:
+        return self._status
+
+    # --- inputs -------------------------------------------------------------------------
+    def _on_map(self, kind: str, message: Image) -> None:
+        try:
+            array, encoding = image_to_array(message)
+            expected = 'rgb8' if kind == 'color' else '32FC1'
+            if encoding != expected:
+                raise ImageEncodingError(f'heightmap {kind} must be {expected}, got {encoding}')
+            if array.shape[:2] != tuple(self.workspace.shape):
+                raise ImageEncodingError(f'heightmap {kind} is {array.shape[:2]}, the '
+                                         f'workspace grid {self.workspace.shape}')
+        except ImageEncodingError as error:
+            self.get_logger().error(f'ignoring a heightmap image: {error}',
+                                    throttle_duration_sec=_THROTTLE_S)
+            return
+        stamp = stamp_ns(message.header.stamp)
+        mine, other = self._pending_images[kind], self._pending_images[
+            'height' if kind == 'color' else 'color']
+        if stamp not in other:
+            mine[stamp] = array
+            for old in sorted(mine)[:-_PAIRING_DEPTH]:
+                del mine[old]
+            return
+        partner = other.pop(stamp)
+        color, height = (array, partner) if kind == 'color' else (partner, array)
+        try:
+            observation = Observation(np.ascontiguousarray(color), np.ascontiguousarray(height))
+        except ValueError as error:
+            self.get_logger().error(f'ignoring a heightmap: {error}',
+                                    throttle_duration_sec=_THROTTLE_S)
+            return
+        with self._lock:
+            self.loop.observe(observation, stamp)
+
+    def _on_executor_status(self, message: DiagnosticArray) -> None:
+        try:
+            report = executor_report(message)
+        except ValueError as error:
+            self.get_logger().error(f'ignoring an executor status: {error}',
+                                    throttle_duration_sec=_THROTTLE_S)
+            return
+        with self._lock:
+            concluded = self.loop.report(report)
+            step = self.loop.steps
+        if concluded is None:
+            return
+        # rclpy ties a severity to each logging call site: one call per severity.
+        if concluded.state == 'succeeded':
+            self.get_logger().info(f'step {step}: executor {concluded.message}')
+        else:
+            self.get_logger().warn(f'step {step}: executor {concluded.message}')
+
+    def _on_oracle_action(self, message: PoseArray) -> None:
+        with self._oracle_condition:
+            self._oracle = message
+            self._oracle_received_ns = self._now_ns()
+            self._oracle_condition.notify_all()
+
+    # --- services -----------------------------------------------------------------------
+    def _on_capture_goal(self, request: Trigger.Request, response: Trigger.Response):
+        with self._lock:
+            loop = self.loop
+            age = loop.observation_age_s(self._now_ns())
+            if loop.observation is None:
+                response.success = False
+                response.message = (f'no observation received yet on '
+                                    f'{self._topics["heightmap_height_topic"]}')
+            elif age > self._max_age_s:
+                response.success = False
+                response.message = (f'the latest observation is {age:.1f} s old (at most '
+                                    f'{self._max_age_s:.1f} s): is perception running?')
+            else:
+                try:
+                    loop.set_goal(loop.observation)
+                except ValueError as error:
+                    response.success, response.message = False, str(error)
+                else:
+                    stamp = Time(nanoseconds=loop.observation_stamp_ns).to_msg()
+                    self._publish_pair(self._goal_pubs, loop.goal, stamp)
+                    self._set_status(STATUS_GOAL)
+                    response.success = True
+                    response.message = f'goal captured from the observation of {age:.2f} s ago'
+        if not response.success:
+            self.get_logger().error(f'capture_goal refused: {response.message}',
+                                    throttle_duration_sec=_THROTTLE_S)
+        return response
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response):
+        with self._lock:
+            try:
+                self.loop.start(self._now_ns())
+            except ValueError as error:
+                response.success, response.message = False, str(error)
+            else:
+                self._set_status('running step 1')
+                response.success = True
+                response.message = (f'started: policy {self.policy_name}, at most '
+                                    f'{self.loop.config.max_steps} steps')
+        return response
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response):
+        with self._lock:
+            was_running = self.loop.stop()
+            if was_running:
+                self._set_status(STATUS_STOPPED)
+        response.success = True
+        response.message = 'stopped' if was_running else 'was not running'
+        return response
+
+    # --- the loop -----------------------------------------------------------------------
+    def _on_decide(self) -> None:
+        with self._lock:
+            decision = self.loop.next_decision(self._now_ns())
+            if decision.kind == FINISH:
+                self.loop.finish()
+                self._set_status(decision.reason)
+            elif decision.kind == WAIT and self.loop.running:
+                self.get_logger().info(f'{self._status}: {decision.reason}',
+                                       throttle_duration_sec=_WAIT_LOG_PERIOD_S)
+            elif decision.kind == PLAN:
+                run_id = self.loop.begin_planning()
+                goal = self.loop.goal
+                last_outcome = self.loop.last_outcome
+                self._set_status(f'running step {decision.step}')
+                self._worker = threading.Thread(
+                    target=self._plan_and_send, args=(run_id, decision, goal, last_outcome),
+                    daemon=True, name='tvf_planner_plan')
+                self._worker.start()
+
+    def _plan_and_send(self, run_id: int, decision: Decision, goal: Observation,
+                       last_outcome: Optional[ExecutorReport]) -> None:
+        started = time.perf_counter()
+        finish_reason = ''
+        try:
+            if self.policy is None:
+                command = self._oracle_command(decision.observation, last_outcome)
+            else:
+                command = self._policy_command(decision.observation, goal)
+        except NoActionError as error:
+            command, finish_reason = None, FINISHED_ORACLE_DONE
+            self.get_logger().info(f'no action: {error}')
+        except Exception as error:  # a planning bug must end the run, not the node
+            command, finish_reason = None, f'error: planning step {decision.step} failed: ' \
+                                           f'{error}'
+        planning_s = time.perf_counter() - started
+        with self._lock:
+            if not self.loop.plan_is_current(run_id):
+                self.get_logger().info(f'dropping the plan of step {decision.step}: the run '
+                                       f'was stopped meanwhile')
+                return
+            if command is None:
+                self.loop.finish()
+                self._set_status(finish_reason)
+                return
+            now = self.get_clock().now()
+            message = PoseArray()
+            message.header.stamp = now.to_msg()
+            message.header.frame_id = self.workspace.frame_id
+            message.poses = [tip_pose(command.action.pick, command.pick_height_m),
+                             tip_pose(command.action.place, command.place_height_m)]
+            self._command_pub.publish(message)
+            self._last_sent_ns = now.nanoseconds
+            step = self.loop.command_sent(run_id, now.nanoseconds, now.nanoseconds)
+            if command.imagined is not None:
+                self._publish_pair(self._imagined_pubs, command.imagined, message.header.stamp)
+        pick, place = command.action.pick, command.action.place
+        self.get_logger().info(
+            f'step {step} ({planning_s:.2f} s): pick ({pick.x:.3f}, {pick.y:.3f}) z '
+            f'{command.pick_height_m:.3f}, place ({place.x:.3f}, {place.y:.3f}) yaw '
+            f'{math.degrees(place.yaw):.1f} deg z {command.place_height_m:.3f}'
+            + (f', value {command.info["value"]:.4f}' if 'value' in command.info else ''))
+
+    def _policy_command(self, observation: Observation, goal: Observation) -> PlannedCommand:
+        plan = self.policy.select_action(observation, goal)
+        heights = tip_heights(observation.height_m, plan.action, self.workspace, self.heights)
+        return PlannedCommand(plan.action, heights.pick_m, heights.place_m, plan.imagined_next,
+                              plan.info)
+
+    def _oracle_command(self, observation: Observation,
+                        last_outcome: Optional[ExecutorReport]) -> PlannedCommand:
+        """The bridge's oracle action (after a command that succeeded, one published after
+        it was sent: the bridge republishes once the released block has settled), with the
+        tip heights read off the observation as for every other policy."""
+        needed_after = self._last_sent_ns if last_outcome is not None and \
+            last_outcome.state == 'succeeded' else -1
+        with self._oracle_condition:
+            fresh = self._oracle_condition.wait_for(
+                lambda: self._oracle is not None and self._oracle_received_ns > needed_after,
+                timeout=self._oracle_timeout_s)
+            message = self._oracle
+        if not fresh:
+            raise RuntimeError(f'no oracle action on {self._topics["oracle_action_topic"]} '
+                               f'within {self._oracle_timeout_s:.1f} s')
+        if not message.poses:
+            raise NoActionError('the sim bridge oracle has nothing left to do')
+        if len(message.poses) != 2:
+            raise RuntimeError(f'oracle action has {len(message.poses)} poses, expected 2')
+        pick, place = message.poses
+        action = PickPlace(Pose2D(pick.position.x, pick.position.y, yaw_of(pick.orientation)),
+                           Pose2D(place.position.x, place.position.y, yaw_of(place.orientation)))
+        heights = tip_heights(observation.height_m, action, self.workspace, self.heights)
+        return PlannedCommand(action, heights.pick_m, heights.place_m)
+
+    def _publish_pair(self, publishers, observation: Observation, stamp) -> None:
+        frame = self.workspace.frame_id
+        publishers[0].publish(array_to_image(observation.color, 'rgb8', stamp, frame))
+        publishers[1].publish(array_to_image(observation.height_m, '32FC1', stamp, frame))
+
+    def destroy_node(self):
+        with self._lock:
+            self.loop.stop()
+        with self._oracle_condition:
+            self._oracle_condition.notify_all()
+        if self._worker is not None:
+            self._worker.join(timeout=10.0)
+        return super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlannerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        get_logger('planner').fatal(str(error))
+        raise SystemExit(1)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,395 @@
+"""The planner node's ROS-free core: when to plan, when the goal is reached, and the
+suction-tip heights of a pick-and-place read off the height map.
+
+`PlanningLoop` is the state of one closed-loop run (goal, running, steps sent, the command
+in flight) and answers `next_decision(now_ns)` with wait, plan or finish:
+
+1. not running, a plan being computed, or our last command not yet over: wait;
+2. no executor status seen yet, or the executor busy (with anything): wait;
+3. no observation stamped after our last command's completion (or after start): wait;
+4. the observation matches the goal (`goal_reached`): finish, goal reached;
+5. `max_steps` commands sent: finish, step limit;
+6. otherwise plan from that observation.
+
+Every command sent is a step, whatever the executor makes of it (succeeded, failed or
+rejected). Times are integer nanoseconds of the ROS clock (message stamps).
+
+Heights (the executor's command convention, see tvf_executor.execution): the pick height is
+the block top, the largest height in a small window at the pick pixel; the place height is
+where the tip must be to release the held block `release_clearance_m` above the surface
+under it: that surface (the height map with the picked block taken out, its largest value
+over the disc inscribed in the block's footprint, centred at the place) + the block's
+height + the clearance.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+import numpy as np
+from scipy import ndimage
+
+from tvf_perception.observation import Observation
+from tvf_perception.workspace import PickPlace, Workspace
+from tvf_sim_bridge.tasks import BLOCK_SIZE_M
+
+# Executor states (tvf_executor.execution): a command is over in any of these.
+EXECUTOR_BUSY_STATE = 'executing'
+EXECUTOR_DONE_STATES = ('succeeded', 'rejected', 'failed')
+EXECUTOR_STATES = ('idle', EXECUTOR_BUSY_STATE, *EXECUTOR_DONE_STATES)
+_NS_PER_S = 1_000_000_000
+
+# Decision kinds.
+WAIT = 'wait'
+PLAN = 'plan'
+FINISH = 'finish'
+
+
+# --- goal test -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GoalTest:
+    """When an observation counts as the goal, on the height maps only.
+
+    Both height maps are cut at the levels first_level_m + k level_step_m (k = 0, 1, ...;
+    by default 2, 6, 10, ... cm, half-way between the block tops on the table and on a
+    stand, so that no level runs through a top). At each level a pixel differs when it is
+    above the level in one map and not in the other, unless each map's state there is
+    matched by the other map within `match_radius_px`. A block placed within the success
+    tolerance (1 cm in xy, 15 degrees in yaw) thus leaves no differing pixel along its
+    edges, while a missing, extra or misplaced block leaves a patch. The goal is reached
+    while at most `max_pixels` pixels differ at any level (a 4 cm block covers about 40
+    pixels at 6.25 mm per pixel; a block 2.5 cm off leaves more than 15).
+    """
+
+    first_level_m: float = 0.02
+    level_step_m: float = BLOCK_SIZE_M
+    match_radius_px: float = 2.6
+    max_pixels: int = 6
+
+    def __post_init__(self):
+        for name in ('first_level_m', 'level_step_m', 'match_radius_px'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be positive, got {value!r}')
+        if isinstance(self.max_pixels, bool) or not isinstance(self.max_pixels, int) \
+                or self.max_pixels < 0:
+            raise ValueError(f'max_pixels must be an integer >= 0, got {self.max_pixels!r}')
+
+    @classmethod
+    def for_workspace(cls, workspace: Workspace, xy_tolerance_m: float = 0.01,
+                      **options) -> 'GoalTest':
+        """The test whose match radius is `xy_tolerance_m` on the workspace grid, plus one
+        pixel for the partly covered pixels along block edges."""
+        if not (math.isfinite(xy_tolerance_m) and xy_tolerance_m >= 0):
+            raise ValueError(f'xy_tolerance_m must be >= 0, got {xy_tolerance_m!r}')
+        return cls(match_radius_px=xy_tolerance_m / workspace.pixel_size_m + 1.0, **options)
+
+
+def _disc(radius_px: float) -> np.ndarray:
+    reach = int(math.floor(radius_px))
+    rows, cols = np.mgrid[-reach:reach + 1, -reach:reach + 1]
+    return rows * rows + cols * cols <= radius_px * radius_px
+
+
+def goal_difference(observation: Observation, goal: Observation,
+                    test: GoalTest = GoalTest()) -> np.ndarray:
+    """(H, W) bool: the pixels where observation and goal differ at some level (see
+    GoalTest)."""
+    for name, value in (('observation', observation), ('goal', goal)):
+        if not isinstance(value, Observation):
+            raise ValueError(f'{name} must be an Observation, got {type(value).__name__}')
+    if observation.shape != goal.shape:
+        raise ValueError(f'observation is {observation.shape} but the goal is {goal.shape}')
+    seen, wanted = observation.height_m, goal.height_m
+    disc = _disc(test.match_radius_px)
+    top = max(float(seen.max()), float(wanted.max()))
+    unexplained = np.zeros(seen.shape, dtype=bool)
+    level = test.first_level_m
+    while level < top:
+        above_seen, above_wanted = seen > level, wanted > level
+        differs = above_seen != above_wanted
+        if differs.any():
+            def near(mask):
+                return ndimage.binary_dilation(mask, structure=disc)
+
+            # Each map's state at the pixel occurs in the other map close by.
+            seen_in_wanted = np.where(above_seen, near(above_wanted), near(~above_wanted))
+            wanted_in_seen = np.where(above_wanted, near(above_seen), near(~above_seen))
+            unexplained |= differs & ~(seen_in_wanted & wanted_in_seen)
+        level += test.level_step_m
+    return unexplained
+
+
+def goal_reached(observation: Observation, goal: Observation,
+                 test: GoalTest = GoalTest()) -> bool:
+    """Whether `observation` shows the goal structure (see GoalTest)."""
+    return int(np.count_nonzero(goal_difference(observation, goal, test))) <= test.max_pixels
+
+
+# --- heights -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class HeightConfig:
+    """How the tip heights of a command come from the height map.
+
+    pick_window_px: the pick height is the largest height within this many pixels of the
+        pick pixel (a (2 w + 1) square), the top of the block under the suction cup.
+    block_height_m: the height of the blocks (the picked block's height).
+    release_clearance_m: the held block's bottom is released this far above the surface.
+    """
+
+    pick_window_px: int = 1
+    block_height_m: float = BLOCK_SIZE_M
+    release_clearance_m: float = 0.005
+
+    def __post_init__(self):
+        if isinstance(self.pick_window_px, bool) or not isinstance(self.pick_window_px, int) \
+                or self.pick_window_px < 0:
+            raise ValueError(f'pick_window_px must be an integer >= 0, got '
+                             f'{self.pick_window_px!r}')
+        if not (math.isfinite(self.block_height_m) and self.block_height_m > 0):
+            raise ValueError(f'block_height_m must be positive, got {self.block_height_m!r}')
+        if not (math.isfinite(self.release_clearance_m) and self.release_clearance_m >= 0):
+            raise ValueError(f'release_clearance_m must be >= 0, got '
+                             f'{self.release_clearance_m!r}')
+
+
+@dataclass(frozen=True)
+class TipHeights:
+    """Suction-tip heights of one command (metres in the base frame) and the surface the
+    held block is released onto."""
+
+    pick_m: float
+    place_m: float
+    place_surface_m: float
+
+
+def _grid_pixel(workspace: Workspace, x: float, y: float, what: str):
+    row, col = workspace.world_to_pixel(x, y)
+    if not workspace.pixel_in_grid(row, col):
+        raise ValueError(f'{what} ({x:.3f}, {y:.3f}) m lies outside the workspace grid')
+    return row, col
+
+
+def _distance_m(workspace: Workspace, shape, x: float, y: float) -> np.ndarray:
+    """(H, W) distance of every pixel centre from (x, y)."""
+    rows, cols = np.indices(shape)
+    pixel_x, pixel_y = workspace.pixel_to_world(rows, cols)
+    return np.hypot(pixel_x - x, pixel_y - y)
+
+
+def tip_heights(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
+                config: HeightConfig = HeightConfig()) -> TipHeights:
+    """The pick and place tip heights of `action` on height map `height_m` (module
+    docstring); ValueError if the pick or place lies outside the grid."""
+    height_m = np.asarray(height_m, dtype=np.float64)
+    if height_m.shape != tuple(workspace.shape):
+        raise ValueError(f'height map is {height_m.shape}, the workspace grid '
+                         f'{workspace.shape}')
+    pick, place = action.pick, action.place
+    row, col = _grid_pixel(workspace, pick.x, pick.y, 'pick')
+    _grid_pixel(workspace, place.x, place.y, 'place')
+    w = config.pick_window_px
+    window = height_m[max(row - w, 0):row + w + 1, max(col - w, 0):col + w + 1]
+    pick_top = max(float(window.max()), workspace.z_min)
+
+    # The scene once the block is lifted: within the block's circumscribed circle around the
+    # pick, whatever stands higher than the picked block's bottom is that block.
+    block = config.block_height_m
+    bottom = max(pick_top - block, 0.0)
+    near_pick = _distance_m(workspace, height_m.shape, pick.x, pick.y) <= block / math.sqrt(2)
+    lifted = np.where(near_pick & (height_m > bottom + 0.5 * block), bottom, height_m)
+    under = _distance_m(workspace, height_m.shape, place.x, place.y) <= 0.5 * block
+    surface = max(float(lifted[under].max()) if under.any() else 0.0, 0.0)
+    return TipHeights(pick_m=pick_top, place_m=surface + block + config.release_clearance_m,
+                      place_surface_m=surface)
+
+
+# --- the loop ------------------------------------------------------------------------------
+def stamp_text_to_ns(text: str) -> Optional[int]:
+    """Nanoseconds of a stamp written 'sec.nanosec' (the executor's key values); None for
+    ''; ValueError for anything else."""
+    if text == '':
+        return None
+    sec, dot, nanosec = text.partition('.')
+    if not dot or not sec.isdigit() or len(nanosec) != 9 or not nanosec.isdigit():
+        raise ValueError(f'stamp {text!r} is not written as <sec>.<9-digit nanosec>')
+    return int(sec) * _NS_PER_S + int(nanosec)
+
+
+@dataclass(frozen=True)
+class ExecutorReport:
+    """One executor status: its state, the stamp of the command it refers to and, for a
+    command that is over, its completion time (ns)."""
+
+    state: str
+    command_stamp_ns: int
+    completion_ns: Optional[int] = None
+    message: str = ''
+
+    def __post_init__(self):
+        if self.state not in EXECUTOR_STATES:
+            raise ValueError(f'unknown executor state {self.state!r}; expected one of '
+                             f'{list(EXECUTOR_STATES)}')
+
+    @property
+    def busy(self) -> bool:
+        return self.state == EXECUTOR_BUSY_STATE
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to do now: WAIT (reason says for what), PLAN (from `observation`, the
+    `step`-th command) or FINISH (reason says why)."""
+
+    kind: str
+    reason: str = ''
+    observation: Optional[Observation] = None
+    step: int = 0
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """max_steps: commands per run; command_ack_timeout_s: how long the executor may take
+    to report anything about a command before the run stops with an error."""
+
+    max_steps: int = 8
+    command_ack_timeout_s: float = 5.0
+
+    def __post_init__(self):
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) \
+                or self.max_steps < 1:
+            raise ValueError(f'max_steps must be an integer >= 1, got {self.max_steps!r}')
+        if not (math.isfinite(self.command_ack_timeout_s) and self.command_ack_timeout_s > 0):
+            raise ValueError(f'command_ack_timeout_s must be positive, got '
+                             f'{self.command_ack_timeout_s!r}')
+
+
+class PlanningLoop:
+    """The state of the closed loop (module docstring). Not thread-safe: the node calls it
+    under one lock."""
+
+    def __init__(self, config: LoopConfig = LoopConfig(), goal_test: GoalTest = GoalTest()):
+        self.config = config
+        self.goal_test = goal_test
+        self.goal: Optional[Observation] = None
+        self.running = False
+        self.planning = False
+        self.steps = 0
+        self.run_id = 0
+        self.observation: Optional[Observation] = None
+        self.observation_stamp_ns: Optional[int] = None
+        self.executor: Optional[ExecutorReport] = None
+        self.last_outcome: Optional[ExecutorReport] = None
+        self._pending_stamp_ns: Optional[int] = None
+        self._pending_acked = False
+        self._pending_sent_ns = 0
+        self._fresh_after_ns = 0
+
+    # --- inputs -------------------------------------------------------------------------
+    def observe(self, observation: Observation, stamp_ns: int) -> None:
+        if self.observation_stamp_ns is not None and stamp_ns < self.observation_stamp_ns:
+            return  # an older map arriving late changes nothing
+        self.observation, self.observation_stamp_ns = observation, int(stamp_ns)
+
+    def report(self, report: ExecutorReport) -> Optional[ExecutorReport]:
+        """Take an executor status; returns it when it concludes our pending command."""
+        self.executor = report
+        if self._pending_stamp_ns is None or report.command_stamp_ns != self._pending_stamp_ns:
+            return None
+        self._pending_acked = True
+        if report.state not in EXECUTOR_DONE_STATES:
+            return None
+        completion = report.completion_ns if report.completion_ns is not None \
+            else report.command_stamp_ns
+        self._fresh_after_ns = max(self._fresh_after_ns, completion)
+        self._pending_stamp_ns = None
+        self.last_outcome = report
+        return report
+
+    def observation_age_s(self, now_ns: int) -> Optional[float]:
+        if self.observation_stamp_ns is None:
+            return None
+        return (now_ns - self.observation_stamp_ns) / _NS_PER_S
+
+    # --- control ------------------------------------------------------------------------
+    def set_goal(self, goal: Observation) -> None:
+        if self.running:
+            raise ValueError('cannot change the goal while running; stop first')
+        if self.observation is not None and goal.shape != self.observation.shape:
+            raise ValueError(f'goal is {goal.shape}, observations are {self.observation.shape}')
+        self.goal = goal
+
+    def start(self, now_ns: int) -> None:
+        """Begin a run: steps from 0, planning only from observations after `now_ns`."""
+        if self.goal is None:
+            raise ValueError('no goal: capture one first')
+        if self.running:
+            raise ValueError(f'already running (step {self.steps}); stop first')
+        self.running = True
+        self.planning = False
+        self.steps = 0
+        self.run_id += 1
+        self.last_outcome = None
+        self._pending_stamp_ns = None
+        self._fresh_after_ns = int(now_ns)
+
+    def stop(self) -> bool:
+        """End the run (a plan being computed is then dropped); whether one was running."""
+        was_running = self.running
+        self.running = False
+        self.planning = False
+        self.run_id += 1
+        return was_running
+
+    # --- decisions ----------------------------------------------------------------------
+    def next_decision(self, now_ns: int) -> Decision:
+        if not self.running:
+            return Decision(WAIT, 'not running')
+        if self.planning:
+            return Decision(WAIT, f'planning step {self.steps + 1}')
+        if self._pending_stamp_ns is not None:
+            waited_s = (now_ns - self._pending_sent_ns) / _NS_PER_S
+            if not self._pending_acked and waited_s > self.config.command_ack_timeout_s:
+                return Decision(FINISH, f'error: the executor reported nothing about step '
+                                        f'{self.steps} within '
+                                        f'{self.config.command_ack_timeout_s:.1f} s')
+            return Decision(WAIT, f'executing step {self.steps}')
+        if self.executor is None:
+            return Decision(WAIT, 'no executor status yet')
+        if self.executor.busy:
+            return Decision(WAIT, 'the executor is busy')
+        if self.observation_stamp_ns is None or self.observation_stamp_ns <= self._fresh_after_ns:
+            return Decision(WAIT, 'waiting for a fresh observation')
+        if goal_reached(self.observation, self.goal, self.goal_test):
+            return Decision(FINISH, 'finished: goal reached')
+        if self.steps >= self.config.max_steps:
+            return Decision(FINISH, 'finished: step limit')
+        return Decision(PLAN, observation=self.observation, step=self.steps + 1)
+
+    def begin_planning(self) -> int:
+        """Mark a plan as being computed; returns the run id to hand back with it."""
+        if not self.running or self.planning:
+            raise RuntimeError('begin_planning needs a running loop that is not planning')
+        self.planning = True
+        return self.run_id
+
+    def plan_is_current(self, run_id: int) -> bool:
+        """Whether a plan begun under `run_id` still belongs to the running run."""
+        return self.running and self.planning and run_id == self.run_id
+
+    def command_sent(self, run_id: int, stamp_ns: int, now_ns: int) -> int:
+        """Record the command of a finished plan; returns its step number."""
+        if not self.plan_is_current(run_id):
+            raise RuntimeError('command_sent for a plan of a run that is over')
+        self.planning = False
+        self.steps += 1
+        self._pending_stamp_ns = int(stamp_ns)
+        self._pending_acked = False
+        self._pending_sent_ns = int(now_ns)
+        return self.steps
+
+    def finish(self) -> None:
+        """The run ends (goal reached, step limit, an error)."""
+        self.running = False
+        self.planning = False
+        self.run_id += 1
