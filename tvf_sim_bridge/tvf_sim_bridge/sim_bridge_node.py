@@ -12,11 +12,11 @@ Robot interface (what a ros2_control Panda with a suction gripper offers):
   below) physics and joint states pause and then catch up;
 - follows trajectory_msgs/JointTrajectory on `trajectory_topic` like a
   JointTrajectoryController (see trajectory_follower.py): time_from_start counts from
-  header.stamp, or from receipt when the stamp is 0; positions are interpolated linearly,
+  header.stamp, or from receipt when the stamp is 0 or already past (a late trajectory
+  is played whole rather than joined mid-way); positions are interpolated linearly,
   or by cubic splines when every point has velocities; a new trajectory replaces the
-  current one. A trajectory with unknown joint names, non-increasing times, NaN, points
-  outside the joint limits or one that ended before it arrived is rejected (error logged,
-  the current motion goes on). Accelerations and efforts of the points are ignored;
+  current one. A trajectory with unknown joint names, non-increasing times, NaN or points
+  outside the joint limits is rejected (error logged, the current motion goes on). Accelerations and efforts of the points are ignored;
 - serves std_srvs/SetBool on `suction_service`: true grips the block the tip touches
   (success False and the reason when there is none), false releases; publishes
   std_msgs/Bool "a block is gripped" on `suction_grasped_topic` (latched) when it changes
@@ -371,7 +371,9 @@ class SimBridgeNode(Node):
             return
         now_ns = self.get_clock().now().nanoseconds
         stamp_ns = message.header.stamp.sec * _NS_PER_S + message.header.stamp.nanosec
-        start_ns = stamp_ns if stamp_ns > 0 else now_ns
+        # A trajectory stamped in the past (a loaded machine delivered it late) is played
+        # whole from its arrival: sampling it mid-way would make the arm jump.
+        start_ns = max(stamp_ns, now_ns)
         try:
             command = command_from_message(message)
             self._follower.start(command, self._seconds(start_ns), self._seconds(now_ns))
