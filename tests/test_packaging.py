@@ -39,7 +39,8 @@ def test_colcon_builds_workspace_and_installs_executables(repo_root, tmp_path):
     assert '4 packages finished' in result.stdout
     for package in PACKAGES:
         assert (tmp_path / 'install' / package / 'share' / package / 'package.xml').is_file()
-    executable = tmp_path / 'install' / 'tvf_planner' / 'lib' / 'tvf_planner' / 'tvf-generate-demos'
+    executable = tmp_path / 'install' / 'tvf_planner' / 'lib' / 'tvf_planner'
+    executable = executable / 'tvf-generate-demos'
     assert os.access(executable, os.X_OK)
     shown = subprocess.run([str(executable), '--help'], env=env, capture_output=True, text=True,
                            timeout=120)

@@ -16,7 +16,8 @@ Robot interface (what a ros2_control Panda with a suction gripper offers):
   is played whole rather than joined mid-way); positions are interpolated linearly,
   or by cubic splines when every point has velocities; a new trajectory replaces the
   current one. A trajectory with unknown joint names, non-increasing times, NaN or points
-  outside the joint limits is rejected (error logged, the current motion goes on). Accelerations and efforts of the points are ignored;
+  outside the joint limits is rejected (error logged, the current motion goes on).
+  Accelerations and efforts of the points are ignored;
 - serves std_srvs/SetBool on `suction_service`: true grips the block the tip touches
   (success False and the reason when there is none), false releases; publishes
   std_msgs/Bool "a block is gripped" on `suction_grasped_topic` (latched) when it changes
