@@ -116,7 +116,8 @@ class Graph:
             # planner's search hold the GIL for a while, so give the watchdogs room (a real
             # robot keeps the defaults).
             self.executor_node = self._add(ExecutorNode(context=self.context, parameter_overrides=[
-                Parameter('joint_state_timeout_s', value=1.5),
+                Parameter('joint_state_timeout_s', value=0.8),
+                Parameter('motion_timeout_s', value=4.0),
                 Parameter('suction_timeout_s', value=5.0)]))
             self._thread = threading.Thread(target=self.executor.spin, daemon=True,
                                             name='integration_spin')
