@@ -112,13 +112,7 @@ class Graph:
             cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
             self.perception = self._add(PerceptionNode(context=self.context, parameter_overrides=[
                 Parameter('calibration_file', value=str(cameras))]))
-            # Four nodes, one process, two cores: the bridge's camera renders and the
-            # planner's search hold the GIL for a while, so give the watchdogs room (a real
-            # robot keeps the defaults).
-            self.executor_node = self._add(ExecutorNode(context=self.context, parameter_overrides=[
-                Parameter('joint_state_timeout_s', value=0.8),
-                Parameter('motion_timeout_s', value=4.0),
-                Parameter('suction_timeout_s', value=5.0)]))
+            self.executor_node = self._add(ExecutorNode(context=self.context))
             self._thread = threading.Thread(target=self.executor.spin, daemon=True,
                                             name='integration_spin')
             self._thread.start()
