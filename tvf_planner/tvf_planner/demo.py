@@ -12,10 +12,16 @@ for it to finish, and asks the bridge to score the structure. It writes OUTPUT/r
 (the goal, the observation before each action with the action drawn on it, and under each
 real observation the one TVF imagined for it) and OUTPUT/summary.json, both atomically.
 Every child process is stopped on exit, on Ctrl-C and on errors.
+
+The pieces are reusable for many episodes on one set of children (bench/bench_graph.py):
+`ros_environment`, `start_children` / `restart_child` / `stop_children`, `DemoDriver`
+(which also records when each heightmap, command and final executor status arrived),
+`wait_for_graph` and `run_episode`.
 """
 
 import argparse
-from dataclasses import dataclass
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 import json
 import math
 import os
@@ -25,7 +31,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
@@ -46,6 +52,8 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
 from tvf_planner.dataset import episode_seed
 from tvf_planner.evaluate import rollout_picture, write_picture
+from tvf_planner.planner_node import executor_report
+from tvf_planner.planning_loop import EXECUTOR_DONE_STATES
 from tvf_planner.policies import POLICY_NAMES
 from tvf_planner.shipped_models import default_gctn_path, default_vf_path
 from tvf_sim_bridge.tasks import load_task
@@ -79,6 +87,42 @@ class Child:
     name: str
     process: subprocess.Popen
     log_path: Path
+
+
+@dataclass(frozen=True)
+class StampedArrival:
+    """A message's header stamp and when it reached the driver (ROS clock, ns)."""
+
+    stamp_ns: int
+    arrival_ns: int
+
+
+@dataclass(frozen=True)
+class ExecutorFinal:
+    """The first status of a command that is over: its state (succeeded, rejected or
+    failed), the executor's completion time (ns; None when it gave none), when the status
+    reached the driver (ns) and its message."""
+
+    state: str
+    completion_ns: Optional[int]
+    arrival_ns: int
+    message: str = ''
+
+
+@dataclass(frozen=True)
+class EpisodeRun:
+    """One episode through the graph (`run_episode`). `started_ns`: the driver's ROS time
+    just before it called the planner's start service; `setup_s` (new scene, goal shown and
+    captured, reset) and `run_s` (start to the planner's final status) are wall seconds;
+    `score` the bridge's evaluation."""
+
+    task: str
+    seed: int
+    planner_status: str
+    score: Dict[str, object]
+    started_ns: int
+    setup_s: float
+    run_s: float
 
 
 def _stamp_ns(stamp) -> int:
@@ -121,6 +165,18 @@ def _signal_group(child: Child, sig: int) -> None:
         pass
 
 
+def restart_child(children: List[Child], name: str, spec: ChildSpec, env: Dict[str, str],
+                  log_dir: Path) -> Child:
+    """Stop the child `name` and start `spec` in its place in `children`, logging to
+    <log_dir>/<spec.name>.log."""
+    index = next((i for i, child in enumerate(children) if child.name == name), None)
+    if index is None:
+        raise ValueError(f'no child named {name!r} among {[c.name for c in children]}')
+    stop_children([children[index]])
+    children[index] = start_children([spec], env, log_dir)[0]
+    return children[index]
+
+
 def stop_children(children: Sequence[Child]) -> None:
     """SIGINT (rclpy shuts down cleanly), then SIGTERM, then SIGKILL for what is left."""
     for sig, grace in ((signal.SIGINT, STOP_GRACE_S), (signal.SIGTERM, 2.0),
@@ -147,15 +203,23 @@ def log_tail(child: Child, lines: int = 15) -> str:
 
 
 class ImagePairs:
-    """Colour + height Image messages with the same stamp, paired into Observations."""
+    """Colour + height Image messages with the same stamp, paired into Observations.
 
-    def __init__(self):
+    With `now_ns` (a clock), `arrivals` records every pair's stamp and the time it was
+    completed, i.e. when the second of its two images arrived (the last ARRIVALS_KEPT).
+    """
+
+    ARRIVALS_KEPT = 100_000
+
+    def __init__(self, now_ns: Optional[Callable[[], int]] = None):
         self._pending: Dict[str, Dict[int, object]] = {'color': {}, 'height': {}}
         self.by_stamp: Dict[int, Observation] = {}
         self.latest_stamp_ns: Optional[int] = None
         self.count = 0
         self.longest_gap_s = 0.0
         self._last_arrival: Optional[float] = None
+        self._now_ns = now_ns
+        self.arrivals: List[StampedArrival] = []
 
     def add(self, kind: str, message: Image) -> None:
         try:
@@ -175,6 +239,9 @@ class ImagePairs:
             return
         if self.latest_stamp_ns is None or stamp > self.latest_stamp_ns:
             self.latest_stamp_ns = stamp
+        if self._now_ns is not None:
+            self.arrivals.append(StampedArrival(stamp, self._now_ns()))
+            del self.arrivals[:-self.ARRIVALS_KEPT]
         now = time.monotonic()
         if self._last_arrival is not None:
             self.longest_gap_s = max(self.longest_gap_s, now - self._last_arrival)
@@ -197,7 +264,8 @@ class DemoDriver(Node):
         self.spinner = SingleThreadedExecutor(context=self.context)
         self.spinner.add_node(self)
         latched = ros_interfaces.LATCHED_QOS
-        self.maps, self.goal_maps, self.imagined = ImagePairs(), ImagePairs(), ImagePairs()
+        self.maps = ImagePairs(self.now_ns)
+        self.goal_maps, self.imagined = ImagePairs(), ImagePairs()
         for pairs, color_topic, height_topic in (
                 (self.maps, ros_interfaces.HEIGHTMAP_COLOR_TOPIC,
                  ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
@@ -211,6 +279,11 @@ class DemoDriver(Node):
                                      lambda m, p=pairs: p.add('height', m), latched)
         self.commands: List[PoseArray] = []
         self.command_observations: List[Optional[Observation]] = []
+        self.command_arrivals: List[StampedArrival] = []
+        # The first final status of each command, by command stamp.
+        self.executor_finals: Dict[int, ExecutorFinal] = {}
+        # ROS time just before the planner's start service was called (run_episode).
+        self.run_started_ns: Optional[int] = None
         self.planner_status = ''
         self.create_subscription(PoseArray, ros_interfaces.PICK_PLACE_TOPIC, self._on_command,
                                  ros_interfaces.COMMAND_QOS)
@@ -225,7 +298,18 @@ class DemoDriver(Node):
     def say(self, text: str) -> None:
         print(f'[{time.monotonic() - self._started:6.1f} s] {text}', flush=True)
 
+    def begin_episode(self) -> None:
+        """Forget the commands, executor outcomes and map arrivals of earlier episodes."""
+        self.commands.clear()
+        self.command_observations.clear()
+        self.command_arrivals.clear()
+        self.executor_finals.clear()
+        self.maps.arrivals.clear()
+        self.run_started_ns = None
+
     def _on_command(self, message: PoseArray) -> None:
+        self.command_arrivals.append(StampedArrival(_stamp_ns(message.header.stamp),
+                                                    self.now_ns()))
         self.commands.append(message)
         self.command_observations.append(self.maps.latest)
         if len(message.poses) == 2:
@@ -244,8 +328,17 @@ class DemoDriver(Node):
     def _on_executor_status(self, message: DiagnosticArray) -> None:
         if not message.status:
             return
+        arrival_ns = self.now_ns()
         status = message.status[0]
         stamp = _stamp_ns(message.header.stamp)
+        try:
+            report = executor_report(message)
+        except ValueError:
+            report = None
+        if report is not None and report.state in EXECUTOR_DONE_STATES \
+                and stamp not in self.executor_finals:
+            self.executor_finals[stamp] = ExecutorFinal(report.state, report.completion_ns,
+                                                        arrival_ns, report.message)
         final = not status.message.startswith('executing') and status.message != 'idle'
         if final and self._executor_said.get(stamp) != status.message:
             self._executor_said[stamp] = status.message
@@ -313,37 +406,58 @@ def _action_of(message: PoseArray) -> PickPlace:
     return PickPlace(pose(pick), pose(place))
 
 
-def run_demo(args, driver: DemoDriver) -> Dict[str, object]:
-    """The scripted episode (module docstring); returns the summary."""
-    timings = {}
+def wait_for_graph(driver: DemoDriver, timeout_s: float = STARTUP_TIMEOUT_S) -> float:
+    """Wait until the bridge's and the planner's services are up and a heightmap has come;
+    returns the seconds it took."""
     began = time.monotonic()
     driver.say('waiting for the nodes')
     for service in (ros_interfaces.SIM_SHOW_GOAL_SERVICE, ros_interfaces.START_SERVICE):
         client = driver.create_client(Trigger, service)
-        driver.spin_until(client.service_is_ready, STARTUP_TIMEOUT_S, f'service {service}')
+        driver.spin_until(client.service_is_ready, timeout_s, f'service {service}')
         driver.destroy_client(client)
-    driver.spin_until(lambda: driver.maps.latest is not None, STARTUP_TIMEOUT_S,
+    driver.spin_until(lambda: driver.maps.latest is not None, timeout_s,
                       'the first heightmap')
-    timings['startup_s'] = time.monotonic() - began
+    return time.monotonic() - began
 
-    driver.set_parameters(BRIDGE_NODE, {'task': args.task, 'seed': args.seed})
+
+def run_episode(driver: DemoDriver, task: str, seed: int, timeout_s: float) -> EpisodeRun:
+    """One episode on running children: the bridge's task and seed set, the goal shown and
+    captured once a fresh heightmap shows it, the scene reset, the planner started and
+    waited for (at most `timeout_s`), the structure scored. The driver's records of
+    commands, executor outcomes and map arrivals then hold this episode's only."""
+    began = time.monotonic()
+    driver.begin_episode()
+    driver.set_parameters(BRIDGE_NODE, {'task': task, 'seed': seed})
     shown = driver.trigger(ros_interfaces.SIM_SHOW_GOAL_SERVICE)
-    driver.say(f'task {args.task}, seed {args.seed}: {shown}')
+    driver.say(f'task {task}, seed {seed}: {shown}')
     driver.fresh_map(driver.now_ns())
     driver.say(f'capture goal: {driver.trigger(ros_interfaces.CAPTURE_GOAL_SERVICE)}')
     driver.say(f'reset: {driver.trigger(ros_interfaces.SIM_RESET_SERVICE)}')
     driver.fresh_map(driver.now_ns())
-    driver.say(f'start: {driver.trigger(ros_interfaces.START_SERVICE)}')
+    setup_s = time.monotonic() - began
 
     run_began = time.monotonic()
+    started_ns = driver.run_started_ns = driver.now_ns()
+    driver.say(f'start: {driver.trigger(ros_interfaces.START_SERVICE)}')
     driver.spin_until(lambda: driver.planner_status.startswith(('finished', 'error',
                                                                 'stopped')),
-                      args.timeout, 'the planner to finish')
-    timings['run_s'] = time.monotonic() - run_began
-    final = driver.maps.latest
+                      timeout_s, 'the planner to finish')
+    run_s = time.monotonic() - run_began
     score = json.loads(driver.trigger(ros_interfaces.SIM_EVALUATE_SERVICE))
     driver.say(f'evaluation: success {score["success"]}, progress {score["progress"]:.2f} '
                f'({score["matched"]} of {score["blocks"]} blocks on their targets)')
+    return EpisodeRun(task, seed, driver.planner_status, score, started_ns, setup_s, run_s)
+
+
+def run_demo(args, driver: DemoDriver) -> Dict[str, object]:
+    """The scripted episode (module docstring); returns the summary."""
+    timings = {}
+    began = time.monotonic()
+    timings['startup_s'] = wait_for_graph(driver)
+    episode = run_episode(driver, args.task, args.seed, args.timeout)
+    timings['run_s'] = episode.run_s
+    final = driver.maps.latest
+    score = episode.score
 
     goal = driver.spin_until(lambda: driver.goal_maps.latest, 5.0, 'the goal on its topic')
     commands = [c for c in driver.commands if len(c.poses) == 2]
@@ -407,7 +521,49 @@ def _child_specs(args, max_steps: int) -> List[ChildSpec]:
     ]
 
 
-def _raise_on_sigterm(signum, frame):
+def planner_spec(specs: Sequence[ChildSpec], max_steps: int) -> ChildSpec:
+    """The planner of `specs` (from `_child_specs`) with another step limit; its log is
+    planner_<max_steps>steps.log (the node keeps its name)."""
+    planner = next(spec for spec in specs if spec.name == 'planner')
+    return replace(planner, name=f'planner_{max_steps}steps',
+                   parameters=dict(planner.parameters, max_steps=max_steps))
+
+
+def ros_environment(domain_id: Optional[int]) -> Tuple[int, Dict[str, str]]:
+    """A private ROS_DOMAIN_ID (random in 1..101 when None) with discovery kept on this
+    host, set in this process's environment; returns it and the children's environment."""
+    domain_id = domain_id if domain_id is not None else random.randint(1, 101)
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return domain_id, dict(os.environ, PYTHONUNBUFFERED='1')
+
+
+@contextmanager
+def running_graph(specs: Sequence[ChildSpec], env: Dict[str, str],
+                  log_dir: Path) -> Iterator['DemoDriver']:
+    """The nodes of `specs` started as children and a DemoDriver on a private context;
+    on leaving, however that happens, the driver goes and every child is stopped."""
+    children: List[Child] = []
+    context = None
+    driver = None
+    try:
+        children = start_children(specs, env, log_dir)
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        driver = DemoDriver(children, context=context)
+        yield driver
+    finally:
+        if driver is not None:
+            driver.spinner.shutdown(timeout_sec=1.0)
+            driver.destroy_node()
+            children = driver.children  # restart_child may have replaced some
+        if context is not None:
+            rclpy.try_shutdown(context=context)
+        stop_children(children)
+
+
+def raise_on_sigterm(signum, frame):
+    """A SIGTERM handler that unwinds like Ctrl-C does, so the children get stopped."""
     raise SystemExit(128 + signum)
 
 
@@ -429,25 +585,16 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
-    domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 101)
-    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    domain_id, env = ros_environment(args.domain_id)
     args.output.mkdir(parents=True, exist_ok=True)
     print(f'tvf-demo: policy {args.policy}, task {args.task} ({spec.num_blocks} blocks, '
           f'{spec.split}), seed {args.seed}, at most {max_steps} steps; ROS_DOMAIN_ID='
           f'{domain_id}; logs in {args.output / "logs"}', flush=True)
-    previous_handler = signal.signal(signal.SIGTERM, _raise_on_sigterm)
-    children: List[Child] = []
-    context = None
-    driver = None
+    previous_handler = signal.signal(signal.SIGTERM, raise_on_sigterm)
     code = 1
     try:
-        children = start_children(_child_specs(args, max_steps), env, args.output / 'logs')
-        context = rclpy.Context()
-        rclpy.init(context=context)
-        driver = DemoDriver(children, context=context)
-        summary = run_demo(args, driver)
+        with running_graph(_child_specs(args, max_steps), env, args.output / 'logs') as driver:
+            summary = run_demo(args, driver)
         code = 0 if str(summary['planner_status']).startswith('finished') else 1
     except DemoError as error:
         print(f'error: {error}', file=sys.stderr)
@@ -455,12 +602,6 @@ def main(argv=None) -> int:
         print('interrupted', file=sys.stderr)
         code = 130
     finally:
-        if driver is not None:
-            driver.spinner.shutdown(timeout_sec=1.0)
-            driver.destroy_node()
-        if context is not None:
-            rclpy.try_shutdown(context=context)
-        stop_children(children)
         signal.signal(signal.SIGTERM, previous_handler)
         print(f'tvf-demo: wall time {time.monotonic() - started:.1f} s', flush=True)
     return code

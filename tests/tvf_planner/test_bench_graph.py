@@ -1,0 +1,168 @@
+"""bench/bench_graph.py: step phases from arrival records, aggregation and the report, on
+synthetic timestamps (the graph run itself is the bench's, not a test's)."""
+
+import json
+import runpy
+
+import pytest
+
+from tvf_planner.demo import ExecutorFinal, StampedArrival
+from tvf_sim_bridge.tasks import load_task
+
+S = 1_000_000_000
+
+
+def ns(seconds: float) -> int:
+    return int(round(seconds * S))
+
+
+@pytest.fixture(scope='module')
+def bench(repo_root):
+    return runpy.run_path(str(repo_root / 'bench' / 'bench_graph.py'))
+
+
+def maps(*pairs):
+    return [StampedArrival(ns(stamp), ns(arrival)) for stamp, arrival in pairs]
+
+
+def test_each_step_takes_the_first_map_after_the_previous_completion(bench):
+    # Start at 100 s. A map captured before the start is not the first step's; neither is
+    # one captured during step 1's motion (before its completion at 105 s).
+    heightmaps = maps((99.9, 100.05), (100.2, 100.35), (100.7, 100.85), (104.5, 104.65),
+                      (105.2, 105.3), (105.7, 105.8))
+    commands = [StampedArrival(ns(100.40), ns(100.41)), StampedArrival(ns(105.45), ns(105.5))]
+    finals = {ns(100.40): ExecutorFinal('succeeded', ns(105.0), ns(105.02)),
+              ns(105.45): ExecutorFinal('failed', None, ns(107.5))}
+    steps = bench['step_timings'](heightmaps, commands, finals, ns(100.0))
+    assert len(steps) == 2
+    assert steps[0].perception_s == pytest.approx(0.15)
+    assert steps[0].planning_s == pytest.approx(0.06)
+    assert steps[0].execution_s == pytest.approx(4.61)
+    assert steps[0].executor_state == 'succeeded'
+    assert steps[1].perception_s == pytest.approx(0.1)
+    assert steps[1].planning_s == pytest.approx(0.2)
+    assert steps[1].execution_s == pytest.approx(2.0)
+    assert steps[1].executor_state == 'failed'
+
+
+def test_missing_messages_leave_that_phase_empty(bench):
+    # The only fresh map arrives after the command (it cannot be the one planned from), and
+    # the executor never concluded the command. Without a completion time the next step
+    # waits for a map after the command's stamp.
+    heightmaps = maps((100.2, 100.6), (101.0, 101.1))
+    commands = [StampedArrival(ns(100.4), ns(100.5)), StampedArrival(ns(101.3), ns(101.4))]
+    finals = {ns(100.4): ExecutorFinal('rejected', None, ns(100.55))}
+    first, second = bench['step_timings'](heightmaps, commands, finals, ns(100.0))
+    assert first.perception_s is None and first.planning_s is None
+    assert first.execution_s == pytest.approx(0.05)
+    assert second.perception_s == pytest.approx(0.1)
+    assert second.planning_s == pytest.approx(0.3)
+    assert second.execution_s is None and second.executor_state is None
+    assert bench['step_timings'](heightmaps, [], finals, ns(100.0)) == []
+
+
+def test_phase_summaries_skip_missing_phases(bench):
+    steps = [{'perception_s': 0.1, 'planning_s': 1.0, 'execution_s': 5.0},
+             {'perception_s': 0.3, 'planning_s': None, 'execution_s': 7.0},
+             {'perception_s': 0.2, 'planning_s': 3.0, 'execution_s': None}]
+    summary = bench['phase_summaries'](steps)
+    assert summary['perception_time_s']['steps'] == 3
+    assert summary['perception_time_s']['median_s'] == pytest.approx(0.2)
+    assert summary['planning_time_s']['steps'] == 2
+    assert summary['planning_time_s']['median_s'] == pytest.approx(2.0)
+    assert summary['execution_time_s']['p90_s'] == pytest.approx(6.8)
+    empty = bench['phase_summaries']([])
+    assert empty['planning_time_s'] == {'steps': 0, 'median_s': None, 'p10_s': None,
+                                        'p90_s': None, 'mean_s': None}
+
+
+def graph_episode(bench, seed, success, progress, planning, wall):
+    steps = [bench['StepTiming'](0.2, t, 5.0, 'succeeded') for t in planning]
+    score = {'success': success, 'progress': progress, 'matched': 1, 'blocks': 3}
+    return bench['graph_episode'](None, steps, wall, seed, score, 'finished: step limit',
+                                  maps=maps((1.0, 1.5), (2.0, 2.25), (3.0, 4.0)))
+
+
+def evaluated_results(tasks):
+    """The shape of evaluate_policy's results for (name, split, successes, progresses)."""
+    rows = {}
+    for name, split, successes, progresses in tasks:
+        rows[name] = {'split': split, 'num_blocks': 3, 'episodes': len(successes),
+                      'success_rate': sum(successes) / len(successes),
+                      'mean_progress': sum(progresses) / len(progresses),
+                      'episodes_detail': [{'seed': 2 * i + 1, 'success': s, 'progress': p,
+                                           'num_steps': 1,
+                                           'steps': [{'planning_time_s': 0.05}]}
+                                          for i, (s, p) in enumerate(zip(successes,
+                                                                         progresses))]}
+    return {'policy': 'tvf-small', 'episodes_per_task': 2, 'base_seed': 0, 'tasks': rows,
+            'averages': {}, 'planning_time_s': {'steps': 0}}
+
+
+def test_results_and_markdown_put_graph_and_evaluate_side_by_side(bench, tmp_path):
+    stair, plane = load_task('stair-2'), load_task('plane-t')
+    tasks = {
+        'stair-2': bench['graph_task_results'](stair, [
+            graph_episode(bench, 1, True, 1.0, [0.5, 1.5], 30.0),
+            graph_episode(bench, 3, False, 0.5, [1.0], 50.0)]),
+        'plane-t': bench['graph_task_results'](plane, [
+            graph_episode(bench, 1, False, 0.0, [2.0, 2.0, 2.0], 70.0),
+            graph_episode(bench, 3, False, 0.25, [], 10.0)]),
+    }
+    first = tasks['stair-2']['episodes_detail'][0]
+    assert first['heightmap_latency_s']['steps'] == 3
+    assert first['heightmap_latency_s']['median_s'] == pytest.approx(0.5)
+    assert [step['planning_s'] for step in first['steps']] == [0.5, 1.5]
+    assert tasks['stair-2']['success_rate'] == pytest.approx(0.5)
+    assert tasks['stair-2']['mean_progress'] == pytest.approx(0.75)
+    assert tasks['stair-2']['planning_time_s']['median_s'] == pytest.approx(1.0)
+    assert tasks['stair-2']['episode_wall_time_s']['median_s'] == pytest.approx(40.0)
+    graph = bench['graph_results']('tvf-small', 2, 0, tasks)
+    assert graph['averages']['unseen']['success_rate'] == pytest.approx(0.25)
+    assert graph['averages']['unseen']['mean_progress'] == pytest.approx(0.4375)
+    assert graph['planning_time_s']['steps'] == 6
+    assert graph['planning_time_s']['median_s'] == pytest.approx(1.75)
+    assert graph['execution_time_s']['median_s'] == pytest.approx(5.0)
+    assert graph['episode_wall_time_s']['median_s'] == pytest.approx(40.0)
+
+    evaluated = evaluated_results([('stair-2', 'unseen', [True, True], [1.0, 1.0]),
+                                   ('plane-t', 'unseen', [False, True], [0.5, 1.0]),
+                                   ('building', 'unseen', [False, False], [0.0, 0.0])])
+    markdown = bench['bench_markdown'](graph, evaluated)
+    lines = markdown.splitlines()
+    assert '| unseen | stair-2 | 50.0 | 75.0 | 100.0 | 100.0 |' in lines
+    assert '| unseen | plane-t | 0.0 | 12.5 | 50.0 | 75.0 |' in lines
+    # The evaluate average covers only the tasks the graph ran (building did not).
+    assert '| unseen | **average** | **25.0** | **43.8** | **75.0** | **87.5** |' in lines
+    assert not any('building' in line for line in lines)
+    assert '| stair-2 | 3 | 0.200 / 0.200 | 1.000 / 1.400 | 5.000 / 5.000 | 40.0 / 48.0 |' \
+        in lines
+    assert any(line.startswith('| **all** | 6 | 0.200 / 0.200 | 1.750 / 2.000 |')
+               for line in lines)
+
+    output = tmp_path / 'bench' / 'graph.json'
+    payload = {'graph': graph, 'tvf-evaluate': evaluated, 'complete': True}
+    markdown_path = bench['write_bench'](output, payload)
+    assert markdown_path == tmp_path / 'bench' / 'graph.md'
+    assert json.loads(output.read_text())['graph']['tasks']['plane-t']['episodes'] == 2
+    assert markdown_path.read_text() == markdown
+    assert sorted(p.name for p in output.parent.iterdir()) == ['graph.json', 'graph.md']
+
+
+def test_graph_task_results_need_episodes(bench):
+    with pytest.raises(ValueError, match='stair-2'):
+        bench['graph_task_results'](load_task('stair-2'), [])
+
+
+@pytest.mark.parametrize('arguments, message', [
+    (['--gctn', 'MISSING/gctn.pt'], 'missing checkpoint'),
+    (['--episodes', '0'], '--episodes must be >= 1'),
+    (['--output', 'results.txt'], 'must name a .json file'),
+    (['--tasks', 'no-such-task'], 'no-such-task'),
+])
+def test_bad_arguments_stop_with_a_clear_message_before_anything_runs(
+        bench, tmp_path, capsys, arguments, message):
+    arguments = [a.replace('MISSING', str(tmp_path)) for a in arguments]
+    assert bench['main'](arguments) == 2
+    assert message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
