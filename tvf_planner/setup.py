@@ -39,6 +39,7 @@ setup(
             'tvf-train = tvf_planner.train:main',
             'tvf-evaluate = tvf_planner.evaluate:main',
             'planner_node = tvf_planner.planner_node:main',
+            'teleop_node = tvf_planner.teleop_node:main',
             'tvf-demo = tvf_planner.demo:main',
         ],
     },

@@ -36,6 +36,7 @@ from tvf_perception.workspace import load_workspace, PickPlace, Pose2D
 from tvf_planner.planner_node import (EXECUTOR_STATUS_QOS, PlannerNode, stamp_ns, tip_pose,
                                       yaw_of)
 from tvf_planner.planning_loop import tip_heights
+from tvf_planner.teleop_node import TeleopNode
 from tvf_sim_bridge.sim_bridge_node import SimBridgeNode
 
 DESCRIPTION = load_robot_description()
@@ -162,6 +163,13 @@ class Graph:
         thread.join(timeout=5.0)
         self.planner.destroy_node()
         self.planner, self._planner_spin = None, None
+
+    # --- teleop ---------------------------------------------------------------------------
+    def start_teleop(self, **parameters) -> TeleopNode:
+        """A teleop node, spun with the graph until the graph closes: one per graph (it
+        answers the clicks and services at their default names)."""
+        return self._add(TeleopNode(context=self.context, parameter_overrides=[
+            Parameter(name, value=value) for name, value in parameters.items()]))
 
     # --- services -------------------------------------------------------------------------
     def call(self, service_type, name: str, request, timeout_s: float = 30.0):

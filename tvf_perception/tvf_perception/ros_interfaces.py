@@ -46,6 +46,15 @@ SIM_SET_SILENT_SERVICE = '/tvf/sim/set_silent'
 # Teleop.
 CLICKED_POINT_TOPIC = '/clicked_point'
 TELEOP_STATUS_TOPIC = '/tvf/teleop/status'
+# rqt_image_view publishes left clicks on an image as geometry_msgs/Point on
+# `<image topic>_mouse_left` (x the column, y the row).
+IMAGE_CLICK_SUFFIX = '_mouse_left'
+HEIGHTMAP_COLOR_CLICK_TOPIC = HEIGHTMAP_COLOR_TOPIC + IMAGE_CLICK_SUFFIX
+TELEOP_PLACE_YAW_TOPIC = '/tvf/teleop/place_yaw_deg'
+TELEOP_FINISH_SERVICE = '/tvf/teleop/finish'
+TELEOP_ABORT_SERVICE = '/tvf/teleop/abort'
+TELEOP_UNDO_SERVICE = '/tvf/teleop/undo'
+TELEOP_MARK_RANDOM_SERVICE = '/tvf/teleop/mark_random'
 
 # Drivers publish reliable; consumers of raw sensor streams use sensor-data QoS (best
 # effort matches both reliable and best-effort publishers).

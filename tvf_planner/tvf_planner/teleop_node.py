@@ -1,0 +1,370 @@
+"""Collect demonstrations by clicking: the teleop node (core: tvf_planner.teleop).
+
+Clicks: geometry_msgs/PointStamped on `clicked_point_topic` (RViz "Publish Point", in the
+workspace frame) and geometry_msgs/Point pixel clicks on the colour map (rqt_image_view's
+`<image topic>_mouse_left`: x the column, y the row). The first click is the pick, the
+second the place; the place yaw is the dynamic parameter `place_yaw_deg`, also set by
+std_msgs/Float64 on `place_yaw_topic`. The pair goes to the executor as the planner sends
+its commands (geometry_msgs/PoseArray [pick tip pose, place tip pose] on `pick_place_topic`,
+stamped now, tip heights from the height map) and becomes a step once the executor reports
+that command succeeded.
+
+Services: `finish_service` (std_srvs/Trigger) writes the episode atomically to
+`<output_dir>/<split>/<task>/episode_<seed>.npz` (message: the path) and starts the next one
+with the next free seed; `abort_service` drops it (nothing written); `undo_service` forgets
+the pending pick; `mark_random_service` (std_srvs/SetBool) marks the next step as a
+deliberate random action. std_msgs/String on `status_topic` (latched) says what the node
+waits for; a refused click or request is logged and published there as
+'rejected: <why> -- <what it waits for>'. At start-up, temporary episode files that a killed
+writer left in the task folder are removed.
+"""
+
+import math
+from pathlib import Path
+from typing import Dict, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Point, PointStamped, PoseArray
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float64, String
+from std_srvs.srv import SetBool, Trigger
+
+from tvf_perception import ros_interfaces
+from tvf_perception.image_messages import image_to_array, ImageEncodingError
+from tvf_perception.observation import Observation
+from tvf_perception.workspace import load_workspace
+from tvf_planner.dataset import episode_path, write_episode
+from tvf_planner.planner_node import executor_report, EXECUTOR_STATUS_QOS, stamp_ns, tip_pose
+from tvf_planner.planning_loop import HeightConfig
+from tvf_planner.teleop import (image_click_pixel, next_free_seed, PickStored,
+                                remove_stale_temp_files, TeleopCommand, TeleopConfig,
+                                TeleopRejected, TeleopSession)
+
+_THROTTLE_S = 2.0
+_PAIRING_DEPTH = 4
+# The command acknowledgement timeout is checked this often.
+_TIMER_PERIOD_S = 0.5
+# A temporary episode file untouched this long has no live writer (a write takes < 1 s).
+STALE_TEMP_AGE_S = 60.0
+_DYNAMIC = ('place_yaw_deg', 'max_image_age_s')
+
+
+class TeleopNode(Node):
+    """See the module docstring. `session` (the core state) is public for tests."""
+
+    def __init__(self, **kwargs):
+        super().__init__('teleop', **kwargs)
+        read_only = ParameterDescriptor(read_only=True)
+
+        def declare(name, default):
+            return self.declare_parameter(name, default, read_only).value
+
+        output_dir = str(declare('output_dir', ''))
+        task = str(declare('task', ''))
+        split = str(declare('split', 'train'))
+        seed = int(declare('seed', -1))
+        ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
+        heights = HeightConfig(
+            pick_window_px=int(declare('pick_window_px', HeightConfig.pick_window_px)),
+            block_height_m=float(declare('block_height_m', HeightConfig.block_height_m)),
+            release_clearance_m=float(declare('release_clearance_m',
+                                              HeightConfig.release_clearance_m)))
+        workspace_file = str(declare('workspace_file', ''))
+        topics = {name: str(declare(name, default)) for name, default in (
+            ('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC),
+            ('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
+            ('pixel_click_topic', ''),
+            ('clicked_point_topic', ros_interfaces.CLICKED_POINT_TOPIC),
+            ('place_yaw_topic', ros_interfaces.TELEOP_PLACE_YAW_TOPIC),
+            ('executor_status_topic', ros_interfaces.EXECUTOR_STATUS_TOPIC),
+            ('pick_place_topic', ros_interfaces.PICK_PLACE_TOPIC),
+            ('status_topic', ros_interfaces.TELEOP_STATUS_TOPIC),
+            ('finish_service', ros_interfaces.TELEOP_FINISH_SERVICE),
+            ('abort_service', ros_interfaces.TELEOP_ABORT_SERVICE),
+            ('undo_service', ros_interfaces.TELEOP_UNDO_SERVICE),
+            ('mark_random_service', ros_interfaces.TELEOP_MARK_RANDOM_SERVICE))}
+        if not topics['pixel_click_topic']:
+            topics['pixel_click_topic'] = (topics['heightmap_color_topic']
+                                           + ros_interfaces.IMAGE_CLICK_SUFFIX)
+        dynamic = ParameterDescriptor(dynamic_typing=True)
+        place_yaw_deg = self.declare_parameter('place_yaw_deg', 0.0, dynamic).value
+        max_image_age_s = self.declare_parameter('max_image_age_s', 5.0, dynamic).value
+
+        if not output_dir:
+            raise ValueError('parameter output_dir (the dataset root folder) is required')
+        for name, value in (('place_yaw_deg', place_yaw_deg),
+                            ('max_image_age_s', max_image_age_s)):
+            problem = self._dynamic_problem(name, value)
+            if problem:
+                raise ValueError(problem)
+        self.workspace = load_workspace(workspace_file or None)
+        config = TeleopConfig(task=task, split=split, max_image_age_s=float(max_image_age_s),
+                              command_ack_timeout_s=ack_timeout_s, heights=heights)
+        self.output_dir = Path(output_dir)
+        folder = episode_path(self.output_dir, task, split, 0).parent
+        for path in remove_stale_temp_files(folder, STALE_TEMP_AGE_S):
+            self.get_logger().warn(f'removed {path}, left by a writer that was killed')
+        if seed < 0:
+            seed = next_free_seed(self.output_dir, task, split)
+        elif episode_path(self.output_dir, task, split, seed).exists():
+            raise ValueError(f'{episode_path(self.output_dir, task, split, seed)} exists '
+                             f'already: choose another seed, or leave seed unset (-1)')
+        self.session = TeleopSession(self.workspace, config, seed)
+        self.session.set_place_yaw(math.radians(float(place_yaw_deg)))
+        self._topics = topics
+        self._pending_images: Dict[str, Dict[int, np.ndarray]] = {'color': {}, 'height': {}}
+        self._color_stamp_ns: Optional[int] = None
+        self._status = ''
+
+        latched = ros_interfaces.LATCHED_QOS
+        self._command_pub = self.create_publisher(PoseArray, topics['pick_place_topic'],
+                                                  ros_interfaces.COMMAND_QOS)
+        self._status_pub = self.create_publisher(String, topics['status_topic'], latched)
+        self.create_subscription(Image, topics['heightmap_color_topic'],
+                                 lambda message: self._on_map('color', message), latched)
+        self.create_subscription(Image, topics['heightmap_height_topic'],
+                                 lambda message: self._on_map('height', message), latched)
+        self.create_subscription(DiagnosticArray, topics['executor_status_topic'],
+                                 self._on_executor_status, EXECUTOR_STATUS_QOS)
+        self.create_subscription(PointStamped, topics['clicked_point_topic'],
+                                 self._on_clicked_point, 10)
+        self.create_subscription(Point, topics['pixel_click_topic'], self._on_pixel_click, 10)
+        self.create_subscription(Float64, topics['place_yaw_topic'], self._on_place_yaw, 10)
+        self.create_service(Trigger, topics['finish_service'], self._on_finish)
+        self.create_service(Trigger, topics['abort_service'], self._on_abort)
+        self.create_service(Trigger, topics['undo_service'], self._on_undo)
+        self.create_service(SetBool, topics['mark_random_service'], self._on_mark_random)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.create_timer(_TIMER_PERIOD_S, self._on_timer)
+        self._publish_status()
+        self.get_logger().info(
+            f'teleop up: task {task!r}, split {split}, episode {seed} into {folder}; clicks on '
+            f'{topics["clicked_point_topic"]} and {topics["pixel_click_topic"]}')
+
+    # --- status -------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    @property
+    def status(self) -> str:
+        return self._status
+
+    def _publish_status(self, prefix: str = '') -> None:
+        text = prefix + self.session.status_text
+        if text == self._status:
+            return
+        self._status = text
+        self._status_pub.publish(String(data=text))
+
+    def _reject(self, what: str, reason: str) -> None:
+        self.get_logger().warn(f'{what} rejected: {reason}', throttle_duration_sec=_THROTTLE_S)
+        self._publish_status(f'rejected: {reason} -- ')
+
+    # --- parameters ---------------------------------------------------------------------
+    @staticmethod
+    def _dynamic_problem(name: str, value) -> str:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            return f'parameter {name} must be a finite number, got {value!r}'
+        if name == 'max_image_age_s' and value <= 0:
+            return f'parameter {name} must be positive, got {value!r}'
+        return ''
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name in _DYNAMIC:
+                problem = self._dynamic_problem(parameter.name, parameter.value)
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters) -> None:
+        for parameter in parameters:
+            if parameter.name == 'place_yaw_deg':
+                self.session.set_place_yaw(math.radians(float(parameter.value)))
+                self.get_logger().info(f'place yaw {float(parameter.value):.1f} deg')
+            elif parameter.name == 'max_image_age_s':
+                self.session.set_max_image_age(float(parameter.value))
+        self._publish_status()
+
+    def _on_place_yaw(self, message: Float64) -> None:
+        result = self.set_parameters([Parameter('place_yaw_deg', value=float(message.data))])[0]
+        if not result.successful:
+            self._reject('place yaw', result.reason)
+
+    # --- inputs -------------------------------------------------------------------------
+    def _on_map(self, kind: str, message: Image) -> None:
+        try:
+            array, encoding = image_to_array(message)
+            expected = 'rgb8' if kind == 'color' else '32FC1'
+            if encoding != expected:
+                raise ImageEncodingError(f'heightmap {kind} must be {expected}, got {encoding}')
+            if array.shape[:2] != tuple(self.workspace.shape):
+                raise ImageEncodingError(f'heightmap {kind} is {array.shape[:2]}, the '
+                                         f'workspace grid {self.workspace.shape}')
+        except ImageEncodingError as error:
+            self.get_logger().error(f'ignoring a heightmap image: {error}',
+                                    throttle_duration_sec=_THROTTLE_S)
+            return
+        stamp = stamp_ns(message.header.stamp)
+        if kind == 'color':
+            self._color_stamp_ns = max(stamp, self._color_stamp_ns or 0)
+        other = self._pending_images['height' if kind == 'color' else 'color']
+        if stamp not in other:
+            mine = self._pending_images[kind]
+            mine[stamp] = array
+            for old in sorted(mine)[:-_PAIRING_DEPTH]:
+                del mine[old]
+            return
+        partner = other.pop(stamp)
+        color, height = (array, partner) if kind == 'color' else (partner, array)
+        try:
+            self.session.observe(Observation(np.ascontiguousarray(color),
+                                             np.ascontiguousarray(height)), stamp)
+        except ValueError as error:
+            self.get_logger().error(f'ignoring a heightmap: {error}',
+                                    throttle_duration_sec=_THROTTLE_S)
+            return
+        self._publish_status()
+
+    def _on_executor_status(self, message: DiagnosticArray) -> None:
+        try:
+            report = executor_report(message)
+        except ValueError as error:
+            self.get_logger().error(f'ignoring an executor status: {error}',
+                                    throttle_duration_sec=_THROTTLE_S)
+            return
+        outcome = self.session.report(report)
+        if outcome is not None:
+            # rclpy ties a severity to each logging call site: one call per severity.
+            if outcome.recorded:
+                self.get_logger().info(outcome.message)
+            else:
+                self.get_logger().warn(outcome.message)
+        self._publish_status()
+
+    def _on_clicked_point(self, message: PointStamped) -> None:
+        point = message.point
+        try:
+            result = self.session.click_world(point.x, point.y, message.header.frame_id)
+        except TeleopRejected as error:
+            self._reject('clicked point', str(error))
+            return
+        self._take(result)
+
+    def _on_pixel_click(self, message: Point) -> None:
+        try:
+            row, col = image_click_pixel(message.x, message.y, self.workspace)
+            result = self.session.click_pixel(row, col, self._color_stamp_ns, self._now_ns())
+        except TeleopRejected as error:
+            self._reject('pixel click', str(error))
+            return
+        self._take(result)
+
+    def _take(self, result) -> None:
+        if isinstance(result, PickStored):
+            self.get_logger().info(f'step {result.step}: pick at ({result.pick.x:.3f}, '
+                                   f'{result.pick.y:.3f}) m, pixel {result.pixel}')
+        else:
+            self._send(result)
+        self._publish_status()
+
+    def _send(self, command: TeleopCommand) -> None:
+        now = self.get_clock().now()
+        message = PoseArray()
+        message.header.stamp = now.to_msg()
+        message.header.frame_id = self.workspace.frame_id
+        message.poses = [tip_pose(command.action.pick, command.heights.pick_m),
+                         tip_pose(command.action.place, command.heights.place_m)]
+        self._command_pub.publish(message)
+        self.session.command_sent(command, now.nanoseconds, now.nanoseconds)
+        pick, place = command.action.pick, command.action.place
+        self.get_logger().info(
+            f'step {command.step}: pick ({pick.x:.3f}, {pick.y:.3f}) z '
+            f'{command.heights.pick_m:.3f}, place ({place.x:.3f}, {place.y:.3f}) yaw '
+            f'{math.degrees(place.yaw):.1f} deg z {command.heights.place_m:.3f}'
+            + (' (random)' if command.is_random else ''))
+
+    def _on_timer(self) -> None:
+        lost = self.session.check_ack(self._now_ns())
+        if lost:
+            self.get_logger().error(lost)
+        self._publish_status()
+
+    # --- services -----------------------------------------------------------------------
+    def _on_finish(self, request: Trigger.Request, response: Trigger.Response):
+        session = self.session
+        try:
+            episode = session.finish()
+            path = episode_path(self.output_dir, episode.task, episode.split, episode.seed)
+            if path.exists():
+                raise TeleopRejected(f'{path} exists already (written by another process?); '
+                                     f'not overwritten')
+            path = write_episode(self.output_dir, episode)
+        except (TeleopRejected, OSError) as error:
+            response.success, response.message = False, str(error)
+            self._reject('finish', str(error))
+            return response
+        dropped = session.pending_pick is not None
+        session.start_episode(next_free_seed(self.output_dir, episode.task, episode.split))
+        response.success = True
+        response.message = str(path)
+        self.get_logger().info(f'wrote {path}: {episode.num_steps} steps'
+                               + (' (the pending pick was dropped)' if dropped else ''))
+        self._publish_status(f'finished: wrote {path} -- ')
+        return response
+
+    def _on_abort(self, request: Trigger.Request, response: Trigger.Response):
+        response.success, response.message = True, self.session.abort() + '; nothing written'
+        self.get_logger().info(response.message)
+        self._publish_status()
+        return response
+
+    def _on_undo(self, request: Trigger.Request, response: Trigger.Response):
+        try:
+            response.message = self.session.undo()
+            response.success = True
+        except TeleopRejected as error:
+            response.success, response.message = False, str(error)
+            self._reject('undo', str(error))
+            return response
+        self.get_logger().info(response.message)
+        self._publish_status()
+        return response
+
+    def _on_mark_random(self, request: SetBool.Request, response: SetBool.Response):
+        self.session.mark_random(request.data)
+        response.success = True
+        response.message = ('the next step is marked as a random action' if request.data
+                            else 'the next step is a demonstration step')
+        self._publish_status()
+        return response
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TeleopNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        get_logger('teleop').fatal(str(error))
+        raise SystemExit(1)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
