@@ -2,14 +2,18 @@
 
     .venv/bin/python bench/bench_evaluate.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--policies gctn tvf-small tvf-large] [--tasks all] [--episodes 20] [--seed 0]
-        [--output-dir bench/results]
+        [--output-dir bench/results] [--stem evaluation]
+    .venv/bin/python bench/bench_evaluate.py --merge runs/a/evaluation.json runs/b/evaluation.json
 
 Runs tvf-evaluate's loop (`evaluate_policy`) once per policy on the same test seeds and
 writes bench/results/evaluation.json (results keyed by policy) and evaluation.md (one
-table, a success % and a progress % column per policy, like the paper's).
+table, a success % and a progress % column per policy, like the paper's). The policies
+can run as separate processes (say `OMP_NUM_THREADS=1` for each, two on two cores) and
+`--merge` then joins their result files into one evaluation.json and table.
 """
 
 import argparse
+import json
 from pathlib import Path
 import sys
 import time
@@ -35,7 +39,12 @@ def main(argv=None) -> int:
     parser.add_argument('--episodes', type=int, default=20)
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--output-dir', type=Path, default=Path('bench/results'))
+    parser.add_argument('--stem', default='evaluation', help='name of the results files')
+    parser.add_argument('--merge', type=Path, nargs='+', default=None,
+                        help='join these results files (of separate runs) instead of running')
     args = parser.parse_args(argv)
+    if args.merge:
+        return merge(args.merge, args.output_dir, args.stem)
     needed = set()
     for name in args.policies:
         needed |= {'oracle': set(), 'gctn': {args.gctn}}.get(name, {args.gctn, args.vf})
@@ -60,10 +69,33 @@ def main(argv=None) -> int:
             results[name] = evaluate_policy(policy, specs, args.episodes, world,
                                             base_seed=args.seed, progress=progress)
             results[name]['checkpoints'] = {'gctn': str(args.gctn), 'vf': str(args.vf)}
-    json_path, md_path = write_results(args.output_dir, results, stem='evaluation')
+    json_path, md_path = write_results(args.output_dir, results, stem=args.stem)
     print(results_markdown(results), end='')
     print(f'wrote {json_path} and {md_path} in {time.monotonic() - started:.0f} s',
           file=sys.stderr)
+    return 0
+
+
+def merge(paths, output_dir: Path, stem: str) -> int:
+    """Join result files written by this script (keyed by policy, or one policy's results
+    as evaluate_policy returns them) into one; a policy in two files is an error."""
+    results = {}
+    for path in paths:
+        try:
+            loaded = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as error:
+            print(f'error: cannot read results file {path}: {error}', file=sys.stderr)
+            return 2
+        by_policy = {loaded['policy']: loaded} if 'policy' in loaded else loaded
+        for name, value in by_policy.items():
+            if name in results:
+                print(f'error: policy {name} appears in more than one file ({path})',
+                      file=sys.stderr)
+                return 2
+            results[name] = value
+    json_path, md_path = write_results(output_dir, results, stem=stem)
+    print(results_markdown(results), end='')
+    print(f'wrote {json_path} and {md_path}', file=sys.stderr)
     return 0
 
 

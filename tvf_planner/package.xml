@@ -9,6 +9,7 @@
 
   <exec_depend>tvf_perception</exec_depend>
   <exec_depend>tvf_sim_bridge</exec_depend>
+  <exec_depend>tvf_executor</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-torch</exec_depend>

@@ -27,7 +27,7 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
     install_requires=['numpy', 'pyyaml', 'torch', 'scikit-learn', 'tqdm',
-                      'tvf_perception', 'tvf_sim_bridge'],
+                      'tvf_perception', 'tvf_sim_bridge', 'tvf_executor'],
     zip_safe=True,
     maintainer='TVF-ROS developers',
     maintainer_email='tvf-ros@example.com',

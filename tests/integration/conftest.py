@@ -25,6 +25,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from tests.tvf_executor.fake_robot import samples_from_trajectory
+from tvf_executor.execution import SIMULATED_ROBOT_WATCHDOGS
 from tvf_executor.executor_node import ExecutorNode
 from tvf_executor.robot import load_robot_description
 from tvf_executor.trajectory import check_limits
@@ -113,15 +114,11 @@ class Graph:
             cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
             self.perception = self._add(PerceptionNode(context=self.context, parameter_overrides=[
                 Parameter('calibration_file', value=str(cameras))]))
-            # Four nodes share one process and two cores here: the bridge's physics catch-up
-            # and camera renders hold the GIL for up to about a second under load, so the
-            # watchdogs get room (a real robot keeps the defaults). The joint-state watchdog
-            # stays well inside the motion deadline, so a silent robot is always reported as
-            # one rather than as a missed final point.
+            # Four nodes share one process and two cores here: the simulated robot's
+            # watchdogs (a real robot keeps the defaults).
             self.executor_node = self._add(ExecutorNode(context=self.context, parameter_overrides=[
-                Parameter('joint_state_timeout_s', value=2.0),
-                Parameter('motion_timeout_s', value=6.0),
-                Parameter('suction_timeout_s', value=3.0)]))
+                Parameter(name, value=value)
+                for name, value in SIMULATED_ROBOT_WATCHDOGS.items()]))
             self._thread = threading.Thread(target=self.executor.spin, daemon=True,
                                             name='integration_spin')
             self._thread.start()

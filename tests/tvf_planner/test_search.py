@@ -174,6 +174,28 @@ def test_l1_is_the_mean_absolute_difference_over_all_channels_and_pixels():
     assert observation_l1(obs, goal).tolist() == pytest.approx([12.0 / 120, 0.5])
 
 
+def test_weighted_l1_counts_height_as_the_foresight_loss_does():
+    goal = torch.zeros(4, 5, 6)
+    obs = torch.zeros(2, 4, 5, 6)
+    obs[0, 3, 0, 0] = 30.0  # one height pixel: height L1 1.0
+    obs[1, 0, 0, 0] = 30.0  # one pixel of one colour channel: colour L1 1/3
+    assert observation_l1(obs, goal, height_weight=5.0).tolist() == pytest.approx(
+        [5.0 / 8, 1.0 / 8])
+    # Equal plain L1s, and only the weighting tells a height error from a colour one.
+    obs[1, 0, 0, 0], obs[1, 1, 0, 0], obs[1, 2, 0, 0] = 10.0, 10.0, 10.0
+    plain = observation_l1(obs, goal).tolist()
+    assert plain[0] == pytest.approx(plain[1])
+    weighted = observation_l1(obs, goal, height_weight=5.0).tolist()
+    assert weighted[0] > weighted[1]
+
+
+def test_search_config_uses_the_height_weight_and_rejects_a_bad_one():
+    assert SearchConfig().height_weight == 5.0
+    for bad in (-1.0, float('nan'), float('inf'), 'five'):
+        with pytest.raises(ValueError, match='height_weight'):
+            SearchConfig(height_weight=bad)
+
+
 RANDOM_CASES = [(0, 2, 1), (1, 3, 2), (2, 3, 3), (3, 2, 3), (4, 4, 2)]
 
 

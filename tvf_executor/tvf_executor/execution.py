@@ -63,6 +63,16 @@ class ExecutionFailed(RuntimeError):
     """A run that had to stop; the message is the reason reported as 'failed: <reason>'."""
 
 
+# Watchdogs for the pybullet bridge on a small machine. The bridge is one Python process
+# whose physics catch-up and camera renders can hold it for up to about a second on two
+# busy cores, which the defaults (made for a real Panda's 1 kHz joint states) take for a
+# dead robot. The joint-state watchdog stays well inside the motion deadline, so a robot
+# that really goes silent is still reported as such. tvf-demo, bench_graph and the
+# integration tests run the executor with these.
+SIMULATED_ROBOT_WATCHDOGS = {'joint_state_timeout_s': 2.0, 'motion_timeout_s': 6.0,
+                             'suction_timeout_s': 3.0}
+
+
 @dataclass(frozen=True)
 class ExecutorConfig:
     """Tuning of the executor (the node's parameters of the same names).
