@@ -190,7 +190,7 @@ def test_weighted_l1_counts_height_as_the_foresight_loss_does():
 
 
 def test_search_config_uses_the_height_weight_and_rejects_a_bad_one():
-    assert SearchConfig().height_weight == 5.0
+    assert SearchConfig().height_weight == 1.0  # the paper's plain mean
     for bad in (-1.0, float('nan'), float('inf'), 'five'):
         with pytest.raises(ValueError, match='height_weight'):
             SearchConfig(height_weight=bad)

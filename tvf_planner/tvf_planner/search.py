@@ -62,12 +62,11 @@ class SearchConfig:
     gamma: discount in (0, 1] applied as gamma^(d - 1), favouring short paths.
     value_constant: C in V = gamma^(d - 1) * (C - L1).
     height_weight: weight of the height channel against each colour channel in the L1 of
-        the value. The paper weights all four alike (1.0); the default 5.0 is the weighting
-        of the foresight model's training loss, and on the oracle states of the unseen test
-        episodes it makes depth-1 choices valid more often (95.4% -> 96.4% at K = 2, 94.5%
-        -> 96.2% at K = 3; bench/bench_proposals.py), since the layer a block lands on shows
-        in height far more than in colour.
-    alpha, top_n, rng_seed: the proposal's threshold, pixel budget and K-means seed.
+        the value; 1.0, the default, is the paper's plain mean of the four channels. 5.0
+        (the weighting of the foresight model's loss) makes depth-1 choices on the oracle
+        states of the unseen test episodes valid more often (95.4% -> 96.4% at K = 2;
+        bench/bench_proposals.py), but in closed loop TVF-Small did no better with it (66.9%
+        against 69.4% unseen success; bench/results/evaluation_attempt2.md).
     max_batch: largest batch sent to a model at once; None sends each depth as one batch.
     """
 
@@ -75,7 +74,7 @@ class SearchConfig:
     depth: int = 3
     gamma: float = 0.99
     value_constant: float = 1.0
-    height_weight: float = 5.0
+    height_weight: float = 1.0
     alpha: float = 0.01
     top_n: int = 100
     rng_seed: int = 0
