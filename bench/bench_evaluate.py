@@ -13,6 +13,7 @@ can run as separate processes (say `OMP_NUM_THREADS=1` for each, two on two core
 """
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 import sys
@@ -23,7 +24,7 @@ from tqdm import tqdm
 from tvf_planner.evaluate import (DEFAULT_GCTN, DEFAULT_VF, evaluate_policy, results_markdown,
                                   write_results)
 from tvf_planner.generate_demos import resolve_tasks
-from tvf_planner.policies import load_policy, POLICY_NAMES
+from tvf_planner.policies import load_policy, POLICY_NAMES, TvfPolicy
 from tvf_sim_bridge.world import SimWorld
 
 POLICIES = ('gctn', 'tvf-small', 'tvf-large')
@@ -40,6 +41,10 @@ def main(argv=None) -> int:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--output-dir', type=Path, default=Path('bench/results'))
     parser.add_argument('--stem', default='evaluation', help='name of the results files')
+    parser.add_argument('--alpha', type=float, default=None,
+                        help="TVF proposals' threshold (default: SearchConfig's, the paper's)")
+    parser.add_argument('--height-weight', type=float, default=None,
+                        help="weight of height in the TVF value's L1 (default: SearchConfig's)")
     parser.add_argument('--merge', type=Path, nargs='+', default=None,
                         help='join these results files (of separate runs) instead of running')
     args = parser.parse_args(argv)
@@ -65,10 +70,17 @@ def main(argv=None) -> int:
             file=sys.stderr) as progress:
         for name in args.policies:
             policy = load_policy(name, gctn_path=args.gctn, vf_path=args.vf, world=world)
+            changes = {key: value for key, value in (('alpha', args.alpha),
+                                                     ('height_weight', args.height_weight))
+                       if value is not None}
+            if changes and isinstance(policy, TvfPolicy):
+                policy.config = dataclasses.replace(policy.config, **changes)
             progress.set_description(name)
             results[name] = evaluate_policy(policy, specs, args.episodes, world,
                                             base_seed=args.seed, progress=progress)
             results[name]['checkpoints'] = {'gctn': str(args.gctn), 'vf': str(args.vf)}
+            if isinstance(policy, TvfPolicy):
+                results[name]['search_config'] = dataclasses.asdict(policy.config)
     json_path, md_path = write_results(args.output_dir, results, stem=args.stem)
     print(results_markdown(results), end='')
     print(f'wrote {json_path} and {md_path} in {time.monotonic() - started:.0f} s',
