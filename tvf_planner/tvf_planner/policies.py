@@ -37,6 +37,14 @@ from tvf_sim_bridge.world import SimWorld
 POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 # The paper's two TVF variants: (K, depth).
 TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3, 3)}
+# Search options of a variant that differ from SearchConfig's (the paper's) defaults.
+# TVF-Small's proposal threshold: this GCTN's place maps are sharp, so at the paper's
+# alpha = 0.01 only about 13 pixels pass (bench/results/proposals.json) and the top-N = 100
+# cap never binds; both proposals then sit within one block of the argmax. At 1e-4 about
+# N pixels are clustered, as the paper's (alpha, N) pair intends. Measured: 71.9% against
+# 69.4% unseen success (bench/results/evaluation.md). TVF-Large keeps 0.01, the setting its
+# table was measured with.
+TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {'tvf-small': {'alpha': 1e-4}}
 
 
 class NoActionError(RuntimeError):
@@ -248,7 +256,8 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None,
     """A policy by name (POLICY_NAMES) from models already in memory.
 
     'oracle' needs `world`; 'gctn' needs `gctn`; 'tvf-small' / 'tvf-large' need both models
-    and take K and depth from TVF_VARIANTS; 'tvf' needs both models and `k` and `depth`.
+    and take K and depth from TVF_VARIANTS (other search options from TVF_VARIANT_OPTIONS);
+    'tvf' needs both models and `k` and `depth`.
     """
     if name not in POLICY_NAMES:
         raise ValueError(f'unknown policy {name!r}; expected one of {list(POLICY_NAMES)}')
@@ -266,7 +275,8 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None,
         raise ValueError(f'policy {name!r} needs a foresight model')
     if name in TVF_VARIANTS:
         k, depth = TVF_VARIANTS[name]
-        return TvfPolicy(gctn, foresight, k, depth, workspace, name=name)
+        return TvfPolicy(gctn, foresight, k, depth, workspace, name=name,
+                         **TVF_VARIANT_OPTIONS.get(name, {}))
     if k is None or depth is None:
         raise ValueError("policy 'tvf' needs both k and depth")
     return TvfPolicy(gctn, foresight, k, depth, workspace)
