@@ -39,11 +39,11 @@ POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3, 3)}
 # Search options of a variant that differ from SearchConfig's (the paper's) defaults.
 # TVF-Small's proposal threshold: this GCTN's place maps are sharp, so at the paper's
-# alpha = 0.01 only about 13 pixels pass (bench/results/proposals.json) and the top-N = 100
-# cap never binds; both proposals then sit within one block of the argmax. At 1e-4 about
-# N pixels are clustered, as the paper's (alpha, N) pair intends. Measured: 71.9% against
-# 69.4% unseen success (bench/results/evaluation.md). TVF-Large keeps 0.01, the setting its
-# table was measured with.
+# alpha = 0.01 only about 13 pixels pass (bench/results/proposals.json), the top-N = 100 cap
+# never binds, and the two proposals sit within about 6 px (4 cm) of each other. At 1e-4
+# about 60 pixels pass, 7 px apart. Measured: 71.9% against 69.4% unseen success
+# (bench/results/evaluation_attempt3.md against attempt1.md; a gain within the noise of
+# 20 episodes per task). TVF-Large keeps 0.01, the setting its table was measured with.
 TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {'tvf-small': {'alpha': 1e-4}}
 
 
