@@ -36,8 +36,9 @@ STATUS_RECORD_QOS = QoSProfile(depth=100, reliability=LATCHED_QOS.reliability,
 
 DESCRIPTION = load_robot_description()
 LIMITS = DESCRIPTION.joint_limits
-# Generous enough for a loaded 2-core CI machine, short enough to keep the suite fast.
-FAST = {'joint_state_timeout_s': 1.0}
+# Generous enough for a loaded 2-core CI machine (the fake robot's suction service shares
+# the process and its GIL), short enough to keep the suite fast.
+FAST = {'joint_state_timeout_s': 1.0, 'suction_timeout_s': 3.0}
 PICK = (0.50, 0.00, 0.04)
 PLACE = (0.50, 0.10, 0.04)
 FULL_PHASES = ['approach', 'descend_to_pick', 'lift', 'transfer', 'descend_to_place', 'retreat',
