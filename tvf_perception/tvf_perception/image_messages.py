@@ -1,9 +1,11 @@
 """sensor_msgs/Image <-> numpy (cv_bridge is not on PyPI). No rclpy: message types only."""
 
-from typing import Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 from sensor_msgs.msg import Image
+
+from tvf_perception.observation import Observation
 
 _ENCODINGS = {
     # encoding: (dtype, channels)
@@ -79,3 +81,48 @@ def depth_to_metres(array: np.ndarray, encoding: str) -> np.ndarray:
     if encoding == '16UC1':
         return array.astype(np.float32) * np.float32(0.001)
     raise ImageEncodingError(f'depth images must be 32FC1 or 16UC1, got {encoding!r}')
+
+
+class HeightmapPairs:
+    """Pairs perception's colour (`rgb8`) and height (`32FC1`) map messages by stamp.
+
+    `add(kind, message)` checks one image against the grid shape and returns
+    (stamp_ns, Observation) once both images of a stamp have arrived, else None; a bad image
+    raises ImageEncodingError and changes nothing. Each kind keeps at most `depth` images
+    waiting for their partner. `latest_color_stamp_ns` is the newest colour map seen (what a
+    pixel click on the displayed map refers to).
+    """
+
+    ENCODINGS = {'color': 'rgb8', 'height': '32FC1'}
+
+    def __init__(self, grid_shape: Tuple[int, int], depth: int = 4):
+        self._grid_shape = tuple(grid_shape)
+        self._depth = depth
+        self._pending: Dict[str, Dict[int, np.ndarray]] = {'color': {}, 'height': {}}
+        self.latest_color_stamp_ns: Optional[int] = None
+
+    def add(self, kind: str, message: Image) -> Optional[Tuple[int, Observation]]:
+        array, encoding = image_to_array(message)
+        expected = self.ENCODINGS[kind]
+        if encoding != expected:
+            raise ImageEncodingError(f'heightmap {kind} must be {expected}, got {encoding}')
+        if array.shape[:2] != self._grid_shape:
+            raise ImageEncodingError(f'heightmap {kind} is {array.shape[:2]}, the '
+                                     f'workspace grid {self._grid_shape}')
+        stamp = int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
+        if kind == 'color':
+            self.latest_color_stamp_ns = max(stamp, self.latest_color_stamp_ns or 0)
+        mine = self._pending[kind]
+        other = self._pending['height' if kind == 'color' else 'color']
+        if stamp not in other:
+            mine[stamp] = array
+            for old in sorted(mine)[:-self._depth]:
+                del mine[old]
+            return None
+        partner = other.pop(stamp)
+        color, height = (array, partner) if kind == 'color' else (partner, array)
+        try:
+            observation = Observation(np.ascontiguousarray(color), np.ascontiguousarray(height))
+        except ValueError as error:
+            raise ImageEncodingError(f'heightmap pair of stamp {stamp}: {error}') from error
+        return stamp, observation

@@ -33,7 +33,6 @@ from typing import Any, Dict, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Pose, PoseArray
-import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -46,7 +45,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from tvf_perception import ros_interfaces
-from tvf_perception.image_messages import array_to_image, image_to_array, ImageEncodingError
+from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
 from tvf_planner.planning_loop import (Decision, ExecutorReport, FINISH, GoalTest,
@@ -183,7 +182,7 @@ class PlannerNode(Node):
                 raise ValueError(str(error)) from error
         self._topics = topics
         self._lock = threading.Lock()
-        self._pending_images: Dict[str, Dict[int, np.ndarray]] = {'color': {}, 'height': {}}
+        self._maps = HeightmapPairs(self.workspace.shape, _PAIRING_DEPTH)
         self._oracle_condition = threading.Condition()
         self._oracle: Optional[PoseArray] = None
         self._oracle_received_ns = 0
@@ -241,35 +240,15 @@ class PlannerNode(Node):
     # --- inputs -------------------------------------------------------------------------
     def _on_map(self, kind: str, message: Image) -> None:
         try:
-            array, encoding = image_to_array(message)
-            expected = 'rgb8' if kind == 'color' else '32FC1'
-            if encoding != expected:
-                raise ImageEncodingError(f'heightmap {kind} must be {expected}, got {encoding}')
-            if array.shape[:2] != tuple(self.workspace.shape):
-                raise ImageEncodingError(f'heightmap {kind} is {array.shape[:2]}, the '
-                                         f'workspace grid {self.workspace.shape}')
+            paired = self._maps.add(kind, message)
         except ImageEncodingError as error:
             self.get_logger().error(f'ignoring a heightmap image: {error}',
                                     throttle_duration_sec=_THROTTLE_S)
             return
-        stamp = stamp_ns(message.header.stamp)
-        mine, other = self._pending_images[kind], self._pending_images[
-            'height' if kind == 'color' else 'color']
-        if stamp not in other:
-            mine[stamp] = array
-            for old in sorted(mine)[:-_PAIRING_DEPTH]:
-                del mine[old]
-            return
-        partner = other.pop(stamp)
-        color, height = (array, partner) if kind == 'color' else (partner, array)
-        try:
-            observation = Observation(np.ascontiguousarray(color), np.ascontiguousarray(height))
-        except ValueError as error:
-            self.get_logger().error(f'ignoring a heightmap: {error}',
-                                    throttle_duration_sec=_THROTTLE_S)
-            return
-        with self._lock:
-            self.loop.observe(observation, stamp)
+        if paired is not None:
+            stamp, observation = paired
+            with self._lock:
+                self.loop.observe(observation, stamp)
 
     def _on_executor_status(self, message: DiagnosticArray) -> None:
         try:

@@ -21,11 +21,9 @@ writer left in the task folder are removed.
 
 import math
 from pathlib import Path
-from typing import Dict, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, PointStamped, PoseArray
-import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -37,11 +35,10 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
 from tvf_perception import ros_interfaces
-from tvf_perception.image_messages import image_to_array, ImageEncodingError
-from tvf_perception.observation import Observation
+from tvf_perception.image_messages import HeightmapPairs
 from tvf_perception.workspace import load_workspace
 from tvf_planner.dataset import episode_path, write_episode
-from tvf_planner.planner_node import executor_report, EXECUTOR_STATUS_QOS, stamp_ns, tip_pose
+from tvf_planner.planner_node import executor_report, EXECUTOR_STATUS_QOS, tip_pose
 from tvf_planner.planning_loop import HeightConfig
 from tvf_planner.teleop import (image_click_pixel, next_free_seed, PickStored,
                                 remove_stale_temp_files, TeleopCommand, TeleopConfig,
@@ -119,8 +116,7 @@ class TeleopNode(Node):
         self.session = TeleopSession(self.workspace, config, seed)
         self.session.set_place_yaw(math.radians(float(place_yaw_deg)))
         self._topics = topics
-        self._pending_images: Dict[str, Dict[int, np.ndarray]] = {'color': {}, 'height': {}}
-        self._color_stamp_ns: Optional[int] = None
+        self._maps = HeightmapPairs(self.workspace.shape, _PAIRING_DEPTH)
         self._status = ''
 
         latched = ros_interfaces.LATCHED_QOS
@@ -203,33 +199,11 @@ class TeleopNode(Node):
     # --- inputs -------------------------------------------------------------------------
     def _on_map(self, kind: str, message: Image) -> None:
         try:
-            array, encoding = image_to_array(message)
-            expected = 'rgb8' if kind == 'color' else '32FC1'
-            if encoding != expected:
-                raise ImageEncodingError(f'heightmap {kind} must be {expected}, got {encoding}')
-            if array.shape[:2] != tuple(self.workspace.shape):
-                raise ImageEncodingError(f'heightmap {kind} is {array.shape[:2]}, the '
-                                         f'workspace grid {self.workspace.shape}')
-        except ImageEncodingError as error:
-            self.get_logger().error(f'ignoring a heightmap image: {error}',
-                                    throttle_duration_sec=_THROTTLE_S)
-            return
-        stamp = stamp_ns(message.header.stamp)
-        if kind == 'color':
-            self._color_stamp_ns = max(stamp, self._color_stamp_ns or 0)
-        other = self._pending_images['height' if kind == 'color' else 'color']
-        if stamp not in other:
-            mine = self._pending_images[kind]
-            mine[stamp] = array
-            for old in sorted(mine)[:-_PAIRING_DEPTH]:
-                del mine[old]
-            return
-        partner = other.pop(stamp)
-        color, height = (array, partner) if kind == 'color' else (partner, array)
-        try:
-            self.session.observe(Observation(np.ascontiguousarray(color),
-                                             np.ascontiguousarray(height)), stamp)
-        except ValueError as error:
+            paired = self._maps.add(kind, message)
+            if paired is None:
+                return
+            self.session.observe(paired[1], paired[0])
+        except ValueError as error:  # ImageEncodingError included
             self.get_logger().error(f'ignoring a heightmap: {error}',
                                     throttle_duration_sec=_THROTTLE_S)
             return
@@ -263,7 +237,8 @@ class TeleopNode(Node):
     def _on_pixel_click(self, message: Point) -> None:
         try:
             row, col = image_click_pixel(message.x, message.y, self.workspace)
-            result = self.session.click_pixel(row, col, self._color_stamp_ns, self._now_ns())
+            result = self.session.click_pixel(row, col, self._maps.latest_color_stamp_ns,
+                                              self._now_ns())
         except TeleopRejected as error:
             self._reject('pixel click', str(error))
             return
