@@ -170,6 +170,16 @@ def demonstrate(graph, teleop, step: int, since_s: float, pick_kind: str, place_
 
 def test_a_tower_demonstrated_by_clicks_becomes_an_episode_tvf_train_learns_from(
         graph, teleop, trajectories, tmp_path):
+    # A loaded CI machine has been seen to leave 5.25 s between colour maps (three cameras
+    # rendered beside the physics in one process); the staleness rule is tested above.
+    set_max_image_age(graph, 60.0)
+    try:
+        demonstrate_tower(graph, teleop, tmp_path)
+    finally:
+        set_max_image_age(graph, 5.0)
+
+
+def demonstrate_tower(graph, teleop, tmp_path):
     started = time.monotonic()
     graph.new_scene(TASK, SEED)
     clicks = [('world', 'world'), ('pixel', 'pixel'), ('pixel', 'world')]
