@@ -1,6 +1,9 @@
 """The whole graph in one process: sim bridge (cameras on), perception, executor and, per
-test, a planner, spun by one MultiThreadedExecutor in a background thread on a private
-context, plus a probe node for the tests' own publishers, subscriptions and clients.
+test, a planner, each node spun by its own SingleThreadedExecutor in a background thread
+on a private context, as separate processes would be (one MultiThreadedExecutor for all of
+them busy-waits while any node's mutually exclusive callback group is busy, and the sim
+bridge's physics and cameras starve: ros2/rclpy#1223), plus a probe node for the tests' own
+publishers, subscriptions and clients.
 
 `trajectories` records every JointTrajectory sent to the simulated arm; after each test
 every one of them is rebuilt into samples and checked against the Franka limits with
@@ -10,13 +13,13 @@ tvf_executor.trajectory.check_limits, sample by sample.
 import json
 import threading
 import time
-from typing import Callable, List, Optional
+from typing import Callable, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Pose, PoseArray
 import pytest
 import rclpy
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState
@@ -92,8 +95,7 @@ class Graph:
         rclpy.init(context=self.context)
         self.workspace = load_workspace()
         self._nodes: List[Node] = []
-        self.executor = MultiThreadedExecutor(num_threads=8, context=self.context)
-        self._thread: Optional[threading.Thread] = None
+        self._spins: List[Tuple[SingleThreadedExecutor, threading.Thread]] = []
         self.planner: Optional[PlannerNode] = None
         self._planner_spin = None
         try:
@@ -119,9 +121,6 @@ class Graph:
             self.executor_node = self._add(ExecutorNode(context=self.context, parameter_overrides=[
                 Parameter(name, value=value)
                 for name, value in SIMULATED_ROBOT_WATCHDOGS.items()]))
-            self._thread = threading.Thread(target=self.executor.spin, daemon=True,
-                                            name='integration_spin')
-            self._thread.start()
             wait_for(lambda: len(self.heights) > 0, STARTUP_TIMEOUT_S, 'the first heightmap')
             wait_for(lambda: len(self.joint_states) > 0, STARTUP_TIMEOUT_S, 'joint states')
         except BaseException:
@@ -130,7 +129,12 @@ class Graph:
 
     def _add(self, node: Node) -> Node:
         self._nodes.append(node)
-        self.executor.add_node(node)
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(node)
+        thread = threading.Thread(target=executor.spin, daemon=True,
+                                  name=f'{node.get_name()}_spin')
+        thread.start()
+        self._spins.append((executor, thread))
         return node
 
     def record(self, message_type, topic: str, qos) -> Recorder:
@@ -272,11 +276,9 @@ class Graph:
     def close(self) -> None:
         try:
             self.stop_planner()
-            self.executor.shutdown(timeout_sec=5.0)
-            if self._thread is not None:
-                self._thread.join(timeout=5.0)
-            # Callbacks already handed to the thread pool finish before their nodes go.
-            time.sleep(0.2)
+            for executor, thread in self._spins:
+                executor.shutdown(timeout_sec=5.0)
+                thread.join(timeout=5.0)
         finally:
             for node in reversed(self._nodes):
                 node.destroy_node()

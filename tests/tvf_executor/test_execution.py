@@ -152,7 +152,7 @@ def test_joint_positions_by_name():
 @pytest.mark.parametrize('field, value', [
     ('goal_tolerance_rad', 0.0), ('motion_timeout_s', -1.0), ('joint_state_timeout_s', math.nan),
     ('safety_factor', 1.5), ('safety_factor', 0.0), ('return_home', 'yes'),
-    ('suction_timeout_s', 'fast')])
+    ('suction_timeout_s', 'fast'), ('transfer_height_m', -0.01), ('transfer_height_m', math.inf)])
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
         ExecutorConfig(**{field: value})

@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 import numpy as np
 import pytest
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 import yaml
@@ -36,8 +36,8 @@ STATUS_RECORD_QOS = QoSProfile(depth=100, reliability=LATCHED_QOS.reliability,
 
 DESCRIPTION = load_robot_description()
 LIMITS = DESCRIPTION.joint_limits
-# Generous enough for a loaded 2-core CI machine (the fake robot's suction service shares
-# the process and its GIL), short enough to keep the suite fast.
+# Generous enough for a loaded 2-core CI machine (the fake robot shares the process and its
+# GIL), short enough to keep the suite fast.
 FAST = {'joint_state_timeout_s': 1.0, 'suction_timeout_s': 3.0}
 PICK = (0.50, 0.00, 0.04)
 PLACE = (0.50, 0.10, 0.04)
@@ -130,19 +130,25 @@ class ExecutorRig:
         return phases
 
 
-class MultiThreadedRig(ExecutorRig):
-    """The same nodes spun as main() spins the executor: a MultiThreadedExecutor in a
-    background thread (the test thread only polls)."""
+class BackgroundRig(ExecutorRig):
+    """The executor node spun as main() spins it (a SingleThreadedExecutor), in a background
+    thread; the robot and the probe, other processes in real life, on a second one. The test
+    thread only polls."""
 
     def __init__(self, ros: RosHarness, parameters=None, **robot_options):
         super().__init__(ros, parameters, **robot_options)
-        self._nodes = (self.robot, self.node, ros.probe)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=ros.context)
-        for node in self._nodes:
-            ros.executor.remove_node(node)
-            self.executor.add_node(node)
-        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
-        self._spin.start()
+        self._groups = ((self.node,), (self.robot, ros.probe))
+        self._executors = []
+        for nodes in self._groups:
+            executor = SingleThreadedExecutor(context=ros.context)
+            for node in nodes:
+                ros.executor.remove_node(node)
+                executor.add_node(node)
+            self._executors.append(executor)
+        self._spins = [threading.Thread(target=executor.spin, daemon=True)
+                       for executor in self._executors]
+        for spin in self._spins:
+            spin.start()
 
     def wait(self, predicate, timeout_s: float, what: str):
         deadline = time.monotonic() + timeout_s
@@ -152,14 +158,11 @@ class MultiThreadedRig(ExecutorRig):
             time.sleep(0.01)
 
     def stop(self):
-        # rclpy (Jazzy) Executor.shutdown does not wait for the callbacks already handed to
-        # its thread pool, whose tasks then touch its destroyed guard condition: stop
-        # dispatching first and let those callbacks finish.
-        for node in self._nodes:
-            self.executor.remove_node(node)
-        time.sleep(0.2)
-        self.executor.shutdown(timeout_sec=5.0)
-        self._spin.join(timeout=5.0)
+        for executor, spin, nodes in zip(self._executors, self._spins, self._groups):
+            for node in nodes:
+                executor.remove_node(node)
+            executor.shutdown(timeout_sec=5.0)
+            spin.join(timeout=5.0)
 
 
 @pytest.fixture
@@ -199,7 +202,7 @@ def assert_trajectories_within_limits(robot: FakePanda):
     return messages
 
 
-@pytest.mark.parametrize('kind', [ExecutorRig, MultiThreadedRig], ids=['single', 'multi'])
+@pytest.mark.parametrize('kind', [ExecutorRig, BackgroundRig], ids=['harness', 'background'])
 def test_pick_and_place_succeeds_and_reports_each_phase(rig, kind):
     harness = rig(kind)
     harness.send(pick_place(101))

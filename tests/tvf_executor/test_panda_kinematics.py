@@ -7,8 +7,11 @@ import pybullet
 import pybullet_data
 import pytest
 
+from tvf_executor.execution import ExecutorConfig
 from tvf_executor.kinematics import PandaKinematics, tip_rotation, tip_yaw_of, UnreachableError
 from tvf_perception.workspace import wrap_angle
+
+SUCTION_EXTENSION_M = 0.06
 
 
 @pytest.fixture(scope='module')
@@ -32,14 +35,14 @@ def assert_tip_pose(kinematics, q, position, yaw):
 
 def test_home_tip_is_above_the_workspace_pointing_down(kinematics, home):
     pose = kinematics.fk(home)
-    # config/robot.yaml: tip at about (0.21, 0, 0.38) m.
-    np.testing.assert_allclose(pose[:3, 3], [0.21, 0.0, 0.38], atol=5e-3)
+    # config/robot.yaml: tip at about (0.21, 0, 0.32) m, above the workspace's 0.28 m.
+    np.testing.assert_allclose(pose[:3, 3], [0.21, 0.0, 0.32], atol=5e-3)
     np.testing.assert_allclose(pose[:3, :3], tip_rotation(0.0), atol=1e-3)
 
 
-def test_tip_matches_the_urdf_grasp_target(kinematics, home):
+def test_tip_is_the_suction_extension_beyond_the_urdf_grasp_target(kinematics, home):
     # The URDF's panda_grasptarget link lies 0.105 m below panda_hand: an independent
-    # reference for the tip offset of config/robot.yaml.
+    # reference; config/robot.yaml's tip is a 6 cm extension further along the tool axis.
     client = pybullet.connect(pybullet.DIRECT)
     try:
         robot = pybullet.loadURDF(
@@ -56,7 +59,9 @@ def test_tip_matches_the_urdf_grasp_target(kinematics, home):
             target = pybullet.getLinkState(robot, names['panda_grasptarget'],
                                            computeForwardKinematics=True,
                                            physicsClientId=client)[4]
-            np.testing.assert_allclose(kinematics.fk(q)[:3, 3], target, atol=1e-6)
+            tip = kinematics.fk(q)
+            np.testing.assert_allclose(tip[:3, 3] - SUCTION_EXTENSION_M * tip[:3, 2], target,
+                                       atol=1e-6)
     finally:
         pybullet.disconnect(physicsClientId=client)
 
@@ -83,7 +88,7 @@ def test_ik_round_trip_across_the_workspace(kinematics, home):
 
 @pytest.mark.parametrize('x', [0.25, 0.75])
 @pytest.mark.parametrize('y', [-0.25, 0.25])
-@pytest.mark.parametrize('z', [0.02, 0.25])
+@pytest.mark.parametrize('z', [0.02, ExecutorConfig().transfer_height_m])
 def test_workspace_corners_are_reachable(kinematics, home, x, y, z):
     for yaw in (0.0, 0.785):
         q = kinematics.ik([x, y, z], yaw, home)

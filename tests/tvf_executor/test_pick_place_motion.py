@@ -32,7 +32,7 @@ def plan(kinematics, workspace, action, pick_z, place_z, **options):
 ACTIONS = [
     (PickPlace(Pose2D(0.40, -0.15, 0.0), Pose2D(0.60, 0.10, 0.5)), 0.04, 0.085),
     (PickPlace(Pose2D(0.70, 0.20, 0.0), Pose2D(0.35, -0.20, -3.1)), 0.125, 0.045),
-    (PickPlace(Pose2D(0.30, 0.24, 0.0), Pose2D(0.74, -0.24, np.pi / 2)), 0.02, 0.165),
+    (PickPlace(Pose2D(0.30, 0.24, 0.0), Pose2D(0.74, -0.24, np.pi / 2)), 0.02, 0.085),
     (PickPlace(Pose2D(0.55, 0.00, 0.3), Pose2D(0.55, 0.05, 0.3 + 3.1)), 0.045, 0.045),
 ]
 
@@ -70,6 +70,26 @@ def test_plan_reaches_pick_and_place_and_turns_the_wrist(kinematics, workspace, 
                      ('descend_to_place', action.place), ('retreat', action.place)):
         tips = kinematics.fk_batch(result.phase(name).samples.positions)[:, :3, 3]
         assert np.max(np.hypot(tips[:, 0] - xy.x, tips[:, 1] - xy.y)) <= 5e-3
+
+
+@pytest.mark.parametrize('transfer_height', [0.0, 0.2, 0.3])
+def test_the_held_block_travels_no_lower_than_the_transfer_height(kinematics, workspace,
+                                                                  transfer_height):
+    action = PickPlace(Pose2D(0.40, -0.15, 0.0), Pose2D(0.60, 0.15, 0.5))
+    result = plan(kinematics, workspace, action, 0.04, 0.045,
+                  transfer_height_m=transfer_height)
+    travel = max(0.045 + 0.10, transfer_height)
+    for name in ('lift', 'transfer'):
+        tip_z = kinematics.fk_batch(result.phase(name).samples.positions)[:, 2, 3]
+        assert tip_z[-1] == pytest.approx(travel, abs=1e-3)
+    transfer = kinematics.fk_batch(result.phase('transfer').samples.positions)[:, 2, 3]
+    assert transfer.min() >= travel - 5e-3  # the line's own deviation allowance
+
+
+def test_a_negative_transfer_height_is_refused(kinematics, workspace):
+    action = PickPlace(Pose2D(0.40, -0.15, 0.0), Pose2D(0.60, 0.15, 0.5))
+    with pytest.raises(MotionRejected, match='transfer_height_m must be >= 0'):
+        plan(kinematics, workspace, action, 0.04, 0.045, transfer_height_m=-0.1)
 
 
 def test_plan_without_home_ends_above_the_place(kinematics, workspace):

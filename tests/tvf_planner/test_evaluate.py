@@ -65,6 +65,31 @@ def test_oracle_policy_solves_tower(world, tmp_path):
     json.dumps(results)  # everything is JSON-ready
 
 
+def test_arm_execution_builds_twin_towers_without_knocking_one_over():
+    """Seed 5 of twin-tower: with a 3 cm suction tip the hand swept the first finished tower
+    over while it put the next block on the table beside it; the arm needs the 10 cm
+    extension of config/robot.yaml and the transfer height."""
+    twin_tower = load_task('twin-tower')
+    with SimWorld() as sim:
+        results = evaluate_policy(OraclePolicy(sim), [twin_tower], 1, sim, base_seed=2,
+                                  execution='arm')
+    assert results['execution'] == 'arm'
+    episode = results['tasks']['twin-tower']['episodes_detail'][0]
+    assert episode['seed'] == 5
+    assert all(step['picked'] and step['message'] == '' for step in episode['steps'])
+    # Each step adds one matched block: nothing built before is knocked down.
+    assert [s['progress'] for s in episode['steps']] == pytest.approx(
+        [(i + 1) / twin_tower.num_blocks for i in range(twin_tower.num_blocks)])
+    assert episode['success']
+
+
+def test_arm_execution_needs_a_world_with_the_arm(world):
+    with pytest.raises(ValueError, match='with_robot=True'):
+        evaluate_policy(OraclePolicy(world), [load_task('tower')], 1, world, execution='arm')
+    with pytest.raises(ValueError, match='execution must be one of'):
+        evaluate_policy(OraclePolicy(world), [load_task('tower')], 1, world, execution='teleport')
+
+
 def test_failing_policy_is_scored_and_stopped_at_num_blocks_steps(world):
     policy = GctnPolicy(CornerGctn(), world.workspace)
     results = evaluate_policy(policy, [load_task('tower')], 1, world)

@@ -164,7 +164,7 @@ def test_suction_grips_the_touched_block_follows_the_arm_and_releases(world):
     world.reset(load_task('tower'), np.random.default_rng(3))
     assert not world.suction_on() and not world.suction_holding()
     tip = world.suction_tip_point()
-    assert tip == pytest.approx(np.array([0.2096, 0.0, 0.3837]), abs=1e-3)
+    assert tip == pytest.approx(np.array([0.2096, 0.0, 0.3236]), abs=1e-3)  # home (robot.yaml)
     block = world.block_ids[2]
     # Put the block's top face just under the tip.
     p.resetBasePositionAndOrientation(block, (tip[0], tip[1], tip[2] - 0.5 * BLOCK_SIZE_M

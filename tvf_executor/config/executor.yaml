@@ -25,6 +25,9 @@ executor_node:
     suction_timeout_s: 1.0
     grasp_timeout_s: 0.5
     approach_height_m: 0.1
+    # Lowest tip height while carrying: the held block's bottom is one block lower, and must
+    # pass above the tallest structure (three blocks on a stand: 0.125 m).
+    transfer_height_m: 0.2
     # Fraction of the Franka velocity, acceleration and jerk limits that motions use.
     safety_factor: 0.9
     sample_dt_s: 0.01

@@ -8,12 +8,15 @@ arm_joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_
 tool_mount_link: panda_hand
 suction_tool:
   # The suction tip (the point that touches a block's top) lies this far below the
-  # mount link along its z axis: the panda_grasptarget point of the URDF.
-  tip_offset_m: 0.105
+  # mount link along its z axis: a 6 cm suction extension below the URDF's grasp target
+  # (panda_grasptarget, 0.105 m). With the bare 0.105 m the hand itself swept over a
+  # three-block tower beside a block placed on the table; much longer and the far corners
+  # of the workspace go out of reach at travel height.
+  tip_offset_m: 0.165
   # The collision body of the tip: a cylinder ending at the tip point.
   tip_radius_m: 0.01
-  tip_length_m: 0.03
-# Joint positions (rad) of the home / capture pose: tip at about (0.21, 0, 0.38) m, outside
+  tip_length_m: 0.06
+# Joint positions (rad) of the home / capture pose: tip at about (0.21, 0, 0.32) m, outside
 # the workspace and above its z range, so the arm hides nothing the cameras need to see.
 home_joint_positions: [0.0, -1.2, 0.0, -2.8, 0.0, 1.6, 0.785]
 # Franka Panda limits per joint 1..7 (Franka's datasheet; REFERENCE section 6).

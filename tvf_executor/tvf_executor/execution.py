@@ -84,6 +84,9 @@ class ExecutorConfig:
     suction_timeout_s: how long a suction service call (and finding the service) may take.
     grasp_timeout_s: how long to wait for the grasp sensor to report a grip.
     approach_height_m: the tip's height above pick and place before and after a descent.
+    transfer_height_m: the lowest tip height while carrying a block from pick to place (its
+        bottom then hangs one block lower): above the tallest structure on the table plus a
+        block, or the held block sweeps the top off a tower it passes (0 = no floor).
     safety_factor: fraction of the Franka velocity, acceleration and jerk limits planned to.
     sample_dt_s: trajectory sample period (every sample is sent).
     max_tilt_rad: the largest tilt of a command's orientation from a pure yaw.
@@ -98,6 +101,7 @@ class ExecutorConfig:
     suction_timeout_s: float = 1.0
     grasp_timeout_s: float = 0.5
     approach_height_m: float = 0.10
+    transfer_height_m: float = 0.20
     safety_factor: float = 0.9
     sample_dt_s: float = 0.01
     max_tilt_rad: float = 0.01
@@ -116,6 +120,10 @@ class ExecutorConfig:
                 and 0 < self.safety_factor <= 1):
             raise ValueError(f'executor safety_factor must be in (0, 1], got '
                              f'{self.safety_factor!r}')
+        height = self.transfer_height_m
+        if not (isinstance(height, (int, float)) and math.isfinite(height) and height >= 0):
+            raise ValueError(f'executor transfer_height_m must be a number >= 0, got '
+                             f'{height!r}')
         if not isinstance(self.return_home, bool):
             raise ValueError(f'executor return_home must be a bool, got {self.return_home!r}')
 
@@ -200,7 +208,8 @@ def plan_command(command: PickPlaceCommand, q_start, kinematics: PandaKinematics
     try:
         plan = plan_pick_place(command.action, command.pick_height_m, command.place_height_m,
                                q_start, kinematics, description.joint_limits, workspace,
-                               approach_height_m=config.approach_height_m, q_home=q_home,
+                               approach_height_m=config.approach_height_m,
+                               transfer_height_m=config.transfer_height_m, q_home=q_home,
                                dt=config.sample_dt_s, safety_factor=config.safety_factor)
     except MotionRejected as error:
         raise CommandRejected(str(error)) from error

@@ -9,8 +9,12 @@ tool mount link for every joint-state message (wrist cameras are located from it
 
 Threads: a command is checked and planned in its callback; a worker thread then runs it
 while the executor keeps serving joint states, the grasp topic and the service responses.
-Joint states and commands each have a mutually exclusive callback group (each owns one
-pybullet kinematics client); the rest is reentrant. main() spins a MultiThreadedExecutor.
+Every callback is short (planning a command takes about 65 ms), so main() spins a
+SingleThreadedExecutor: rclpy's MultiThreadedExecutor busy-waits while a callback is queued
+for its thread pool (ros2/rclpy#1223), here one core at 100 % with 50 Hz joint states, which
+starved the run's own thread of the GIL for over a second. The callbacks are reentrant all
+the same, with a lock each for commands and for the hand-pose kinematics (one pybullet
+client each), so the node stays correct on a multi-threaded executor.
 """
 
 from dataclasses import fields
@@ -22,8 +26,8 @@ from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 import rclpy
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
@@ -132,9 +136,10 @@ class ExecutorNode(Node):
         self.planning_kinematics = PandaKinematics(self.description)
         self._hand_kinematics = PandaKinematics(self.description)
 
-        command_group = MutuallyExclusiveCallbackGroup()
-        joint_group = MutuallyExclusiveCallbackGroup()
-        io_group = ReentrantCallbackGroup()
+        # Reentrant, with locks for what must not run twice at once (module docstring).
+        command_group = joint_group = io_group = ReentrantCallbackGroup()
+        self._command_lock = threading.Lock()
+        self._hand_lock = threading.Lock()
         self._trajectory_publisher = self.create_publisher(
             JointTrajectory, topic['trajectory_topic'], 10)
         self._status_publisher = self.create_publisher(
@@ -170,10 +175,14 @@ class ExecutorNode(Node):
             self.get_logger().error(f'ignoring joint states: {error}',
                                     throttle_duration_sec=2.0)
             return
-        with self._joint_lock:
-            self._joint_reading = JointReading(q, time.monotonic())
-        hand = hand_pose_from_tip(self._hand_kinematics.fk(q),
-                                  self.description.suction_tool.tip_offset_m)
+        received = time.monotonic()
+        with self._hand_lock:
+            with self._joint_lock:
+                # Two callbacks may overlap: never replace a reading by an older one.
+                if self._joint_reading is None or self._joint_reading.received_s <= received:
+                    self._joint_reading = JointReading(q, received)
+            hand = hand_pose_from_tip(self._hand_kinematics.fk(q),
+                                      self.description.suction_tool.tip_offset_m)
         pose = PoseStamped()
         pose.header.stamp = message.header.stamp
         pose.header.frame_id = self.description.base_frame
@@ -229,6 +238,10 @@ class ExecutorNode(Node):
         self.board.reject(stamp, reason, self._now_stamp())
 
     def _on_command(self, message: PoseArray):
+        with self._command_lock:  # one command at a time: the second one sees 'busy'
+            self._take_command(message)
+
+    def _take_command(self, message: PoseArray):
         stamp = Stamp(message.header.stamp.sec, message.header.stamp.nanosec)
         current = self.board.status
         if current.busy:
@@ -287,9 +300,7 @@ def main(args=None):
     node = None
     try:
         node = ExecutorNode()
-        executor = MultiThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -100,14 +100,16 @@ def choose_tip_yaws(kinematics: PandaKinematics, pick_above: np.ndarray,
 
 def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: float, q_start,
                     kinematics: PandaKinematics, limits: JointLimits, workspace: Workspace,
-                    approach_height_m: float = 0.10, q_home=None,
+                    approach_height_m: float = 0.10, transfer_height_m: float = 0.0,
+                    q_home=None,
                     pick_tip_yaw: Optional[float] = None, dt: float = 0.01,
                     safety_factor: float = 0.9, line_max_deviation_m: float = 0.005,
                     transfer_max_deviation_m: float = 0.02) -> MotionPlan:
     """Plan one pick-and-place from q_start (7,), or raise MotionRejected with the reason.
 
     The tip goes to `approach_height_m` above the pick, straight down to `pick_height_m`
-    (suction on), straight up to the travel height max(pick, place) + approach, across to
+    (suction on), straight up to the travel height max(pick, place) + approach (at least
+    `transfer_height_m`, so that the held block clears what stands between), across to
     above the place while the wrist turns by place.yaw - pick.yaw, straight down to
     `place_height_m` (release) and straight up by `approach_height_m`; then to `q_home` if
     given. `pick_tip_yaw` fixes the wrist yaw at the pick (default: chosen, see module doc).
@@ -124,11 +126,13 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
                 f'{workspace.y_max}]')
     if not (np.isfinite(approach_height_m) and approach_height_m > 0):
         raise MotionRejected(f'approach_height_m must be positive, got {approach_height_m}')
+    if not (np.isfinite(transfer_height_m) and transfer_height_m >= 0):
+        raise MotionRejected(f'transfer_height_m must be >= 0, got {transfer_height_m}')
     for label, height in (('pick', pick_height_m), ('place', place_height_m)):
         if not (np.isfinite(height) and workspace.z_min <= height <= workspace.z_max):
             raise MotionRejected(f'{label} height {height} m lies outside the workspace z '
                                  f'[{workspace.z_min}, {workspace.z_max}]')
-    travel_z = max(pick_height_m, place_height_m) + approach_height_m
+    travel_z = max(max(pick_height_m, place_height_m) + approach_height_m, transfer_height_m)
     ceiling = workspace.z_max + approach_height_m
     if travel_z > ceiling:
         raise MotionRejected(f'travel height {travel_z} m is above {ceiling} m')

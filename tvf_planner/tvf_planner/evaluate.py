@@ -7,8 +7,14 @@ reset from a fresh `scene_rng(task, s)`, the same initial scene, and the policy 
 most num_blocks steps, observing before each step; the structure is scored after each
 step and the episode stops on success. The final score gives success and progress.
 
+How an action is executed (`--execution`): 'carry' (the default) moves the picked block
+rigidly and lets physics settle it (SimWorld.pick_and_place); 'arm' runs the executor's
+own pick-and-place on the simulated Panda without ROS (tvf_sim_bridge.arm_execution): tip
+heights from the observed height map as the planner node computes them, jerk-limited
+trajectories, suction, the hand's collisions. The ROS graph executes as 'arm' does.
+
     tvf-evaluate --policy tvf-large --gctn models/gctn.pt --vf models/vf.pt \\
-        --tasks unseen --episodes 20 --output results/tvf-large [--pictures]
+        --tasks unseen --episodes 20 --output results/tvf-large [--pictures] [--execution arm]
 
 writes DIR/results.json (per task: success rate, mean progress, per-episode details,
 per-step planning times) and DIR/results.md (a table like the paper's), and with
@@ -17,10 +23,11 @@ each real observation the one the policy imagined (TVF).
 """
 
 import argparse
+from contextlib import ExitStack
 from pathlib import Path
 import sys
 import time
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
@@ -31,8 +38,10 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Workspace
 from tvf_planner.dataset import episode_seed, scene_rng
 from tvf_planner.generate_demos import MAX_CONSECUTIVE_REJECTIONS, resolve_tasks
+from tvf_planner.planning_loop import tip_heights
 from tvf_planner.policies import (load_policy, NoActionError, Policy, POLICY_NAMES,
                                   TVF_VARIANTS)
+from tvf_sim_bridge.arm_execution import SimulatedArmExecutor
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.tasks import SPLITS, TaskSpec
 from tvf_sim_bridge.world import SimWorld
@@ -42,6 +51,35 @@ DEFAULT_VF = Path('models/vf.pt')
 # Pictures: each map is drawn this many times larger, heights on a fixed colour scale.
 PICTURE_SCALE = 3
 PICTURE_HEIGHT_MAX_M = 0.15
+
+# execute(world, observation, action) -> (whether the block was picked / the run went
+# through, what went wrong).
+Execution = Callable[[SimWorld, Observation, PickPlace], Tuple[bool, str]]
+
+
+def execute_by_carry(world: SimWorld, observation: Observation,
+                     action: PickPlace) -> Tuple[bool, str]:
+    outcome = world.pick_and_place(action)
+    return bool(outcome.picked), outcome.message
+
+
+class ArmExecution:
+    """Execution on the simulated arm: the planner node's tip heights, the executor's run."""
+
+    def __init__(self, arm: SimulatedArmExecutor):
+        self.arm = arm
+
+    def __call__(self, world: SimWorld, observation: Observation,
+                 action: PickPlace) -> Tuple[bool, str]:
+        try:
+            heights = tip_heights(observation.height_m, action, world.workspace)
+        except ValueError as error:
+            return False, str(error)
+        outcome = self.arm.execute(action, heights.pick_m, heights.place_m)
+        return outcome.succeeded, outcome.reason
+
+
+EXECUTIONS = ('carry', 'arm')
 
 
 def timing_summary(times_s: Sequence[float]) -> Dict[str, Any]:
@@ -68,9 +106,11 @@ def oracle_goal(world: SimWorld, spec: TaskSpec, seed: int) -> Tuple[Optional[Ob
 
 
 def run_episode(policy: Policy, world: SimWorld, spec: TaskSpec, seed: int,
-                goal: Observation) -> Tuple[Dict[str, Any], Dict[str, list]]:
-    """One policy rollout from the initial scene of `seed`; returns its JSON details and the
-    frames for a picture (observations, imagined next observations, actions)."""
+                goal: Observation, execute: Execution = execute_by_carry
+                ) -> Tuple[Dict[str, Any], Dict[str, list]]:
+    """One policy rollout from the initial scene of `seed`, each action run by `execute`;
+    returns its JSON details and the frames for a picture (observations, imagined next
+    observations, actions)."""
     world.reset(spec, scene_rng(spec.name, seed))
     policy.reset()
     frames: Dict[str, list] = {'observations': [], 'imagined': [], 'actions': []}
@@ -88,7 +128,7 @@ def run_episode(policy: Policy, world: SimWorld, spec: TaskSpec, seed: int,
             stop_reason = f'no action: {error}'
             break
         planning_time = time.perf_counter() - started
-        outcome = world.pick_and_place(plan.action)
+        picked, message = execute(world, observation, plan.action)
         score = world.score()
         frames['imagined'].append(plan.imagined_next)
         frames['actions'].append(plan.action)
@@ -96,7 +136,7 @@ def run_episode(policy: Policy, world: SimWorld, spec: TaskSpec, seed: int,
                       'place': _pose_list(plan.action.place),
                       'pick_px': list(world.workspace.pose_to_pixel(plan.action.pick)),
                       'place_px': list(world.workspace.pose_to_pixel(plan.action.place)),
-                      'picked': bool(outcome.picked), 'message': outcome.message,
+                      'picked': bool(picked), 'message': message,
                       'planning_time_s': planning_time, 'progress': float(score.progress),
                       'info': plan.info})
         if score.success:
@@ -111,13 +151,30 @@ def run_episode(policy: Policy, world: SimWorld, spec: TaskSpec, seed: int,
 
 def evaluate_policy(policy: Policy, tasks: Sequence[TaskSpec], episodes: int, world: SimWorld,
                     base_seed: int = 0, pictures_dir: Optional[Path] = None,
-                    progress: Optional[tqdm] = None) -> Dict[str, Any]:
+                    progress: Optional[tqdm] = None,
+                    execution: str = 'carry') -> Dict[str, Any]:
     """Run `episodes` test episodes of every task (module docstring) and summarise them.
 
     `world` is the one simulated world the goals are built and the policy acts in (an
     `OraclePolicy` must read this same world). Returns the results dict that
-    `write_results` stores; `pictures_dir` gets one PNG per episode.
+    `write_results` stores; `pictures_dir` gets one PNG per episode. `execution` names how
+    actions are run (EXECUTIONS; 'arm' needs a world with a robot).
     """
+    if execution not in EXECUTIONS:
+        raise ValueError(f'execution must be one of {list(EXECUTIONS)}, got {execution!r}')
+    if execution == 'arm' and not world.has_robot:
+        raise ValueError("execution 'arm' needs a SimWorld made with with_robot=True")
+    with ExitStack() as stack:
+        execute: Execution = execute_by_carry
+        if execution == 'arm':
+            execute = ArmExecution(stack.enter_context(SimulatedArmExecutor(world)))
+        return _evaluate(policy, tasks, episodes, world, base_seed, pictures_dir, progress,
+                         execution, execute)
+
+
+def _evaluate(policy: Policy, tasks: Sequence[TaskSpec], episodes: int, world: SimWorld,
+              base_seed: int, pictures_dir: Optional[Path], progress: Optional[tqdm],
+              execution: str, execute: Execution) -> Dict[str, Any]:
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f'episodes must be an integer >= 1, got {episodes!r}')
     if base_seed < 0:
@@ -126,7 +183,8 @@ def evaluate_policy(policy: Policy, tasks: Sequence[TaskSpec], episodes: int, wo
         raise ValueError('need at least one task, got none')
     started = time.monotonic()
     results: Dict[str, Any] = {'policy': policy.name, 'episodes_per_task': episodes,
-                               'base_seed': int(base_seed), 'tasks': {}}
+                               'base_seed': int(base_seed), 'execution': execution,
+                               'tasks': {}}
     all_times: List[float] = []
     for spec in tasks:
         if progress is not None:
@@ -147,7 +205,7 @@ def evaluate_policy(policy: Policy, tasks: Sequence[TaskSpec], episodes: int, wo
                                        f'test seeds in a row; last: {why}')
                 continue
             consecutive_skips = 0
-            episode, frames = run_episode(policy, world, spec, seed, goal)
+            episode, frames = run_episode(policy, world, spec, seed, goal, execute)
             details.append(episode)
             if pictures_dir is not None:
                 picture = rollout_picture(goal, frames, world.workspace)
@@ -324,6 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--output', type=Path, required=True, help='results folder')
     parser.add_argument('--pictures', action='store_true',
                         help='write one PNG per episode into OUTPUT/pictures')
+    parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
+                        help="how actions run: 'carry' moves the block rigidly, 'arm' runs "
+                             "the executor's motions on the simulated Panda")
     return parser
 
 
@@ -348,7 +409,7 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
-    with SimWorld(with_robot=False) as world:
+    with SimWorld(with_robot=args.execution == 'arm') as world:
         try:
             policy = load_policy(args.policy, gctn_path=args.gctn, vf_path=args.vf,
                                  world=world, k=args.k, depth=args.depth)
@@ -359,7 +420,8 @@ def main(argv=None) -> int:
         with tqdm(total=args.episodes * len(specs), unit='episode', desc=args.policy,
                   file=sys.stderr) as progress:
             results = evaluate_policy(policy, specs, args.episodes, world, base_seed=args.seed,
-                                      pictures_dir=pictures, progress=progress)
+                                      pictures_dir=pictures, progress=progress,
+                                      execution=args.execution)
     results['checkpoints'] = {'gctn': str(args.gctn) if args.policy != 'oracle' else None,
                               'vf': str(args.vf) if args.policy.startswith('tvf') else None}
     json_path, md_path = write_results(args.output, {args.policy: results})

@@ -433,6 +433,11 @@ class SimWorld:
         return True
 
     # --- robot-facing -----------------------------------------------------------------
+    @property
+    def has_robot(self) -> bool:
+        """Whether this world has the arm and its suction tip (with_robot=True)."""
+        return self._robot_id is not None
+
     def _require_robot(self) -> None:
         if self._robot_id is None:
             raise RuntimeError('this SimWorld was made with with_robot=False: it has no arm '
