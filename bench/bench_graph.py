@@ -2,10 +2,12 @@
 
     .venv/bin/python bench/bench_graph.py [--policy tvf-small] [--tasks unseen] [--episodes 5]
         [--seed 0] [--output bench/results/graph_vs_evaluate.json] [--log-dir runs/...]
+        [--execution arm]
 
-First `evaluate_policy` (tvf-evaluate's ROS-free loop) runs the policy on `--episodes` test
-seeds of every task; the seeds it used (it skips those whose oracle fails) are then run
-through the graph that tvf-demo starts (sim_bridge_node, perception_node, executor_node,
+First `evaluate_policy` (tvf-evaluate's ROS-free loop, by default with `--execution arm`:
+the executor's own motions on the simulated arm, so that only ROS, perception and timing
+differ) runs the policy on `--episodes` test seeds of every task; the seeds it used (it
+skips those whose oracle fails) are then run through the graph that tvf-demo starts (sim_bridge_node, perception_node, executor_node,
 planner_node as subprocesses, one set for all episodes; the planner is restarted only when
 the step limit, the task's number of blocks as in the paper, changes), with the same policy
 and checkpoints (by default the shipped ones).
@@ -43,8 +45,8 @@ from tvf_planner.demo import (_child_specs, DemoDriver, DemoError, EpisodeRun, E
                               planner_spec, raise_on_sigterm, restart_child, ros_environment,
                               run_episode, running_graph, StampedArrival, STARTUP_TIMEOUT_S,
                               wait_for_graph)
-from tvf_planner.evaluate import (evaluate_policy, results_markdown, split_averages,
-                                  timing_summary)
+from tvf_planner.evaluate import (evaluate_policy, EXECUTIONS, results_markdown,
+                                  split_averages, timing_summary)
 from tvf_planner.generate_demos import resolve_tasks
 from tvf_planner.planner_node import STATUS_WAITING
 from tvf_planner.policies import load_policy, POLICY_NAMES, TVF_VARIANTS
@@ -313,6 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='results JSON; the table goes beside it with .md')
     parser.add_argument('--log-dir', type=Path, default=DEFAULT_LOG_DIR,
                         help="the graph's node logs")
+    parser.add_argument('--execution', choices=EXECUTIONS, default='arm',
+                        help="how tvf-evaluate's reference run executes actions ('arm': the "
+                             "executor's motions on the simulated Panda, as the graph does)")
     return parser
 
 
@@ -343,15 +348,17 @@ def main(argv=None) -> int:
     print(f'bench_graph: policy {args.policy}{f" (K, depth = {variant})" if variant else ""}, '
           f'{len(specs)} task(s) x {args.episodes} episode(s), base seed {args.seed}',
           flush=True)
-    with SimWorld(with_robot=False) as world:
+    with SimWorld(with_robot=args.execution == 'arm') as world:
         policy = load_policy(args.policy, gctn_path=args.gctn, vf_path=args.vf, world=world)
         with tqdm(total=len(specs) * args.episodes, unit='episode', desc=EVALUATE,
                   file=sys.stderr) as progress:
             evaluated = evaluate_policy(policy, specs, args.episodes, world,
-                                        base_seed=args.seed, progress=progress)
+                                        base_seed=args.seed, progress=progress,
+                                        execution=args.execution)
     payload: Dict[str, Any] = {
         'policy': args.policy, 'tasks': [spec.name for spec in specs],
         'episodes_per_task': args.episodes, 'base_seed': args.seed,
+        'tvf_evaluate_execution': args.execution,
         'checkpoints': {'gctn': str(args.gctn.resolve()), 'vf': str(args.vf.resolve())},
         'phases': {'perception': 'camera capture stamp to the heightmap at the driver',
                    'planning': 'that heightmap at the driver to the command at the driver',
