@@ -7,10 +7,11 @@
 First `evaluate_policy` (tvf-evaluate's ROS-free loop, by default with `--execution arm`:
 the executor's own motions on the simulated arm, so that only ROS, perception and timing
 differ) runs the policy on `--episodes` test seeds of every task; the seeds it used (it
-skips those whose oracle fails) are then run through the graph that tvf-demo starts (sim_bridge_node, perception_node, executor_node,
-planner_node as subprocesses, one set for all episodes; the planner is restarted only when
-the step limit, the task's number of blocks as in the paper, changes), with the same policy
-and checkpoints (by default the shipped ones).
+skips those whose oracle fails) are then run through the graph that tvf-demo starts
+(sim_bridge_node, perception_node, executor_node, planner_node as subprocesses, one set for
+all episodes; the planner is restarted only when the step limit, the task's number of
+blocks as in the paper, changes), with the same policy and checkpoints (by default the
+shipped ones).
 
 Per step of a graph episode, on the driver's ROS clock:
 - perception: from the capture stamp of the camera frames (the heightmap's stamp) to the
