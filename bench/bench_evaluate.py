@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_evaluate.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--policies gctn tvf-small tvf-large] [--tasks all] [--episodes 20] [--seed 0]
-        [--output-dir bench/results] [--stem evaluation]
+        [--output-dir bench/results] [--stem evaluation] [--execution carry]
     .venv/bin/python bench/bench_evaluate.py --merge runs/a/evaluation.json runs/b/evaluation.json
 
 Runs tvf-evaluate's loop (`evaluate_policy`) once per policy on the same test seeds and
@@ -21,8 +21,8 @@ import time
 
 from tqdm import tqdm
 
-from tvf_planner.evaluate import (DEFAULT_GCTN, DEFAULT_VF, evaluate_policy, results_markdown,
-                                  write_results)
+from tvf_planner.evaluate import (DEFAULT_GCTN, DEFAULT_VF, evaluate_policy, EXECUTIONS,
+                                  results_markdown, write_results)
 from tvf_planner.generate_demos import resolve_tasks
 from tvf_planner.policies import load_policy, POLICY_NAMES, TvfPolicy
 from tvf_sim_bridge.world import SimWorld
@@ -45,6 +45,8 @@ def main(argv=None) -> int:
                         help="TVF proposals' threshold (default: SearchConfig's, the paper's)")
     parser.add_argument('--height-weight', type=float, default=None,
                         help="weight of height in the TVF value's L1 (default: SearchConfig's)")
+    parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
+                        help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")
     parser.add_argument('--merge', type=Path, nargs='+', default=None,
                         help='join these results files (of separate runs) instead of running')
     args = parser.parse_args(argv)
@@ -65,7 +67,7 @@ def main(argv=None) -> int:
         return 2
     started = time.monotonic()
     results = {}
-    with SimWorld(with_robot=False) as world, tqdm(
+    with SimWorld(with_robot=args.execution == 'arm') as world, tqdm(
             total=len(args.policies) * len(specs) * args.episodes, unit='episode',
             file=sys.stderr) as progress:
         for name in args.policies:
@@ -77,7 +79,8 @@ def main(argv=None) -> int:
                 policy.config = dataclasses.replace(policy.config, **changes)
             progress.set_description(name)
             results[name] = evaluate_policy(policy, specs, args.episodes, world,
-                                            base_seed=args.seed, progress=progress)
+                                            base_seed=args.seed, progress=progress,
+                                            execution=args.execution)
             results[name]['checkpoints'] = {'gctn': str(args.gctn), 'vf': str(args.vf)}
             if isinstance(policy, TvfPolicy):
                 results[name]['search_config'] = dataclasses.asdict(policy.config)
