@@ -127,7 +127,9 @@ def test_make_policy_builds_the_named_variants():
     assert (large.config.k, large.config.depth, large.name) == (3, 3, 'tvf-large')
     assert (custom.config.k, custom.config.depth) == (4, 2)
     assert (large.config.gamma, large.config.value_constant) == (0.99, 1.0)
-    assert (small.config.alpha, large.config.alpha, custom.config.alpha) == (1e-4, 0.01, 0.01)
+    # The paper's threshold for every variant (chosen over 1e-4 on validation seeds).
+    assert (small.config.alpha, large.config.alpha, custom.config.alpha) == (0.01, 0.01, 0.01)
+    assert (small.config.top_n, large.config.top_n) == (100, 100)
     assert isinstance(make_policy('gctn', gctn=gctn, workspace=WORKSPACE), GctnPolicy)
 
 

@@ -37,14 +37,13 @@ from tvf_sim_bridge.world import SimWorld
 POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 # The paper's two TVF variants: (K, depth).
 TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3, 3)}
-# Search options of a variant that differ from SearchConfig's (the paper's) defaults.
-# TVF-Small's proposal threshold: this GCTN's place maps are sharp, so at the paper's
-# alpha = 0.01 only about 13 pixels pass (bench/results/proposals.json), the top-N = 100 cap
-# never binds, and the two proposals sit within about 6 px (4 cm) of each other. At 1e-4
-# about 60 pixels pass, 7 px apart. Measured: 71.9% against 69.4% unseen success
-# (bench/results/evaluation_attempt3.md against attempt1.md; a gain within the noise of
-# 20 episodes per task). TVF-Large keeps 0.01, the setting its table was measured with.
-TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {'tvf-small': {'alpha': 1e-4}}
+# Search options of a variant that differ from SearchConfig's (the paper's) defaults: none.
+# This GCTN's place maps are sharp (at alpha = 0.01 about 13 pixels pass, 6 px apart;
+# bench/results/proposals.json), and alpha = 1e-4 looked better for TVF-Small on the test
+# seeds (71.9% against 69.4%, evaluation_attempt3.md), but on separate validation seeds it
+# was worse for both variants (bench/results/validation_alpha.md: TVF-Small 63.7% against 66.3%,
+# TVF-Large 68.8% against 71.2% unseen), so both keep the paper's 0.01.
+TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {}
 
 
 class NoActionError(RuntimeError):
