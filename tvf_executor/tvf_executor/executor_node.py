@@ -137,7 +137,7 @@ class ExecutorNode(Node):
         self._hand_kinematics = PandaKinematics(self.description)
 
         # Reentrant, with locks for what must not run twice at once (module docstring).
-        command_group = joint_group = io_group = ReentrantCallbackGroup()
+        callbacks = ReentrantCallbackGroup()
         self._command_lock = threading.Lock()
         self._hand_lock = threading.Lock()
         self._trajectory_publisher = self.create_publisher(
@@ -146,17 +146,17 @@ class ExecutorNode(Node):
             DiagnosticArray, topic['status_topic'], LATCHED_QOS)
         self._hand_publisher = self.create_publisher(PoseStamped, topic['hand_pose_topic'], 10)
         self._suction_client = self.create_client(SetBool, topic['suction_service'],
-                                                  callback_group=io_group)
+                                                  callback_group=callbacks)
         self.create_subscription(JointState, topic['joint_states_topic'], self._on_joint_state,
-                                 SENSOR_QOS, callback_group=joint_group)
+                                 SENSOR_QOS, callback_group=callbacks)
         self.create_subscription(Bool, self.suction_grasped_topic, self._on_grasped, SENSOR_QOS,
-                                 callback_group=io_group)
+                                 callback_group=callbacks)
         self.create_subscription(PoseArray, topic['pick_place_topic'], self._on_command,
-                                 COMMAND_QOS, callback_group=command_group)
+                                 COMMAND_QOS, callback_group=callbacks)
         self.board = StatusBoard(lambda status: self._status_publisher.publish(
             status_message(status)))
         self.board.republish()
-        self.create_timer(status_period_s, self.board.republish, callback_group=io_group)
+        self.create_timer(status_period_s, self.board.republish, callback_group=callbacks)
         self._link = _RosRobotLink(self)
         self.get_logger().info(
             f'executor ready: commands on {topic["pick_place_topic"]}, trajectories on '

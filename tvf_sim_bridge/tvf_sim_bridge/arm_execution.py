@@ -93,6 +93,7 @@ class SimulatedArmExecutor:
         self.world = world
         self.config = config
         self.kinematics = PandaKinematics(world.robot)
+        self.sent: tuple = ()  # the samples the last command sent
 
     def execute(self, action: PickPlace, pick_height_m: float,
                 place_height_m: float) -> ArmOutcome:
