@@ -45,6 +45,12 @@ def main(argv=None) -> int:
                         help="TVF proposals' threshold (default: SearchConfig's, the paper's)")
     parser.add_argument('--height-weight', type=float, default=None,
                         help="weight of height in the TVF value's L1 (default: SearchConfig's)")
+    parser.add_argument('--prior-weight', type=float, default=None,
+                        help="weight of GCTN's log prior in the TVF value (default: "
+                             "SearchConfig's)")
+    parser.add_argument('--min-separation-px', type=float, default=None,
+                        help="TVF proposals closer than this to a better one are dropped "
+                             "(default: SearchConfig's)")
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")
     parser.add_argument('--merge', type=Path, nargs='+', default=None,
@@ -73,7 +79,10 @@ def main(argv=None) -> int:
         for name in args.policies:
             policy = load_policy(name, gctn_path=args.gctn, vf_path=args.vf, world=world)
             changes = {key: value for key, value in (('alpha', args.alpha),
-                                                     ('height_weight', args.height_weight))
+                                                     ('height_weight', args.height_weight),
+                                                     ('prior_weight', args.prior_weight),
+                                                     ('min_separation_px',
+                                                      args.min_separation_px))
                        if value is not None}
             if changes and isinstance(policy, TvfPolicy):
                 policy.config = dataclasses.replace(policy.config, **changes)

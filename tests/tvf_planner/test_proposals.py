@@ -137,3 +137,31 @@ def test_rotation_bins_turn_counter_clockwise_by_two_pi_r_over_r():
     assert rotation_bin_to_radians(18, 36) == pytest.approx(-math.pi)
     with pytest.raises(ValueError):
         rotation_bin_to_radians(36, 36)
+
+
+def test_min_separation_drops_the_flank_of_a_mode_that_k_means_cut_in_two():
+    # One broad mode: K-means halves it, and the second half's best pixel is its flank.
+    q_place = multimodal_place([((16, 20), 3, 1.0)], sigma=3.0)
+    split = propose_actions(pick_map(), q_place, k=2, alpha=0.2)
+    assert len(split) == 2
+    gap = math.dist(split[0].place_px, split[1].place_px)
+    assert 0 < gap < 4
+    merged = propose_actions(pick_map(), q_place, k=2, alpha=0.2, min_separation_px=4)
+    assert merged == split[:1]  # GCTN's argmax alone
+
+
+def test_min_separation_keeps_distinct_modes():
+    modes = [((6, 30), 2, 1.0), ((25, 8), 5, 0.7), ((20, 33), 0, 0.4)]
+    plain = propose_actions(pick_map(), multimodal_place(modes), k=3)
+    separated = propose_actions(pick_map(), multimodal_place(modes), k=3,
+                                min_separation_px=10)
+    assert separated == plain
+    # Modes nearer each other than the separation: the better of the two stays.
+    near = propose_actions(pick_map(), multimodal_place(modes), k=3, min_separation_px=16)
+    assert [p.place_px for p in near] == [(6, 30), (25, 8)]
+
+
+@pytest.mark.parametrize('bad', [-1.0, float('nan'), float('inf'), True, 'wide'])
+def test_bad_min_separation_is_rejected(bad):
+    with pytest.raises(ValueError, match='min_separation_px'):
+        ProposalConfig(k=2, min_separation_px=bad)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from tvf_planner.search import (node_value, observation_l1, search, search_unbatched,
-                                SearchConfig)
+from tvf_planner.proposals import ProposedAction
+from tvf_planner.search import (action_log_prior, node_value, observation_l1, search,
+                                search_unbatched, SearchConfig)
 
 SIZE = 24
 ROTATIONS = 8
@@ -159,6 +160,61 @@ def test_search_prefers_the_foresight_closest_to_the_goal_over_the_gctn_favourit
     assert result.root_values[ranks.index(right_place)] > result.root_values[0]
 
 
+def near_tie_case():
+    """GCTN rates the place at `favourite` 4x the one at `slightly_better`; the goal block
+    sits between the two, one pixel nearer `slightly_better`, so foresight sees that one as
+    a little closer to the goal."""
+    block, favourite, slightly_better = (12, 12), (4, 8), (4, 11)
+    gctn = GaussianGctn(block, [(favourite, 0, 1.0), (slightly_better, 1, 0.25)])
+    goal = scene_with_blocks((4, 10))
+    return gctn, scene_with_blocks(block), goal, favourite, slightly_better
+
+
+def test_gctn_prior_keeps_the_favourite_when_foresight_sees_only_a_small_gain():
+    gctn, obs, goal, favourite, slightly_better = near_tie_case()
+    plain = search(gctn, BlockMover(), obs, goal, SearchConfig(k=2, depth=1))
+    assert plain.place_px == slightly_better  # the paper's value: the L1 alone
+    gain = plain.root_values[1] - plain.root_values[0]
+    assert 0 < gain
+    log_ratio = math.log(plain.root_proposals[1].value / plain.root_proposals[0].value)
+    assert log_ratio < -1.0
+    # A prior weight above gain / |log ratio| outweighs the small foresight gain ...
+    kept = search(gctn, BlockMover(), obs, goal,
+                  SearchConfig(k=2, depth=1, prior_weight=2 * gain / -log_ratio))
+    assert kept.place_px == favourite
+    assert kept.root_values[0] == pytest.approx(plain.root_values[0])  # argmax: no penalty
+    assert kept.root_values[1] == pytest.approx(plain.root_values[1]
+                                                + 2 * gain / -log_ratio * log_ratio)
+    # ... and one below it does not.
+    switched = search(gctn, BlockMover(), obs, goal,
+                      SearchConfig(k=2, depth=1, prior_weight=0.5 * gain / -log_ratio))
+    assert switched.place_px == slightly_better
+
+
+def test_gctn_prior_does_not_stop_a_clear_foresight_win():
+    block, gctn_favourite, right_place = (12, 12), (5, 18), (18, 5)
+    gctn = GaussianGctn(block, [(gctn_favourite, 0, 1.0), (right_place, 2, 0.6)])
+    result = search(gctn, BlockMover(), scene_with_blocks(block), scene_with_blocks(right_place),
+                    SearchConfig(k=2, depth=1, prior_weight=0.001))
+    assert result.place_px == right_place
+
+
+def test_action_log_prior_is_the_log_ratio_to_the_best_proposal():
+    best = ProposedAction((1, 1), (2, 2), 0, 0.5)
+    other = ProposedAction((1, 1), (9, 9), 3, 0.05)
+    assert action_log_prior(best, best) == 0.0
+    assert action_log_prior(other, best) == pytest.approx(math.log(0.1))
+    with pytest.raises(ValueError, match='positive'):
+        action_log_prior(ProposedAction((1, 1), (9, 9), 3, 0.0), best)
+
+
+def test_search_config_rejects_a_bad_prior_weight():
+    assert SearchConfig().prior_weight == 0.0  # the paper's value
+    for bad in (-0.1, float('nan'), float('inf'), 'some'):
+        with pytest.raises(ValueError, match='prior_weight'):
+            SearchConfig(prior_weight=bad)
+
+
 def test_discount_prefers_reaching_the_goal_sooner():
     config = SearchConfig(gamma=0.9, value_constant=1.0)
     l1 = torch.tensor([0.2, 0.2])
@@ -205,10 +261,11 @@ def random_pair(seed):
             torch.randn(4, SIZE, SIZE, generator=generator))
 
 
+@pytest.mark.parametrize('prior_weight', [0.0, 0.05])
 @pytest.mark.parametrize('seed, k, depth', RANDOM_CASES)
-def test_batched_and_one_by_one_search_agree(seed, k, depth):
+def test_batched_and_one_by_one_search_agree(seed, k, depth, prior_weight):
     obs, goal = random_pair(seed)
-    config = SearchConfig(k=k, depth=depth)
+    config = SearchConfig(k=k, depth=depth, prior_weight=prior_weight)
     batched = search(RandomGctn(seed), RandomForesight(), obs, goal, config)
     naive_gctn, naive_foresight = RandomGctn(seed), RandomForesight()
     naive = search_unbatched(naive_gctn, naive_foresight, obs, goal, config)
@@ -222,7 +279,7 @@ def test_batched_and_one_by_one_search_agree(seed, k, depth):
     assert (batched.gctn_evaluations, batched.vf_evaluations) == (
         naive.gctn_evaluations, naive.vf_evaluations) == config.full_tree_counts()
     chunked = search(RandomGctn(seed), RandomForesight(), obs, goal,
-                     SearchConfig(k=k, depth=depth, max_batch=3))
+                     SearchConfig(k=k, depth=depth, prior_weight=prior_weight, max_batch=3))
     assert chunked.plan == batched.plan
 
 
@@ -238,6 +295,13 @@ def test_random_cases_exercise_deep_plans_and_negative_values():
         assert len({p.place_px for p in result.root_proposals}) == k
         depths.add(result.best_depth)
     assert depths == {1, 2, 3}
+    # And the prior-weight variant of the agreement test walks other paths.
+    changed = sum(search(RandomGctn(seed), RandomForesight(), *random_pair(seed),
+                         SearchConfig(k, depth, prior_weight=0.05)).plan
+                  != search(RandomGctn(seed), RandomForesight(), *random_pair(seed),
+                            SearchConfig(k, depth)).plan
+                  for seed, k, depth in RANDOM_CASES)
+    assert changed >= 3
 
 
 @pytest.mark.parametrize('kwargs', [dict(depth=0), dict(gamma=0.0), dict(gamma=1.5),

@@ -11,6 +11,10 @@ TVF instead proposes K place actions, one per mode of Q_place:
 5. each cluster's best pixel under Q~, with its best rotation theta~, is one place
    proposal, paired with the single argmax pick.
 
+6. optionally (`min_separation_px` > 0, not in the paper), a proposal closer than that to
+   a better one is dropped: it is the same mode of Q_place that K-means cut in two, and
+   its best pixel is only the mode's flank, a worse version of the better proposal.
+
 When fewer than K pixels survive steps 2-3, every surviving pixel is its own cluster and
 fewer than K proposals come back (a sharply peaked Q_place has a single mode, and
 inventing others would only add noise). The proposals are distinct place pixels, sorted
@@ -44,12 +48,15 @@ class ProposalConfig:
     alpha: keep place pixels whose value exceeds alpha * the map's maximum, in (0, 1).
     top_n: at most this many of the kept pixels (the best ones) are clustered (N).
     rng_seed: K-means random_state, so that proposals are deterministic.
+    min_separation_px: a cluster's place pixel closer than this (Euclidean, pixels) to a
+        better proposal's is dropped (step 6); 0, the default, keeps every cluster.
     """
 
     k: int = 3
     alpha: float = 0.01
     top_n: int = 100
     rng_seed: int = 0
+    min_separation_px: float = 0.0
 
     def __post_init__(self):
         if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 1:
@@ -64,6 +71,11 @@ class ProposalConfig:
         if isinstance(self.rng_seed, bool) or not isinstance(self.rng_seed, int) \
                 or self.rng_seed < 0:
             raise ValueError(f'rng_seed must be an integer >= 0, got {self.rng_seed!r}')
+        if isinstance(self.min_separation_px, bool) \
+                or not isinstance(self.min_separation_px, (int, float)) \
+                or not math.isfinite(self.min_separation_px) or self.min_separation_px < 0:
+            raise ValueError(f'min_separation_px must be a finite number >= 0, got '
+                             f'{self.min_separation_px!r}')
 
 
 @dataclass(frozen=True)
@@ -109,14 +121,16 @@ def _argmax_pixel(values: np.ndarray) -> Tuple[int, int]:
 
 
 def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: float = 0.01,
-                    top_n: int = 100, rng_seed: int = 0) -> List[ProposedAction]:
+                    top_n: int = 100, rng_seed: int = 0,
+                    min_separation_px: float = 0.0) -> List[ProposedAction]:
     """At most `k` distinct pick-and-place proposals from GCTN's maps (module docstring).
 
     q_pick: (H, W) non-negative; q_place: (H, W, R) non-negative, evaluated at the argmax
     pick. Returns the proposals sorted by value, best first; fewer than `k` when fewer
     than `k` place pixels pass the alpha threshold.
     """
-    config = ProposalConfig(k=k, alpha=alpha, top_n=top_n, rng_seed=rng_seed)
+    config = ProposalConfig(k=k, alpha=alpha, top_n=top_n, rng_seed=rng_seed,
+                            min_separation_px=min_separation_px)
     q_pick, q_place = _check_maps(q_pick, q_place)
     pick_px = _argmax_pixel(q_pick)
     best_value = q_place.max(axis=2)  # (H, W): Q~
@@ -140,6 +154,8 @@ def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: floa
         # `kept` is sorted best first, so a cluster's first member is its best pixel.
         _, first_members = np.unique(labels, return_index=True)
         chosen = kept[np.sort(first_members)]
+    if config.min_separation_px > 0 and len(chosen) > 1:
+        chosen = _separated(chosen, best_value.shape, config.min_separation_px)
     proposals = []
     for flat in chosen:
         row, col = np.unravel_index(int(flat), best_value.shape)
@@ -149,11 +165,24 @@ def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: floa
     return proposals
 
 
+def _separated(chosen: np.ndarray, shape: Tuple[int, int], min_separation_px: float
+               ) -> np.ndarray:
+    """The flat pixels of `chosen` (best first) less those closer than
+    `min_separation_px` to a better one that is kept."""
+    pixels = np.stack(np.unravel_index(chosen, shape), axis=1).astype(np.float64)
+    keep: List[int] = []
+    for index, pixel in enumerate(pixels):
+        if all(np.hypot(*(pixel - pixels[other])) >= min_separation_px for other in keep):
+            keep.append(index)
+    return chosen[keep]
+
+
 def propose_with_config(q_pick: np.ndarray, q_place: np.ndarray,
                         config: ProposalConfig) -> List[ProposedAction]:
     """`propose_actions` with the parameters of `config`."""
     return propose_actions(q_pick, q_place, config.k, alpha=config.alpha, top_n=config.top_n,
-                           rng_seed=config.rng_seed)
+                           rng_seed=config.rng_seed,
+                           min_separation_px=config.min_separation_px)
 
 
 def argmax_action(q_pick: np.ndarray, q_place: np.ndarray) -> ProposedAction:

@@ -5,10 +5,11 @@ From the root observation, every node is expanded by the multi-modal proposal
 foresight model (one VF evaluation, the imagined next observation), down to depth
 d_max. Every node n at depth d >= 1 gets the value
 
-    V(n) = gamma^(d - 1) * (C - L1(o_n, o_goal))
+    V(n) = gamma^(d - 1) * (C - L1(o_n, o_goal)) + lambda * sum_path log(Q(a) / Q(a*))
 
 (`node_value` and `observation_l1`; the L1 weights the height channel `height_weight`
-times each colour channel, see SearchConfig), and the search returns the first action on the path
+times each colour channel, see SearchConfig; the last term, GCTN's prior on the actions
+along the path against each node's argmax a*, is off at the paper's lambda = 0), and the search returns the first action on the path
 to the best node, with that action's imagined next observation (the depth-1 node on the
 path). A full tree with K proposals everywhere costs sum_{d=0..D-1} K^d GCTN and
 sum_{d=1..D} K^d VF evaluations (K = 3, D = 3: 13 and 39).
@@ -67,6 +68,12 @@ class SearchConfig:
         states of the unseen test episodes valid more often (95.4% -> 96.4% at K = 2;
         bench/bench_proposals.py), but in closed loop TVF-Small did no better with it (66.9%
         against 69.4% unseen success; bench/results/evaluation_attempt2.md).
+    prior_weight: lambda >= 0 of the GCTN prior added to every node's value,
+        lambda * sum over the path of log(Q(a) / Q(argmax)) (`path_log_prior`), so that an
+        action GCTN rates far below its best must look that much closer to the goal in
+        foresight before it is chosen; 0, the default, is the paper's value.
+    min_separation_px: proposals closer than this to a better one of the same node are
+        dropped (ProposalConfig); 0, the default, is the paper's proposal.
     max_batch: largest batch sent to a model at once; None sends each depth as one batch.
     """
 
@@ -78,6 +85,8 @@ class SearchConfig:
     alpha: float = 0.01
     top_n: int = 100
     rng_seed: int = 0
+    prior_weight: float = 0.0
+    min_separation_px: float = 0.0
     max_batch: Optional[int] = None
 
     def __post_init__(self):
@@ -91,6 +100,10 @@ class SearchConfig:
                 and math.isfinite(self.height_weight)):
             raise ValueError(f'height_weight must be a finite number >= 0, got '
                              f'{self.height_weight!r}')
+        if not (isinstance(self.prior_weight, (int, float)) and self.prior_weight >= 0.0
+                and math.isfinite(self.prior_weight)):
+            raise ValueError(f'prior_weight must be a finite number >= 0, got '
+                             f'{self.prior_weight!r}')
         if self.max_batch is not None and (isinstance(self.max_batch, bool)
                                            or not isinstance(self.max_batch, int)
                                            or self.max_batch < 1):
@@ -101,7 +114,8 @@ class SearchConfig:
     @property
     def proposal(self) -> ProposalConfig:
         return ProposalConfig(k=self.k, alpha=self.alpha, top_n=self.top_n,
-                              rng_seed=self.rng_seed)
+                              rng_seed=self.rng_seed,
+                              min_separation_px=self.min_separation_px)
 
     def full_tree_counts(self) -> Tuple[int, int]:
         """(GCTN, VF) evaluations of a tree where every node gets all k proposals."""
@@ -165,6 +179,15 @@ def observation_l1(observations: torch.Tensor, goal: torch.Tensor,
 def node_value(l1: torch.Tensor, depth: int, config: SearchConfig) -> torch.Tensor:
     """V = gamma^(depth - 1) * (C - L1) for nodes at `depth` >= 1."""
     return config.gamma ** (depth - 1) * (config.value_constant - l1)
+
+
+def action_log_prior(action: ProposedAction, best: ProposedAction) -> float:
+    """log(Q(action) / Q(best)) <= 0: how much less GCTN rates `action` than the best
+    proposal of the same node (`best`, GCTN's argmax, the first proposal)."""
+    if not best.value > 0.0 or not action.value > 0.0:
+        raise ValueError(f'proposal values must be positive, got {action.value} and '
+                         f'{best.value}')
+    return min(0.0, math.log(action.value / best.value))
 
 
 def _check_pair(observation: torch.Tensor, goal: torch.Tensor) -> None:
@@ -237,6 +260,7 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
     frontier = observation[None]  # (B, 4, H, W), B = nodes of the current depth
     frontier_paths: List[Tuple[ProposedAction, ...]] = [()]
     frontier_roots: List[int] = [0]
+    frontier_priors: List[float] = [0.0]  # sum of the log priors along each path
     best: Optional[_Best] = None
     root_proposals: List[ProposedAction] = []
     root_values: List[float] = []
@@ -249,6 +273,7 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
             expanded += len(frontier)
             parents: List[int] = []
             actions: List[ProposedAction] = []
+            priors: List[float] = []
             num_rotations = maps[0][1].shape[-1]
             node = 0
             for q_pick, q_place in maps:
@@ -256,6 +281,8 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
                     proposed = propose_with_config(q_pick[b], q_place[b], proposal_config)
                     actions.extend(proposed)
                     parents.extend([node] * len(proposed))
+                    priors.extend(frontier_priors[node] + action_log_prior(a, proposed[0])
+                                  for a in proposed)
                     node += 1
             parent_index = torch.tensor(parents, dtype=torch.long, device=frontier.device)
             children = torch.cat(_in_chunks(
@@ -263,8 +290,9 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
                                         num_rotations),
                 len(actions), config.max_batch))  # (M, 4, H, W)
             vf_evaluations += len(actions)
-            values = node_value(observation_l1(children, goal, config.height_weight), depth,
-                                config).tolist()
+            values = (node_value(observation_l1(children, goal, config.height_weight), depth,
+                                 config)
+                      + config.prior_weight * torch.tensor(priors, dtype=torch.float64)).tolist()
             paths = [frontier_paths[p] + (a,) for p, a in zip(parents, actions)]
             roots = list(range(len(actions))) if depth == 1 else \
                 [frontier_roots[p] for p in parents]
@@ -276,6 +304,7 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
                 if best is None or value > best.value:
                     best = _Best(value, depth, path, root)
             frontier, frontier_paths, frontier_roots = children, paths, roots
+            frontier_priors = priors
     return _result(best, num_rotations, root_proposals, root_values, first_children, expanded,
                    vf_evaluations)
 
@@ -295,7 +324,7 @@ def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
     counts = {'gctn': 0, 'vf': 0, 'rotations': 0}
 
     def expand(obs: torch.Tensor, depth: int, ranks: Tuple[int, ...],
-               path: Tuple[ProposedAction, ...]) -> None:
+               path: Tuple[ProposedAction, ...], path_prior: float) -> None:
         q_pick, q_place = _gctn_maps(gctn, obs[None], goal)
         counts['gctn'] += 1
         counts['rotations'] = q_place.shape[-1]
@@ -304,13 +333,15 @@ def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
             child = _foresight(foresight, obs[None], [action], q_place.shape[-1])[0]
             counts['vf'] += 1
             l1 = observation_l1(child[None], goal, config.height_weight)
-            value = float(node_value(l1, depth, config)[0])
+            prior = path_prior + action_log_prior(action, proposed[0])
+            value = float(node_value(l1, depth, config)[0]
+                          + config.prior_weight * torch.tensor(prior, dtype=torch.float64))
             nodes.append((value, depth, ranks + (rank,), path + (action,), child))
             if depth < config.depth:
-                expand(child, depth + 1, ranks + (rank,), path + (action,))
+                expand(child, depth + 1, ranks + (rank,), path + (action,), prior)
 
     with torch.inference_mode():
-        expand(observation, 1, (), ())
+        expand(observation, 1, (), (), 0.0)
     value, depth, ranks, path, _ = min(nodes, key=lambda n: (-n[0], n[1], n[2]))
     first = [n for n in nodes if n[1] == 1]
     root_values = [max(n[0] for n in nodes if n[2][0] == root[2][0]) for root in first]
