@@ -8,8 +8,9 @@
 Runs tvf-evaluate's loop (`evaluate_policy`) once per policy on the same test seeds and
 writes bench/results/evaluation.json (results keyed by policy) and evaluation.md (one
 table, a success % and a progress % column per policy, like the paper's). The policies
-can run as separate processes (say `OMP_NUM_THREADS=1` for each, two on two cores) and
-`--merge` then joins their result files into one evaluation.json and table.
+can run as separate processes (say `OMP_NUM_THREADS=1` for each, two on two cores), and so
+can one policy's tasks (`--tasks train` beside `--tasks unseen`); `--merge` then joins
+their result files into one evaluation.json and table.
 """
 
 import argparse
@@ -21,8 +22,9 @@ import time
 
 from tqdm import tqdm
 
-from tvf_planner.evaluate import (DEFAULT_GCTN, DEFAULT_VF, evaluate_policy, EXECUTIONS,
-                                  results_markdown, write_results)
+from tvf_planner.evaluate import (combine_task_results, DEFAULT_GCTN, DEFAULT_VF,
+                                  evaluate_policy, EXECUTIONS, results_markdown,
+                                  write_results)
 from tvf_planner.generate_demos import resolve_tasks
 from tvf_planner.policies import load_policy, POLICY_NAMES, TvfPolicy
 from tvf_sim_bridge.world import SimWorld
@@ -102,7 +104,9 @@ def main(argv=None) -> int:
 
 def merge(paths, output_dir: Path, stem: str) -> int:
     """Join result files written by this script (keyed by policy, or one policy's results
-    as evaluate_policy returns them) into one; a policy in two files is an error."""
+    as evaluate_policy returns them) into one. A policy in two files must have been run on
+    disjoint tasks with the same settings; its tasks are then combined
+    (`combine_task_results`)."""
     results = {}
     for path in paths:
         try:
@@ -113,9 +117,11 @@ def merge(paths, output_dir: Path, stem: str) -> int:
         by_policy = {loaded['policy']: loaded} if 'policy' in loaded else loaded
         for name, value in by_policy.items():
             if name in results:
-                print(f'error: policy {name} appears in more than one file ({path})',
-                      file=sys.stderr)
-                return 2
+                try:
+                    value = combine_task_results(results[name], value)
+                except ValueError as error:
+                    print(f'error: policy {name} in {path}: {error}', file=sys.stderr)
+                    return 2
             results[name] = value
     json_path, md_path = write_results(output_dir, results, stem=stem)
     print(results_markdown(results), end='')

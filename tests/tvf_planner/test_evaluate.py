@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from tvf_perception.observation import Observation
-from tvf_planner.evaluate import (evaluate_policy, main, results_markdown, split_averages,
-                                  timing_summary, write_results)
+from tvf_planner.evaluate import (combine_task_results, evaluate_policy, main,
+                                  results_markdown, split_averages, timing_summary,
+                                  write_results)
 from tvf_planner.policies import GctnPolicy, OraclePolicy, PlanStep, Policy
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld
@@ -161,6 +162,51 @@ def test_markdown_table_groups_tasks_by_split_with_averages(tmp_path):
     json_path, md_path = write_results(tmp_path, results, stem='evaluation')
     assert set(json.loads(json_path.read_text())) == {'gctn', 'tvf-large'}
     assert md_path.read_text() == table
+
+
+def task_run(tasks, successes, step_times, wall_time_s, base_seed=0):
+    """A results dict of one policy in the form evaluate_policy returns."""
+    rows = {}
+    for (name, split), success, times in zip(tasks, successes, step_times):
+        details = [{'seed': 1, 'success': success, 'progress': float(success),
+                    'steps': [{'planning_time_s': t} for t in times]}]
+        rows[name] = {'split': split, 'episodes': 1, 'success_rate': float(success),
+                      'mean_progress': float(success), 'planning_time_s': timing_summary(times),
+                      'episodes_detail': details}
+    return {'policy': 'tvf-small', 'base_seed': base_seed, 'episodes_per_task': 1,
+            'execution': 'carry', 'search_config': {'k': 2, 'prior_weight': 0.01},
+            'tasks': rows, 'averages': split_averages(rows),
+            'planning_time_s': timing_summary([t for ts in step_times for t in ts]),
+            'wall_time_s': wall_time_s}
+
+
+def test_runs_over_disjoint_tasks_combine_into_one():
+    train = task_run([('row', 'train'), ('tower', 'train')], [True, False],
+                     [[0.1, 0.2], [0.3]], 10.0)
+    unseen = task_run([('stair-2', 'unseen'), ('building', 'unseen')], [True, True],
+                      [[0.4], [0.5, 0.6, 0.7]], 5.0)
+    combined = combine_task_results(train, unseen)
+    assert list(combined['tasks']) == ['row', 'tower', 'stair-2', 'building']
+    assert combined['averages']['train']['success_rate'] == pytest.approx(0.5)
+    assert combined['averages']['unseen']['success_rate'] == pytest.approx(1.0)
+    assert combined['planning_time_s']['steps'] == 7
+    assert combined['planning_time_s']['median_s'] == pytest.approx(0.4)
+    assert combined['wall_time_s'] == pytest.approx(15.0)
+    assert combined['search_config'] == train['search_config']
+    assert 'unseen' not in train['averages']  # the inputs are left as they were
+
+
+def test_runs_that_differ_or_overlap_are_not_combined():
+    train = task_run([('row', 'train')], [True], [[0.1]], 1.0)
+    with pytest.raises(ValueError, match='both hold tasks'):
+        combine_task_results(train, task_run([('row', 'train')], [False], [[0.2]], 1.0))
+    with pytest.raises(ValueError, match='base_seed'):
+        combine_task_results(train, task_run([('tower', 'train')], [True], [[0.2]], 1.0,
+                                             base_seed=1000))
+    other_search = task_run([('tower', 'train')], [True], [[0.2]], 1.0)
+    other_search['search_config'] = {'k': 2, 'prior_weight': 0.0}
+    with pytest.raises(ValueError, match='search_config'):
+        combine_task_results(train, other_search)
 
 
 def test_timing_summary_reports_median_and_spread():

@@ -226,6 +226,34 @@ def _evaluate(policy: Policy, tasks: Sequence[TaskSpec], episodes: int, world: S
     return results
 
 
+# Result keys that are summaries of the tasks, recomputed when runs are combined.
+_TASK_SUMMARIES = ('tasks', 'averages', 'planning_time_s', 'wall_time_s')
+
+
+def combine_task_results(first: Mapping[str, Any], second: Mapping[str, Any]
+                         ) -> Dict[str, Any]:
+    """One policy's results from two runs over disjoint tasks (say the training and the
+    unseen tasks in two processes) as if from one: the tasks of both, the split averages
+    and the planning-time summary recomputed from the episodes, the wall times added.
+    Runs that differ in anything else (policy, seeds, episodes, checkpoints, execution,
+    search settings), or share a task, are refused with ValueError."""
+    settings = [{key: value for key, value in run.items() if key not in _TASK_SUMMARIES}
+                for run in (first, second)]
+    if settings[0] != settings[1]:
+        differing = sorted(key for key in set(settings[0]) | set(settings[1])
+                           if settings[0].get(key) != settings[1].get(key))
+        raise ValueError(f'cannot combine runs that differ in {differing}')
+    shared = sorted(set(first['tasks']) & set(second['tasks']))
+    if shared:
+        raise ValueError(f'cannot combine runs that both hold tasks {shared}')
+    tasks = {**first['tasks'], **second['tasks']}
+    times = [step['planning_time_s'] for task in tasks.values()
+             for episode in task['episodes_detail'] for step in episode['steps']]
+    return {**settings[0], 'tasks': tasks, 'averages': split_averages(tasks),
+            'planning_time_s': timing_summary(times),
+            'wall_time_s': float(first['wall_time_s']) + float(second['wall_time_s'])}
+
+
 def split_averages(task_results: Mapping[str, Mapping[str, Any]]) -> Dict[str, Any]:
     """Per split ('train', 'unseen'): the mean over its tasks of success rate and progress."""
     averages = {}

@@ -37,13 +37,18 @@ from tvf_sim_bridge.world import SimWorld
 POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 # The paper's two TVF variants: (K, depth).
 TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3, 3)}
-# Search options of a variant that differ from SearchConfig's (the paper's) defaults: none.
-# This GCTN's place maps are sharp (at alpha = 0.01 about 13 pixels pass, 6 px apart;
-# bench/results/proposals.json), and alpha = 1e-4 looked better for TVF-Small on the test
-# seeds (71.9% against 69.4%, evaluation_attempt3.md), but on separate validation seeds it
-# was worse for both variants (bench/results/validation_alpha.md: TVF-Small 63.7% against 66.3%,
-# TVF-Large 68.8% against 71.2% unseen), so both keep the paper's 0.01.
-TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {}
+# Search options of the variants that differ from SearchConfig's (the paper's) defaults.
+# Both add GCTN's log prior to the node value (SearchConfig.prior_weight). Imagined outcomes
+# are often a near tie in L1, and foresight error then decided: at the paper's value
+# TVF-Small left GCTN's argmax on 40% of steps and did worse than GCTN alone on validation
+# seeds (base 1000, 20 per unseen task: 68.8% against 70.0%). The weight was chosen on those
+# seeds only (0 / 0.001 / 0.002 / 0.005 / 0.01 / 0.02 / 0.05 for TVF-Small:
+# bench/results/validation_prior.md): 0.01 was best, 77.5%, leaving the argmax on 6% of
+# steps, where foresight sees a clear gain. TVF-Large at 0.01 on the same seeds: 80.0%, and
+# 80.0% against 71.2% on the 10 per task it was run on without the prior. The threshold
+# stays the paper's 0.01: 1e-4 was worse on validation seeds for both (validation_alpha.md).
+TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {'tvf-small': {'prior_weight': 0.01},
+                                                  'tvf-large': {'prior_weight': 0.01}}
 
 
 class NoActionError(RuntimeError):
