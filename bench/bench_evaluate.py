@@ -51,7 +51,7 @@ def main(argv=None) -> int:
                         help="weight of GCTN's log prior in the TVF value (default: "
                              "SearchConfig's)")
     parser.add_argument('--min-separation-px', type=float, default=None,
-                        help="TVF proposals closer than this to a better one are dropped "
+                        help='TVF proposals closer than this to a better one are dropped '
                              "(default: SearchConfig's)")
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")

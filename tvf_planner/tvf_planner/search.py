@@ -8,11 +8,13 @@ d_max. Every node n at depth d >= 1 gets the value
     V(n) = gamma^(d - 1) * (C - L1(o_n, o_goal)) + lambda * sum_path log(Q(a) / Q(a*))
 
 (`node_value` and `observation_l1`; the L1 weights the height channel `height_weight`
-times each colour channel, see SearchConfig; the last term, GCTN's prior on the actions
-along the path against each node's argmax a*, is off at the paper's lambda = 0), and the search returns the first action on the path
-to the best node, with that action's imagined next observation (the depth-1 node on the
-path). A full tree with K proposals everywhere costs sum_{d=0..D-1} K^d GCTN and
-sum_{d=1..D} K^d VF evaluations (K = 3, D = 3: 13 and 39).
+times each colour channel, see SearchConfig). The last term is not the paper's: GCTN's
+prior on the actions along the path, each against its node's argmax a*
+(`action_log_prior`); lambda = `prior_weight` = 0 is the paper's value. The search
+returns the first action on the path to the best node, with that action's imagined next
+observation (the depth-1 node on the path). A full tree with K proposals everywhere
+costs sum_{d=0..D-1} K^d GCTN and sum_{d=1..D} K^d VF evaluations (K = 3, D = 3: 13 and
+39).
 
 `search` sends all nodes of one depth through GCTN as one batch and all their children
 through the foresight model as one batch (optionally split into chunks of `max_batch`).
@@ -69,7 +71,7 @@ class SearchConfig:
         bench/bench_proposals.py), but in closed loop TVF-Small did no better with it (66.9%
         against 69.4% unseen success; bench/results/evaluation_attempt2.md).
     prior_weight: lambda >= 0 of the GCTN prior added to every node's value,
-        lambda * sum over the path of log(Q(a) / Q(argmax)) (`path_log_prior`), so that an
+        lambda * sum over the path of log(Q(a) / Q(argmax)) (`action_log_prior`), so that an
         action GCTN rates far below its best must look that much closer to the goal in
         foresight before it is chosen; 0, the default, is the paper's value.
     min_separation_px: proposals closer than this to a better one of the same node are
