@@ -114,7 +114,7 @@ def test_tvf_policy_takes_the_action_whose_foresight_matches_the_goal(name):
     assert np.allclose(step.imagined_next.height_m, goal.height_m, atol=1e-6)
     # C - L1 = 1 at the goal, less the GCTN prior on the weaker mode (0.6 of the strong
     # one's peak): a clear foresight win still beats the prior.
-    prior = 0.01 * math.log(0.6)
+    prior = {'tvf-small': 0.01, 'tvf-large': 0.005}[name] * math.log(0.6)
     assert step.info['value'] == pytest.approx(1.0 + prior, abs=1e-4)
     expected = {'tvf-small': (1, 2), 'tvf-large': (13, 39)}[name]
     assert (step.info['gctn_evaluations'], step.info['vf_evaluations']) == expected
@@ -136,7 +136,7 @@ def test_make_policy_builds_the_named_variants():
     # GCTN's prior in both variants' value (chosen on validation seeds); the paper's plain
     # value for any other K and depth.
     assert (small.config.prior_weight, large.config.prior_weight,
-            custom.config.prior_weight) == (0.01, 0.01, 0.0)
+            custom.config.prior_weight) == (0.01, 0.005, 0.0)
     assert isinstance(make_policy('gctn', gctn=gctn, workspace=WORKSPACE), GctnPolicy)
 
 

@@ -41,14 +41,14 @@ TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3
 # Both add GCTN's log prior to the node value (SearchConfig.prior_weight). Imagined outcomes
 # are often a near tie in L1, and foresight error then decided: at the paper's value
 # TVF-Small left GCTN's argmax on 40% of steps and did worse than GCTN alone on validation
-# seeds (base 1000, 20 per unseen task: 68.8% against 70.0%). The weight was chosen on those
-# seeds only (0 / 0.001 / 0.002 / 0.005 / 0.01 / 0.02 / 0.05 for TVF-Small:
-# bench/results/validation_prior.md): 0.01 was best, 77.5%, leaving the argmax on 6% of
-# steps, where foresight sees a clear gain. TVF-Large at 0.01 on the same seeds: 80.0%, and
-# 80.0% against 71.2% on the 10 per task it was run on without the prior. The threshold
-# stays the paper's 0.01: 1e-4 was worse on validation seeds for both (validation_alpha.md).
+# seeds (base 1000, 20 per unseen task: 68.8% against 70.0%). The weights were chosen on
+# those seeds only (bench/results/validation_prior.md), the best unseen success, ties to
+# the smaller weight: TVF-Small 0.01 (77.5%; 0 gave 68.8%, 0.002 75.6%, 0.005 76.9%, 0.02
+# 74.4%, 0.05 73.8%), TVF-Large 0.005 (80.0%; 0 gave 74.4%, 0.002 78.8%, 0.01 80.0%).
+# The threshold stays the paper's 0.01: 1e-4 was worse on validation seeds for both
+# (validation_alpha.md).
 TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {'tvf-small': {'prior_weight': 0.01},
-                                                  'tvf-large': {'prior_weight': 0.01}}
+                                                  'tvf-large': {'prior_weight': 0.005}}
 
 
 class NoActionError(RuntimeError):
