@@ -336,8 +336,7 @@ def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
             counts['vf'] += 1
             l1 = observation_l1(child[None], goal, config.height_weight)
             prior = path_prior + action_log_prior(action, proposed[0])
-            value = float(node_value(l1, depth, config)[0]
-                          + config.prior_weight * torch.tensor(prior, dtype=torch.float64))
+            value = float(node_value(l1, depth, config)[0]) + config.prior_weight * prior
             nodes.append((value, depth, ranks + (rank,), path + (action,), child))
             if depth < config.depth:
                 expand(child, depth + 1, ranks + (rank,), path + (action,), prior)
