@@ -22,11 +22,12 @@ import time
 
 from tqdm import tqdm
 
-from tvf_planner.evaluate import (combine_task_results, DEFAULT_GCTN, DEFAULT_VF,
-                                  evaluate_policy, EXECUTIONS, results_markdown,
-                                  write_results)
-from tvf_planner.generate_demos import resolve_tasks
-from tvf_planner.policies import load_policy, POLICY_NAMES, TvfPolicy
+from tvf_planner.search.policies import POLICY_NAMES, TvfPolicy
+from tvf_sim_bridge.oracle_policy import load_sim_policy
+from tvf_sim_bridge.tools.evaluate import (combine_task_results, DEFAULT_GCTN, DEFAULT_VF,
+                                           evaluate_policy, EXECUTIONS, results_markdown,
+                                           write_results)
+from tvf_sim_bridge.tools.generate_demos import resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
 POLICIES = ('gctn', 'tvf-small', 'tvf-large')
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
             total=len(args.policies) * len(specs) * args.episodes, unit='episode',
             file=sys.stderr) as progress:
         for name in args.policies:
-            policy = load_policy(name, gctn_path=args.gctn, vf_path=args.vf, world=world)
+            policy = load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf)
             changes = {key: value for key, value in (('alpha', args.alpha),
                                                      ('height_weight', args.height_weight),
                                                      ('prior_weight', args.prior_weight),

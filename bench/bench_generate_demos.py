@@ -14,7 +14,7 @@ import tempfile
 import time
 
 from tvf_perception.atomic_io import atomic_write_json
-from tvf_planner import generate_demos
+from tvf_sim_bridge.tools import generate_demos
 
 
 def main(argv=None) -> int:

@@ -42,17 +42,18 @@ from tqdm import tqdm
 
 from tvf_perception import ros_interfaces
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
-from tvf_planner.demo import (_child_specs, DemoDriver, DemoError, EpisodeRun, ExecutorFinal,
-                              planner_spec, raise_on_sigterm, restart_child, ros_environment,
-                              run_episode, running_graph, StampedArrival, STARTUP_TIMEOUT_S,
-                              wait_for_graph)
-from tvf_planner.evaluate import (evaluate_policy, EXECUTIONS, results_markdown,
-                                  split_averages, timing_summary)
-from tvf_planner.generate_demos import resolve_tasks
-from tvf_planner.planner_node import STATUS_WAITING
-from tvf_planner.policies import load_policy, POLICY_NAMES, TVF_VARIANTS
-from tvf_planner.shipped_models import default_gctn_path, default_vf_path
+from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.nodes.planner_node import STATUS_WAITING
+from tvf_planner.search.policies import POLICY_NAMES, TVF_VARIANTS
+from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.tasks import TaskSpec
+from tvf_sim_bridge.tools.demo import (_child_specs, DemoDriver, DemoError, EpisodeRun,
+                                       ExecutorFinal, planner_spec, raise_on_sigterm,
+                                       restart_child, ros_environment, run_episode, running_graph,
+                                       StampedArrival, STARTUP_TIMEOUT_S, wait_for_graph)
+from tvf_sim_bridge.tools.evaluate import (evaluate_policy, EXECUTIONS, results_markdown,
+                                           split_averages, timing_summary)
+from tvf_sim_bridge.tools.generate_demos import resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
 DEFAULT_OUTPUT = Path('bench/results/graph_vs_evaluate.json')
@@ -350,7 +351,7 @@ def main(argv=None) -> int:
           f'{len(specs)} task(s) x {args.episodes} episode(s), base seed {args.seed}',
           flush=True)
     with SimWorld(with_robot=args.execution == 'arm') as world:
-        policy = load_policy(args.policy, gctn_path=args.gctn, vf_path=args.vf, world=world)
+        policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf)
         with tqdm(total=len(specs) * args.episodes, unit='episode', desc=EVALUATE,
                   file=sys.stderr) as progress:
             evaluated = evaluate_policy(policy, specs, args.episodes, world,

@@ -23,9 +23,9 @@ import torch
 
 from tvf_perception.atomic_io import atomic_write_json
 from tvf_perception.workspace import load_workspace
+from tvf_planner.learning.train import make_sampler, validate
+from tvf_planner.learning.training_data import first_episodes_per_task, load_episode_arrays
 from tvf_planner.models.checkpoint import load_model, read_checkpoint
-from tvf_planner.train import make_sampler, validate
-from tvf_planner.training_data import first_episodes_per_task, load_episode_arrays
 from tvf_sim_bridge.tasks import task_names
 
 # REFERENCE section 5 (10 demos per task).

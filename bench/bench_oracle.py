@@ -14,8 +14,9 @@ import time
 from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_json
-from tvf_planner.dataset import episode_seed, scene_rng
+from tvf_planner.learning.dataset import episode_seed
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
+from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.tasks import load_task, task_names
 from tvf_sim_bridge.world import SimWorld
 

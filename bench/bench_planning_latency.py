@@ -22,11 +22,13 @@ from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_json
 from tvf_perception.observation import Observation
-from tvf_planner.dataset import episode_seed, scene_rng
-from tvf_planner.evaluate import DEFAULT_GCTN, DEFAULT_VF, timing_summary
-from tvf_planner.policies import load_policy, Policy
+from tvf_planner.learning.dataset import episode_seed
+from tvf_planner.search.policies import Policy
+from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
+from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.tools.evaluate import DEFAULT_GCTN, DEFAULT_VF, timing_summary
 from tvf_sim_bridge.world import SimWorld
 
 POLICIES = ('gctn', 'tvf-small', 'tvf-large')
@@ -89,7 +91,7 @@ def main(argv=None) -> int:
         return 2
     started = time.monotonic()
     with SimWorld(with_robot=False) as world:
-        policies = {name: load_policy(name, gctn_path=args.gctn, vf_path=args.vf, world=world)
+        policies = {name: load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf)
                     for name in POLICIES}
         states = collect_states(world, args.tasks, args.episodes)
     if len(states) < args.min_steps:

@@ -10,7 +10,7 @@ episodes (whose info records the true block and target poses) this runs GCTN onc
 for each (alpha, K), the proposal step of the search (`propose_actions`) and a depth-1
 search with the foresight model; it reports the share of steps whose argmax action is
 valid, whose proposals hold at least one valid action and whose depth-1 choice is valid
-(`train.one_step_validity`: a movable block to within 1 cm and 15 degrees of a fillable
+(`action_validity.one_step_validity`: a movable block to within 1 cm and 15 degrees of a fillable
 target), the number of pixels that pass the alpha threshold and the mean distance
 between the proposals in pixels. No simulation: minutes on the CPU.
 """
@@ -27,13 +27,13 @@ from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_json
 from tvf_perception.workspace import load_workspace
+from tvf_planner.learning.training_data import first_episodes_per_task, load_episode_arrays
 from tvf_planner.models.checkpoint import load_model
-from tvf_planner.policies import (as_action_value_model, as_foresight_model,
-                                  pixel_action_to_pick_place)
-from tvf_planner.proposals import argmax_action, propose_actions
-from tvf_planner.search import search, SearchConfig
-from tvf_planner.train import one_step_validity
-from tvf_planner.training_data import first_episodes_per_task, load_episode_arrays
+from tvf_planner.search.policies import (as_action_value_model, as_foresight_model,
+                                         pixel_action_to_pick_place)
+from tvf_planner.search.proposals import argmax_action, propose_actions
+from tvf_planner.search.tree_search import search, SearchConfig
+from tvf_sim_bridge.action_validity import one_step_validity
 from tvf_sim_bridge.tasks import load_task, task_names
 
 

@@ -39,7 +39,7 @@ def test_colcon_builds_workspace_and_installs_executables(repo_root, tmp_path):
     assert '4 packages finished' in result.stdout
     for package in PACKAGES:
         assert (tmp_path / 'install' / package / 'share' / package / 'package.xml').is_file()
-    executable = tmp_path / 'install' / 'tvf_planner' / 'lib' / 'tvf_planner'
+    executable = tmp_path / 'install' / 'tvf_sim_bridge' / 'lib' / 'tvf_sim_bridge'
     executable = executable / 'tvf-generate-demos'
     assert os.access(executable, os.X_OK)
     shown = subprocess.run([str(executable), '--help'], env=env, capture_output=True, text=True,

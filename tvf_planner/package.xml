@@ -8,7 +8,6 @@
   <license>Apache-2.0</license>
 
   <exec_depend>tvf_perception</exec_depend>
-  <exec_depend>tvf_sim_bridge</exec_depend>
   <exec_depend>tvf_executor</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
@@ -19,7 +18,6 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
 

@@ -27,7 +27,7 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
     install_requires=['numpy', 'pyyaml', 'torch', 'scikit-learn', 'tqdm',
-                      'tvf_perception', 'tvf_sim_bridge', 'tvf_executor'],
+                      'tvf_perception', 'tvf_executor'],
     zip_safe=True,
     maintainer='TVF-ROS developers',
     maintainer_email='tvf-ros@example.com',
@@ -35,12 +35,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'tvf-generate-demos = tvf_planner.generate_demos:main',
-            'tvf-train = tvf_planner.train:main',
-            'tvf-evaluate = tvf_planner.evaluate:main',
-            'planner_node = tvf_planner.planner_node:main',
-            'teleop_node = tvf_planner.teleop_node:main',
-            'tvf-demo = tvf_planner.demo:main',
+            'planner_node = tvf_planner.nodes.planner_node:main',
+            'teleop_node = tvf_planner.nodes.teleop_node:main',
         ],
     },
 )

@@ -9,6 +9,9 @@
 
   <exec_depend>tvf_perception</exec_depend>
   <exec_depend>tvf_executor</exec_depend>
+  <exec_depend>tvf_planner</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <!-- pip package (no rosdep key in every distro): installed from requirements.txt -->
   <exec_depend>python3-pybullet-pip</exec_depend>

@@ -26,7 +26,8 @@ setup(
         *share_tree('config'),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
-    install_requires=['numpy', 'pyyaml', 'pybullet', 'tvf_perception', 'tvf_executor'],
+    install_requires=['numpy', 'pyyaml', 'pybullet', 'opencv-python-headless', 'tqdm',
+                      'tvf_perception', 'tvf_executor', 'tvf_planner'],
     zip_safe=True,
     maintainer='TVF-ROS developers',
     maintainer_email='tvf-ros@example.com',
@@ -35,6 +36,10 @@ setup(
     entry_points={
         'console_scripts': [
             'sim_bridge_node = tvf_sim_bridge.sim_bridge_node:main',
+            'tvf-generate-demos = tvf_sim_bridge.tools.generate_demos:main',
+            'tvf-train = tvf_sim_bridge.tools.train:main',
+            'tvf-evaluate = tvf_sim_bridge.tools.evaluate:main',
+            'tvf-demo = tvf_sim_bridge.tools.demo:main',
         ],
     },
 )

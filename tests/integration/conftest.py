@@ -37,10 +37,10 @@ from tvf_perception.config_files import package_config_path
 from tvf_perception.image_messages import image_to_array
 from tvf_perception.perception_node import PerceptionNode
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D
-from tvf_planner.planner_node import (EXECUTOR_STATUS_QOS, PlannerNode, stamp_ns, tip_pose,
-                                      yaw_of)
-from tvf_planner.planning_loop import tip_heights
-from tvf_planner.teleop_node import TeleopNode
+from tvf_planner.nodes.planner_node import (EXECUTOR_STATUS_QOS, PlannerNode, stamp_ns, tip_pose,
+                                            yaw_of)
+from tvf_planner.nodes.teleop_node import TeleopNode
+from tvf_planner.runtime.planning_loop import tip_heights
 from tvf_sim_bridge.sim_bridge_node import SimBridgeNode
 
 DESCRIPTION = load_robot_description()

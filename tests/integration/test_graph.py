@@ -13,9 +13,9 @@ import pytest
 
 from tvf_perception import ros_interfaces
 from tvf_perception.workspace import Pose2D
-from tvf_planner.dataset import episode_seed
-from tvf_planner.planner_node import tip_pose
-from tvf_planner.shipped_models import default_gctn_path, default_vf_path
+from tvf_planner.learning.dataset import episode_seed
+from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.nodes.planner_node import tip_pose
 
 pytestmark = pytest.mark.ros
 

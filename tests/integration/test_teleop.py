@@ -20,10 +20,10 @@ from std_srvs.srv import SetBool
 
 from tests.integration.conftest import Recorder, wait_for
 from tvf_perception import ros_interfaces
-from tvf_planner.dataset import episode_path, episode_seed, list_episodes, read_episode
-from tvf_planner.planner_node import stamp_ns, yaw_of
-from tvf_planner.teleop_node import TeleopNode
-from tvf_planner.train import main as train_main
+from tvf_planner.learning.dataset import episode_path, episode_seed, list_episodes, read_episode
+from tvf_planner.learning.train import main as train_main
+from tvf_planner.nodes.planner_node import stamp_ns, yaw_of
+from tvf_planner.nodes.teleop_node import TeleopNode
 
 pytestmark = pytest.mark.ros
 

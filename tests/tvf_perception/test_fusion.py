@@ -5,12 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tvf_perception.camera import (CameraIntrinsics, CameraModel, load_calibration,
-                                   pose_matrix)
+from tvf_perception.camera import CameraIntrinsics, CameraModel, load_calibration, pose_matrix
 from tvf_perception.config_files import package_config_path
 from tvf_perception.fusion import (apply_background_filter, BackgroundFilter,
-                                   BELOW_FLOOR_TOLERANCE_M, CameraView, fuse_views,
-                                   FusedHeightmap, load_background_filter)
+                                   BELOW_FLOOR_TOLERANCE_M, CameraView, fuse_views, FusedHeightmap,
+                                   load_background_filter)
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace
 

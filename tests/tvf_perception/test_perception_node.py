@@ -21,8 +21,8 @@ from tvf_perception.perception_node import PerceptionNode
 from tvf_perception.workspace import load_workspace
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.scene import block_tops_in_cell
-from tvf_sim_bridge.sim_bridge_node import (camera_info_message, depth_to_millimetres,
-                                            DRIVER_QOS, SimBridgeNode)
+from tvf_sim_bridge.sim_bridge_node import (camera_info_message, depth_to_millimetres, DRIVER_QOS,
+                                            SimBridgeNode)
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld
 

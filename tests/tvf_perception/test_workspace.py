@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 import yaml
 
-from tvf_perception.camera import (CameraIntrinsics, load_calibration, parse_camera,
-                                   pose_matrix, quat_xyzw_to_matrix)
+from tvf_perception.camera import (CameraIntrinsics, load_calibration, parse_camera, pose_matrix,
+                                   quat_xyzw_to_matrix)
 from tvf_perception.config_files import package_config_path
-from tvf_perception.workspace import (load_workspace, PickPlace, Pose2D, Workspace,
-                                      wrap_angle)
+from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
 
 
 @pytest.fixture(scope='module')

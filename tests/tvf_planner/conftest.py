@@ -14,7 +14,7 @@ import torch
 
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace
-from tvf_planner.dataset import Episode, EpisodeStep, write_episode
+from tvf_planner.learning.dataset import Episode, EpisodeStep, write_episode
 
 BLOCK_M = 0.04
 TILE_M = 0.05

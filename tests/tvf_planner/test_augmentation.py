@@ -6,9 +6,9 @@ import torch
 
 from tests.tvf_planner.conftest import BLOCK_RGB, render
 from tvf_perception.workspace import Pose2D
-from tvf_planner.augmentation import augment, RigidTransform, sample_rigid_transform
+from tvf_planner.learning.augmentation import augment, RigidTransform, sample_rigid_transform
 from tvf_planner.models.layers import rigid_move
-from tvf_planner.normalization import BACKGROUND, normalize_arrays
+from tvf_planner.models.normalization import BACKGROUND, normalize_arrays
 
 pytestmark = pytest.mark.usefixtures('one_torch_thread')
 

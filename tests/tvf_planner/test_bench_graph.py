@@ -6,8 +6,8 @@ import runpy
 
 import pytest
 
-from tvf_planner.demo import ExecutorFinal, StampedArrival
 from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.tools.demo import ExecutorFinal, StampedArrival
 
 S = 1_000_000_000
 

@@ -8,8 +8,9 @@ import pytest
 from tvf_perception.atomic_io import atomic_writer
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D
-from tvf_planner.dataset import (DatasetError, Episode, episode_path, episode_seed, EpisodeStep,
-                                 list_episodes, read_episode, scene_rng, write_episode)
+from tvf_planner.learning.dataset import (DatasetError, Episode, episode_path, episode_seed,
+                                          EpisodeStep, list_episodes, read_episode, write_episode)
+from tvf_sim_bridge.scene import scene_rng
 
 
 def make_episode(workspace, steps=2, seed=4, task='tower', split='train'):

@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 import torch
 
+from tvf_planner.learning.training_data import ForesightSampler, GCTNSampler, load_episode_arrays
 from tvf_planner.models import (ForesightConfig, GCTN, GCTNConfig, LatentDynamics,
                                 LatentDynamicsConfig, MODEL_CLASSES, VisualForesight)
 from tvf_planner.models.foresight import action_images
 from tvf_planner.models.gctn import bin_angle, rotation_bin
 from tvf_planner.models.latent_dynamics import action_features
 from tvf_planner.models.layers import correlate, rotated_patches
-from tvf_planner.normalization import (BACKGROUND, normalize_arrays, observation_to_tensor,
-                                       tensor_to_observation)
-from tvf_planner.training_data import ForesightSampler, GCTNSampler, load_episode_arrays
+from tvf_planner.models.normalization import (BACKGROUND, normalize_arrays, observation_to_tensor,
+                                              tensor_to_observation)
 
 pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
@@ -31,7 +31,7 @@ def _shift(tensor, rows, cols):
 
 @pytest.fixture(scope='module')
 def arrays(synthetic_episodes, workspace, tmp_path_factory):
-    from tvf_planner.dataset import write_episode
+    from tvf_planner.learning.dataset import write_episode
     root = tmp_path_factory.mktemp('episodes')
     paths = [write_episode(root, episode) for episode in synthetic_episodes]
     return load_episode_arrays(paths, workspace)

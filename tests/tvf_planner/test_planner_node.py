@@ -22,13 +22,12 @@ from tvf_executor.executor_node import status_message
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, image_to_array
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import PickPlace, Pose2D
+from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
 from tvf_planner.models import GCTN, GCTNConfig
 from tvf_planner.models.checkpoint import save_checkpoint
-from tvf_planner.planner_node import PlannerNode
-from tvf_planner.planning_loop import tip_heights
-from tvf_planner.policies import PlanStep
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M
+from tvf_planner.nodes.planner_node import PlannerNode
+from tvf_planner.runtime.planning_loop import tip_heights
+from tvf_planner.search.policies import PlanStep
 
 pytestmark = pytest.mark.ros
 

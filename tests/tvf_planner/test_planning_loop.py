@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import PickPlace, Pose2D
-from tvf_planner.planning_loop import (ExecutorReport, FINISH, goal_difference, goal_reached,
-                                       GoalTest, HeightConfig, LoopConfig, PLAN, PlanningLoop,
-                                       stamp_text_to_ns, tip_heights, WAIT)
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M
+from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
+from tvf_planner.runtime.planning_loop import (ExecutorReport, FINISH, goal_difference,
+                                               goal_reached, GoalTest, HeightConfig, LoopConfig,
+                                               PLAN, PlanningLoop, stamp_text_to_ns, tip_heights,
+                                               WAIT)
 
 S = 1_000_000_000
 

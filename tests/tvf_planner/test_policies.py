@@ -11,11 +11,10 @@ from tvf_perception.workspace import PickPlace, Workspace
 from tvf_planner.models.checkpoint import save_checkpoint
 from tvf_planner.models.foresight import ForesightConfig, VisualForesight
 from tvf_planner.models.gctn import GCTN, GCTNConfig
-from tvf_planner.normalization import observation_to_tensor
-from tvf_planner.policies import (GctnPolicy, GctnProbabilities, load_policy, make_policy,
-                                  OraclePolicy, pixel_action_to_pick_place, PlanStep,
-                                  TvfPolicy)
-from tvf_planner.proposals import ProposedAction
+from tvf_planner.models.normalization import observation_to_tensor
+from tvf_planner.search.policies import (GctnPolicy, GctnProbabilities, load_policy, make_policy,
+                                         pixel_action_to_pick_place, PlanStep, TvfPolicy)
+from tvf_planner.search.proposals import ProposedAction
 
 GRID = 32
 ROTATIONS = 8
@@ -167,8 +166,8 @@ def test_policies_reject_bad_inputs():
         GctnPolicy(object(), WORKSPACE)
     with pytest.raises(ValueError):
         TvfPolicy(TwoModeGctn(BLOCK, FAVOURITE, RIGHT), object(), 2, 1, WORKSPACE)
-    with pytest.raises(ValueError):
-        OraclePolicy(object())
+    with pytest.raises(ValueError, match='simulator'):
+        make_policy('oracle')
 
 
 def test_load_policy_names_a_missing_checkpoint(tmp_path):

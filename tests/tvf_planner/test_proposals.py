@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from tvf_planner.proposals import (argmax_action, ProposalConfig, propose_actions,
-                                   propose_with_config, rotation_bin_to_radians)
+from tvf_planner.search.proposals import (argmax_action, ProposalConfig, propose_actions,
+                                          propose_with_config, rotation_bin_to_radians)
 
 SHAPE = (32, 40)
 ROTATIONS = 8

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from tvf_planner.proposals import ProposedAction
-from tvf_planner.search import (action_log_prior, node_value, observation_l1, search,
-                                search_unbatched, SearchConfig)
+from tvf_planner.search.proposals import ProposedAction
+from tvf_planner.search.tree_search import (action_log_prior, node_value, observation_l1, search,
+                                            search_unbatched, SearchConfig)
 
 SIZE = 24
 ROTATIONS = 8

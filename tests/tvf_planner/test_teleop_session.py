@@ -17,12 +17,12 @@ import pytest
 
 from tests.tvf_planner.conftest import block_box, render
 from tvf_perception.workspace import Pose2D
-from tvf_planner.dataset import (episode_path, EpisodeStep, list_episodes, read_episode,
-                                 write_episode)
-from tvf_planner.planning_loop import ExecutorReport, tip_heights
-from tvf_planner.teleop import (image_click_pixel, next_free_seed, PickStored,
-                                remove_stale_temp_files, TeleopCommand, TeleopConfig,
-                                TeleopRejected, TeleopSession)
+from tvf_planner.learning.dataset import (episode_path, EpisodeStep, list_episodes, read_episode,
+                                          write_episode)
+from tvf_planner.runtime.planning_loop import ExecutorReport, tip_heights
+from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
+                                        remove_stale_temp_files, TeleopCommand, TeleopConfig,
+                                        TeleopRejected, TeleopSession)
 
 NS = 1_000_000_000
 FRAME = 'panda_link0'
@@ -404,9 +404,9 @@ import os, sys, time
 import numpy as np
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace
-from tvf_planner.dataset import write_episode
-from tvf_planner.planning_loop import ExecutorReport
-from tvf_planner.teleop import TeleopConfig, TeleopSession
+from tvf_planner.learning.dataset import write_episode
+from tvf_planner.runtime.planning_loop import ExecutorReport
+from tvf_planner.teleop.session import TeleopConfig, TeleopSession
 
 workspace, now = load_workspace(), 10**11
 session = TeleopSession(workspace, TeleopConfig('tower'), seed=0)

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from tvf_planner import train
-from tvf_planner.dataset import list_episodes
+from tvf_planner.learning import train
+from tvf_planner.learning.dataset import list_episodes
+from tvf_planner.learning.training_data import (episode_list_hash, first_episodes_per_task,
+                                                ForesightSampler, GCTNSampler, load_episode_arrays)
 from tvf_planner.models.checkpoint import load_model, read_checkpoint
-from tvf_planner.training_data import (episode_list_hash, first_episodes_per_task,
-                                       ForesightSampler, GCTNSampler, load_episode_arrays)
 
 pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
@@ -78,8 +78,8 @@ def test_learning_rate_warms_up_then_decays():
 
 
 def test_console_script_is_registered():
-    setup = (Path(train.__file__).parents[1] / 'setup.py').read_text()
-    assert "'tvf-train = tvf_planner.train:main'" in setup
+    setup = (Path(train.__file__).parents[3] / 'tvf_sim_bridge' / 'setup.py').read_text()
+    assert "'tvf-train = tvf_sim_bridge.tools.train:main'" in setup
 
 
 def test_samplers_use_the_right_steps(data_dir, workspace):

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from tvf_executor.trajectory import check_limits
-from tvf_perception.workspace import PickPlace, Pose2D, wrap_angle
-from tvf_planner.planning_loop import HeightConfig
+from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D, wrap_angle
+from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_sim_bridge.arm_execution import home_pose_error_rad, SimulatedArmExecutor
 from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.scene import scene_rng
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task
+from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld
 
 RELEASE_CLEARANCE_M = HeightConfig().release_clearance_m  # the planner node's

@@ -6,9 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from tvf_sim_bridge.metrics import (
-    block_on_target, PlacementScore, score_placement, XY_TOLERANCE_M, YAW_TOLERANCE_RAD,
-    Z_TOLERANCE_M)
+from tvf_sim_bridge.metrics import (block_on_target, PlacementScore, score_placement,
+                                    XY_TOLERANCE_M, YAW_TOLERANCE_RAD, Z_TOLERANCE_M)
 
 TARGET = np.array([0.5, 0.0, 0.025, 0.3])
 TARGETS = np.array([[0.5, 0.0, 0.025, 0.3], [0.5, 0.05, 0.025, 0.3], [0.5, 0.025, 0.065, 0.3]])

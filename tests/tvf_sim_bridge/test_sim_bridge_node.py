@@ -17,10 +17,11 @@ from tests.ros_fixtures import RosHarness
 from tvf_executor.kinematics import PandaKinematics
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import image_to_array
-from tvf_planner.dataset import scene_rng
+from tvf_perception.workspace import BLOCK_SIZE_M
+from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sim_bridge_node import (depth_to_millimetres, SIM_SET_SILENT_SERVICE,
                                             SimBridgeNode)
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task
+from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld
 
 pytestmark = pytest.mark.ros

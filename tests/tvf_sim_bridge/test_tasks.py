@@ -10,9 +10,8 @@ import pytest
 from tvf_perception.config_files import package_config_path
 from tvf_perception.workspace import Pose2D
 from tvf_sim_bridge import tasks
-from tvf_sim_bridge.tasks import (
-    BlockTarget, load_task, load_task_spec, stand_tiles_in_world, targets_in_world,
-    task_names, TaskSpec)
+from tvf_sim_bridge.tasks import (BlockTarget, load_task, load_task_spec, stand_tiles_in_world,
+                                  targets_in_world, task_names, TaskSpec)
 
 EXPECTED = {  # name: (split, stand, blocks), REFERENCE section 3
     'row': ('train', '3', 3), 'square': ('train', '2', 4), 'inverse-t': ('train', '2', 4),

@@ -6,12 +6,12 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from tvf_perception.workspace import PickPlace, Pose2D
+from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.scene import (block_footprint, block_tops_in_cell, footprint_inside,
                                   footprints_overlap, sample_scene, SCENE_CLEARANCE_M,
                                   SCENE_MARGIN_M, tile_footprints)
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task
+from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld
 
 # Settling may nudge a block by a fraction of a millimetre.

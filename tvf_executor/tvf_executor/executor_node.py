@@ -37,16 +37,16 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tvf_executor.execution import (command_from_poses, CommandRejected, ExecutorConfig,
                                     ExecutorStatus, hand_pose_from_tip, joint_positions_by_name,
-                                    JointReading, PickPlaceRun, plan_command, Stamp,
-                                    StatusBoard, SuctionReply)
+                                    JointReading, PickPlaceRun, plan_command, Stamp, StatusBoard,
+                                    SuctionReply)
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.motion import MotionPlan
 from tvf_executor.robot import load_robot_description
 from tvf_executor.trajectory import JointTrajectorySamples
 from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_STATUS_TOPIC, HAND_POSE_TOPIC,
-                                           JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC,
-                                           LATCHED_QOS, PICK_PLACE_TOPIC, SENSOR_QOS,
-                                           SUCTION_GRASPED_TOPIC, SUCTION_SERVICE)
+                                           JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC, LATCHED_QOS,
+                                           PICK_PLACE_TOPIC, SENSOR_QOS, SUCTION_GRASPED_TOPIC,
+                                           SUCTION_SERVICE)
 from tvf_perception.workspace import load_workspace
 
 STATUS_NAME = 'tvf_executor'

@@ -14,6 +14,7 @@ Pixel convention (a top-down view with the robot at the bottom of the image):
 """
 
 from dataclasses import dataclass, replace
+import math
 from pathlib import Path
 from typing import Optional, Tuple, Union
 
@@ -21,6 +22,22 @@ import numpy as np
 import yaml
 
 from tvf_perception.config_files import package_config_path
+
+# The blocks of every task: cubes of this side, whose yaw matters only modulo a quarter turn.
+BLOCK_SIZE_M = 0.04
+BLOCK_YAW_SYMMETRY = math.pi / 2
+# A block is on its target within these tolerances (the tasks' success; GCTN's accuracy).
+XY_TOLERANCE_M = 0.01
+Z_TOLERANCE_M = 0.005
+YAW_TOLERANCE_RAD = math.radians(15)
+
+
+def yaw_error(yaw_a, yaw_b):
+    """Absolute yaw difference modulo BLOCK_YAW_SYMMETRY, in [0, BLOCK_YAW_SYMMETRY / 2]."""
+    half = 0.5 * BLOCK_YAW_SYMMETRY
+    delta = (np.asarray(yaw_a, dtype=np.float64) - np.asarray(yaw_b, dtype=np.float64) + half)
+    return np.abs(delta % BLOCK_YAW_SYMMETRY - half)
+
 
 ArrayLike = Union[float, np.ndarray]
 

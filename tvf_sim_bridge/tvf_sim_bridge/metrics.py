@@ -8,16 +8,11 @@ target count once. Poses are (x, y, z, yaw) rows in the base frame.
 """
 
 from dataclasses import dataclass
-import math
 from typing import List, Optional, Tuple
 
 import numpy as np
 
-from tvf_sim_bridge.tasks import BLOCK_YAW_SYMMETRY
-
-XY_TOLERANCE_M = 0.01
-Z_TOLERANCE_M = 0.005
-YAW_TOLERANCE_RAD = math.radians(15)
+from tvf_perception.workspace import XY_TOLERANCE_M, yaw_error, YAW_TOLERANCE_RAD, Z_TOLERANCE_M
 
 
 @dataclass(frozen=True)
@@ -34,13 +29,6 @@ class PlacementScore:
 
     def matched_targets(self) -> frozenset:
         return frozenset(target for _, target in self.matches)
-
-
-def yaw_error(yaw_a, yaw_b):
-    """Absolute yaw difference modulo BLOCK_YAW_SYMMETRY, in [0, BLOCK_YAW_SYMMETRY / 2]."""
-    half = 0.5 * BLOCK_YAW_SYMMETRY
-    delta = (np.asarray(yaw_a, dtype=np.float64) - np.asarray(yaw_b, dtype=np.float64) + half)
-    return np.abs(delta % BLOCK_YAW_SYMMETRY - half)
 
 
 def _check_poses(poses, what: str) -> np.ndarray:

@@ -20,11 +20,11 @@ from typing import FrozenSet, Optional
 
 import numpy as np
 
-from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
+from tvf_perception.workspace import BLOCK_YAW_SYMMETRY, PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_sim_bridge.metrics import score_placement
-from tvf_sim_bridge.scene import (
-    block_footprint, sample_free_block_pose, SCENE_CLEARANCE_M, tile_footprints)
-from tvf_sim_bridge.tasks import BLOCK_YAW_SYMMETRY, TaskSpec
+from tvf_sim_bridge.scene import (block_footprint, sample_free_block_pose, SCENE_CLEARANCE_M,
+                                  tile_footprints)
+from tvf_sim_bridge.tasks import TaskSpec
 
 
 def place_yaw_delta(block_yaw: float, target_yaw: float) -> float:

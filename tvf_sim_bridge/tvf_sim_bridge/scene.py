@@ -14,8 +14,8 @@ import zlib
 
 import numpy as np
 
-from tvf_perception.workspace import Pose2D, Workspace
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M, stand_tiles_in_world, TaskSpec, TILE_SIZE_M
+from tvf_perception.workspace import BLOCK_SIZE_M, Pose2D, Workspace
+from tvf_sim_bridge.tasks import stand_tiles_in_world, TaskSpec, TILE_SIZE_M
 
 # Defaults of the scene sampler: footprints at least this far inside the workspace bounds,
 # and at least this far from one another.

@@ -78,11 +78,12 @@ from trajectory_msgs.msg import JointTrajectory
 from tvf_perception import ros_interfaces
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.image_messages import array_to_image
+from tvf_perception.workspace import BLOCK_SIZE_M
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sim_cameras import load_sim_cameras
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task
+from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.trajectory_follower import JointTrajectoryCommand, TrajectoryFollower
 from tvf_sim_bridge.world import (SETTLE_ANGULAR_SPEED_RAD_S, SETTLE_LINEAR_SPEED_M_S, SimWorld,
                                   TIME_STEP_S)

@@ -33,12 +33,10 @@ import numpy as np
 import yaml
 
 from tvf_perception.config_files import package_config_dir, package_config_path
-from tvf_perception.workspace import Pose2D, wrap_angle
+from tvf_perception.workspace import BLOCK_SIZE_M, Pose2D, wrap_angle
 
-BLOCK_SIZE_M = 0.04
 BLOCK_MASS_KG = 0.01
 BLOCK_FRICTION = 1.0
-BLOCK_YAW_SYMMETRY = math.pi / 2
 TILE_SIZE_M = (0.05, 0.05, 0.005)
 
 # Tile centres (x, y) in the stand frame, in metres; tiles are TILE_SIZE_M boxes lying on the

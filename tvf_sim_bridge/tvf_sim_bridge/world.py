@@ -25,15 +25,16 @@ from tvf_executor.robot import load_robot_description, RobotDescription
 from tvf_perception.camera import CameraModel
 from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
                                    load_background_filter)
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
+from tvf_perception.workspace import (BLOCK_SIZE_M, load_workspace, PickPlace, Pose2D, Workspace,
+                                      wrap_angle)
 from tvf_sim_bridge.metrics import PlacementScore, score_placement
 from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.scene import sample_scene
 from tvf_sim_bridge.sim_cameras import (check_renderable, load_sim_cameras, render_rgbd,
                                         workspace_window)
 from tvf_sim_bridge.suction import SuctionGripper
-from tvf_sim_bridge.tasks import (BLOCK_FRICTION, BLOCK_MASS_KG, BLOCK_SIZE_M,
-                                  stand_tiles_in_world, targets_in_world, TaskSpec, TILE_SIZE_M)
+from tvf_sim_bridge.tasks import (BLOCK_FRICTION, BLOCK_MASS_KG, stand_tiles_in_world,
+                                  targets_in_world, TaskSpec, TILE_SIZE_M)
 
 TIME_STEP_S = 1.0 / 240.0
 GRAVITY_M_S2 = -9.81

@@ -24,7 +24,7 @@ from torch import nn
 from tvf_planner.models.config import (ModelConfig, require_odd_int, require_positive_float,
                                        require_positive_int)
 from tvf_planner.models.layers import ResidualFCN, rigid_move, square_mask, table_centred
-from tvf_planner.normalization import BACKGROUND, COLOR_CHANNELS, HEIGHT_CHANNEL
+from tvf_planner.models.normalization import BACKGROUND, COLOR_CHANNELS, HEIGHT_CHANNEL
 
 
 OUTPUT_MODES = {'direct': 4, 'residual': 4, 'composite': 6}  # FCN output channels

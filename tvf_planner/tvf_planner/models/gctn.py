@@ -29,7 +29,7 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_planner.models.config import ModelConfig, require_odd_int, require_positive_int
 from tvf_planner.models.layers import correlate, ResidualFCN, rotated_patches, table_centred
-from tvf_planner.normalization import observation_to_tensor
+from tvf_planner.models.normalization import observation_to_tensor
 
 
 @dataclass(frozen=True)

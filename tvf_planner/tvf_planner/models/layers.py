@@ -19,7 +19,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from tvf_planner.normalization import BACKGROUND
+from tvf_planner.models.normalization import BACKGROUND
 
 
 class ResidualBlock(nn.Module):

@@ -26,7 +26,6 @@ import numpy as np
 from tvf_perception.atomic_io import atomic_write_bytes
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
-from tvf_sim_bridge.scene import scene_rng  # noqa: F401  (the seeds' scenes; re-exported)
 
 EPISODE_FORMAT_VERSION = 1
 SPLITS = ('train', 'test')

@@ -17,8 +17,8 @@ _PACKAGE = 'tvf_planner'
 
 
 def _source_tree_models() -> Path:
-    # tvf_planner/tvf_planner/shipped_models.py -> the repository root is two folders up.
-    return Path(__file__).resolve().parents[2] / 'models'
+    # tvf_planner/tvf_planner/models/shipped.py -> the repository root is three folders up.
+    return Path(__file__).resolve().parents[3] / 'models'
 
 
 def _share_models() -> Path:

@@ -48,11 +48,11 @@ from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
-from tvf_planner.planning_loop import (Decision, ExecutorReport, FINISH, GoalTest,
-                                       HeightConfig, LoopConfig, PLAN, PlanningLoop,
-                                       stamp_text_to_ns, tip_heights, WAIT)
-from tvf_planner.policies import load_policy, NoActionError, POLICY_NAMES
-from tvf_planner.shipped_models import default_gctn_path, default_vf_path
+from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.runtime.planning_loop import (Decision, ExecutorReport, FINISH, GoalTest,
+                                               HeightConfig, LoopConfig, PLAN, PlanningLoop,
+                                               stamp_text_to_ns, tip_heights, WAIT)
+from tvf_planner.search.policies import load_policy, NoActionError, POLICY_NAMES
 
 _NS_PER_S = 1_000_000_000
 _THROTTLE_S = 2.0

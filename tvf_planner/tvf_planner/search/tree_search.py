@@ -27,7 +27,7 @@ breadth-first order (depth, then proposal rank along the path), like the paper's
 would choose nothing; here the best node is chosen whatever its sign.
 
 Observations are (4, H, W) float tensors in the models' normalised units
-(tvf_planner.normalization). The model interfaces:
+(tvf_planner.models.normalization). The model interfaces:
     gctn.predict(obs (B, 4, H, W), goal (B, 4, H, W)) -> (q_pick (B, H, W),
                                                            q_place (B, H, W, R))
     foresight.predict(obs (B, 4, H, W), pick_px (B, 2) long, place_px (B, 2) long,
@@ -40,8 +40,8 @@ from typing import Callable, List, Optional, Protocol, Sequence, Tuple
 
 import torch
 
-from tvf_planner.proposals import (ProposalConfig, propose_with_config, ProposedAction,
-                                   rotation_bin_to_radians)
+from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
+                                          rotation_bin_to_radians)
 
 
 class ActionValueModel(Protocol):

@@ -19,28 +19,32 @@ from pathlib import Path
 import subprocess
 import sys
 import time
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace
-from tvf_planner.dataset import DatasetError
+from tvf_perception.workspace import (load_workspace, PickPlace, Pose2D, Workspace, XY_TOLERANCE_M,
+                                      yaw_error, YAW_TOLERANCE_RAD)
+from tvf_planner.learning.dataset import DatasetError
+from tvf_planner.learning.training_data import (batch_to, episode_list_hash,
+                                                first_episodes_per_task, ForesightSampler,
+                                                GCTNSampler, IDENTITY_FRACTION,
+                                                load_episode_arrays, step_counts)
 from tvf_planner.models import MODEL_CLASSES
 from tvf_planner.models.checkpoint import (build_model, CheckpointError, read_checkpoint,
                                            save_checkpoint)
 from tvf_planner.models.gctn import bin_angle, flat_argmax_pixels, GCTN, GCTNPrediction
-from tvf_planner.training_data import (batch_to, episode_list_hash, first_episodes_per_task,
-                                       ForesightSampler, GCTNSampler, IDENTITY_FRACTION,
-                                       load_episode_arrays, step_counts)
-from tvf_sim_bridge.metrics import score_placement, XY_TOLERANCE_M, yaw_error, YAW_TOLERANCE_RAD
-from tvf_sim_bridge.oracle import moved_pose
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task, TaskSpec
 
 WARMUP_STEPS = 200
 FINAL_LR_FRACTION = 0.05
 VALIDATION_BATCH = 16
+
+# Judges one held-out GCTN action: (episode, step index, action) -> (pick valid, action
+# valid), or None when it cannot tell. Judging needs the true poses and the task's rules, so
+# the simulator supplies it (tvf_sim_bridge.action_validity); `tvf-train` is run through it.
+StepValidity = Callable[[object, int, PickPlace], Optional[Tuple[bool, bool]]]
 
 
 @dataclass(frozen=True)
@@ -144,9 +148,10 @@ def make_sampler(kind: str, model: torch.nn.Module, episodes, rng: np.random.Gen
 
 @torch.no_grad()
 def validate(kind: str, model: torch.nn.Module, sampler, device: torch.device,
-             workspace: Workspace) -> Dict[str, float]:
+             workspace: Workspace, step_validity: Optional[StepValidity] = None
+             ) -> Dict[str, float]:
     """Mean loss terms over every held-out step; for GCTN also the accuracies of
-    `_gctn_accuracies` and, where the episodes record the true poses, of `one_step_validity`.
+    `_gctn_accuracies` and the valid-action rates that `step_validity` judges.
     """
     model.eval()
     sums: Dict[str, float] = {}
@@ -165,7 +170,7 @@ def validate(kind: str, model: torch.nn.Module, sampler, device: torch.device,
     model.train()
     metrics = {name: total / count for name, total in sums.items()}
     if kind == 'gctn':
-        metrics.update(_validity_rates(sampler, actions))
+        metrics.update(_validity_rates(sampler, actions, step_validity))
     return metrics
 
 
@@ -204,62 +209,19 @@ def _predicted_actions(model: GCTN, batch: Dict[str, torch.Tensor],
     return actions
 
 
-def one_step_validity(action: PickPlace, block_poses: np.ndarray, target_poses: np.ndarray,
-                      spec: TaskSpec) -> Tuple[bool, bool]:
-    """(pick valid, action valid) of one GCTN action in a scene with known poses.
-
-    The pick is valid on a block that is not on a target yet and has nothing on top (the
-    suction point inside the top face of the highest block under it). The action is valid
-    when, moreover, the block moved by it lies within 1 cm and 15 degrees (modulo its
-    symmetry) of a target that is free and whose supports are all occupied.
-    """
-    blocks = np.asarray(block_poses, dtype=np.float64)
-    targets = np.asarray(target_poses, dtype=np.float64)
-    pick = np.array([action.pick.x, action.pick.y])
-    offset = pick - blocks[:, :2]
-    cos, sin = np.cos(blocks[:, 3]), np.sin(blocks[:, 3])
-    local = np.stack([cos * offset[:, 0] + sin * offset[:, 1],
-                      -sin * offset[:, 0] + cos * offset[:, 1]], 1)
-    under = np.flatnonzero(np.abs(local).max(1) <= BLOCK_SIZE_M / 2)
-    if len(under) == 0:
-        return False, False
-    block = int(under[np.argmax(blocks[under, 2])])
-    centre_gaps = np.hypot(*(blocks[:, :2] - blocks[block, :2]).T)
-    on_top = (blocks[:, 2] > blocks[block, 2] + BLOCK_SIZE_M / 2) & (centre_gaps < BLOCK_SIZE_M)
-    score = score_placement(blocks, targets)
-    if on_top.any() or block in score.matched_blocks():
-        return False, False
-    occupied = score.matched_targets()
-    fillable = [t for t in range(len(targets))
-                if t not in occupied and spec.supports_of(t) <= occupied]
-    x, y, _, yaw = blocks[block]
-    moved = moved_pose(action, Pose2D(x, y, yaw))
-    for target in targets[fillable]:
-        if (math.hypot(moved.x - target[0], moved.y - target[1]) <= XY_TOLERANCE_M
-                and yaw_error(moved.yaw, target[3]) <= YAW_TOLERANCE_RAD):
-            return True, True
-    return True, False
-
-
-def _validity_rates(sampler: GCTNSampler, actions: Sequence[PickPlace]) -> Dict[str, float]:
-    """Share of valid picks and valid actions over the held-out steps whose episodes record
-    the true poses and whose task is a packaged one; {} when there are none."""
+def _validity_rates(sampler: GCTNSampler, actions: Sequence[PickPlace],
+                    step_validity: Optional[StepValidity]) -> Dict[str, float]:
+    """Share of valid picks and valid actions over the held-out steps that `step_validity`
+    can judge; {} without a judge or when it judges none."""
+    if step_validity is None:
+        return {}
     picks, wholes = [], []
-    specs: Dict[str, Optional[TaskSpec]] = {}
     for (episode_index, step), action in zip(sampler.items, actions):
-        episode = sampler.episodes[episode_index]
-        if episode.task not in specs:
-            try:
-                specs[episode.task] = load_task(episode.task)
-            except (OSError, ValueError):
-                specs[episode.task] = None
-        spec = specs[episode.task]
-        if spec is None or episode.block_poses is None:
+        verdict = step_validity(sampler.episodes[episode_index], step, action)
+        if verdict is None:
             continue
-        pick_ok, action_ok = one_step_validity(action, episode.block_poses[step],
-                                               episode.target_poses, spec)
-        picks.append(pick_ok)
-        wholes.append(action_ok)
+        picks.append(verdict[0])
+        wholes.append(verdict[1])
     if not picks:
         return {}
     return {'valid_pick_rate': float(np.mean(picks)), 'valid_action_rate': float(np.mean(wholes))}
@@ -364,8 +326,10 @@ def train_step(state: RunState, batch: Dict[str, torch.Tensor], lr: float) -> Di
     return {'loss': value, **terms}
 
 
-def train(args: argparse.Namespace) -> Path:
-    """Run (or continue) one training run; returns the checkpoint path."""
+def train(args: argparse.Namespace, step_validity: Optional[StepValidity] = None) -> Path:
+    """Run (or continue) one training run; returns the checkpoint path. `step_validity`
+    judges GCTN's held-out actions (see StepValidity); without it only losses and pixel
+    accuracies are validated."""
     torch.set_num_threads(args.threads)
     # A confident GCTN's softmax underflows into denormal floats, which made its backward
     # pass several times slower on this CPU; flushing them to zero changes nothing else.
@@ -384,7 +348,8 @@ def train(args: argparse.Namespace) -> Path:
 
     def validate_and_save(log) -> None:
         if val_sampler is not None:
-            validation = validate(args.model, state.model, val_sampler, device, workspace)
+            validation = validate(args.model, state.model, val_sampler, device, workspace,
+                                  step_validity)
             log(f'step {state.steps_done}: '
                 + ', '.join(f'{k} {v:.4f}' for k, v in validation.items()))
             state.history.append({'step': state.steps_done, **validation})
@@ -411,10 +376,11 @@ def train(args: argparse.Namespace) -> Path:
     return args.output
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Optional[Sequence[str]] = None,
+         step_validity: Optional[StepValidity] = None) -> int:
     args = parse_args(argv)
     try:
-        path = train(args)
+        path = train(args, step_validity)
     except (CheckpointError, DatasetError, ValueError) as error:
         print(f'tvf-train: {error}', file=sys.stderr)
         return 2

@@ -1,4 +1,4 @@
-"""Collect demonstrations by clicking: the teleop node (core: tvf_planner.teleop).
+"""Collect demonstrations by clicking: the teleop node (core: tvf_planner.teleop.session).
 
 Clicks: geometry_msgs/PointStamped on `clicked_point_topic` (RViz "Publish Point", in the
 workspace frame) and geometry_msgs/Point pixel clicks on the colour map (rqt_image_view's
@@ -37,12 +37,12 @@ from std_srvs.srv import SetBool, Trigger
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import HeightmapPairs
 from tvf_perception.workspace import load_workspace
-from tvf_planner.dataset import episode_path, write_episode
-from tvf_planner.planner_node import executor_report, EXECUTOR_STATUS_QOS, tip_pose
-from tvf_planner.planning_loop import HeightConfig
-from tvf_planner.teleop import (image_click_pixel, next_free_seed, PickStored,
-                                remove_stale_temp_files, TeleopCommand, TeleopConfig,
-                                TeleopRejected, TeleopSession)
+from tvf_planner.learning.dataset import episode_path, write_episode
+from tvf_planner.nodes.planner_node import executor_report, EXECUTOR_STATUS_QOS, tip_pose
+from tvf_planner.runtime.planning_loop import HeightConfig
+from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
+                                        remove_stale_temp_files, TeleopCommand, TeleopConfig,
+                                        TeleopRejected, TeleopSession)
 
 _THROTTLE_S = 2.0
 _PAIRING_DEPTH = 4

@@ -51,13 +51,13 @@ from tvf_perception.config_files import package_config_path
 from tvf_perception.image_messages import image_to_array, ImageEncodingError
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
-from tvf_planner.dataset import episode_seed
-from tvf_planner.evaluate import rollout_picture, write_picture
-from tvf_planner.planner_node import executor_report
-from tvf_planner.planning_loop import EXECUTOR_DONE_STATES
-from tvf_planner.policies import POLICY_NAMES
-from tvf_planner.shipped_models import default_gctn_path, default_vf_path
+from tvf_planner.learning.dataset import episode_seed
+from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.nodes.planner_node import executor_report
+from tvf_planner.runtime.planning_loop import EXECUTOR_DONE_STATES
+from tvf_planner.search.policies import POLICY_NAMES
 from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.tools.evaluate import rollout_picture, write_picture
 
 DEFAULT_TASK = 'stair-2'
 DEFAULT_SEED = episode_seed('test', 0)
@@ -519,7 +519,7 @@ def _child_specs(args, max_steps: int) -> List[ChildSpec]:
                   {'calibration_file': str(cameras), 'reliable_images': True}),
         ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node',
                   dict(SIMULATED_ROBOT_WATCHDOGS)),
-        ChildSpec('planner', 'planner_node', 'tvf_planner.planner_node', planner),
+        ChildSpec('planner', 'planner_node', 'tvf_planner.nodes.planner_node', planner),
     ]
 
 

@@ -36,14 +36,15 @@ from tqdm import tqdm
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Workspace
-from tvf_planner.dataset import episode_seed, scene_rng
-from tvf_planner.generate_demos import MAX_CONSECUTIVE_REJECTIONS, resolve_tasks
-from tvf_planner.planning_loop import tip_heights
-from tvf_planner.policies import (load_policy, NoActionError, Policy, POLICY_NAMES,
-                                  TVF_VARIANTS)
+from tvf_planner.learning.dataset import episode_seed
+from tvf_planner.runtime.planning_loop import tip_heights
+from tvf_planner.search.policies import NoActionError, Policy, POLICY_NAMES, TVF_VARIANTS
 from tvf_sim_bridge.arm_execution import SimulatedArmExecutor
+from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
+from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.tasks import SPLITS, TaskSpec
+from tvf_sim_bridge.tools.generate_demos import MAX_CONSECUTIVE_REJECTIONS, resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
 DEFAULT_GCTN = Path('models/gctn.pt')
@@ -439,8 +440,8 @@ def main(argv=None) -> int:
         return 2
     with SimWorld(with_robot=args.execution == 'arm') as world:
         try:
-            policy = load_policy(args.policy, gctn_path=args.gctn, vf_path=args.vf,
-                                 world=world, k=args.k, depth=args.depth)
+            policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf,
+                                     k=args.k, depth=args.depth)
         except (FileNotFoundError, ValueError) as error:
             print(f'error: {error}', file=sys.stderr)
             return 2

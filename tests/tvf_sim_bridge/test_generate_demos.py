@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from tvf_planner import generate_demos
-from tvf_planner.dataset import list_episodes, read_episode
+from tvf_planner.learning.dataset import list_episodes, read_episode
 from tvf_sim_bridge import oracle_rollout
 from tvf_sim_bridge.metrics import score_placement
+from tvf_sim_bridge.tools import generate_demos
 
 
 def run(tmp_path, *extra):

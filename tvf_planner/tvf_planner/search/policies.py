@@ -7,13 +7,14 @@
 turn), `imagined_next` the predicted next observation (TVF only) and `info` plain,
 JSON-ready details (pixels, values, model-call counts).
 
-- `OraclePolicy(world)`: the scripted oracle, reading the simulated world's true poses.
 - `GctnPolicy(gctn)`: GCTN alone, the argmax pick and place.
 - `TvfPolicy(gctn, foresight, k, depth)`: TVF, the foresight tree search (search.py).
 
-`make_policy(name, ...)` builds one by name: 'oracle', 'gctn', 'tvf-small' (K 2, depth 1),
-'tvf-large' (K 3, depth 3) or 'tvf' (any K and depth). Pixels become world poses only in
-`pixel_action_to_pick_place` (pixel centres, through the workspace).
+`make_policy(name, ...)` builds one by name: 'gctn', 'tvf-small' (K 2, depth 1),
+'tvf-large' (K 3, depth 3) or 'tvf' (any K and depth). The scripted oracle reads the
+simulator's true poses, so it lives on the simulator side (`tvf_sim_bridge.oracle_policy`);
+the planner node reaches it through the sim bridge's oracle topic. Pixels become world poses
+only in `pixel_action_to_pick_place` (pixel centres, through the workspace).
 """
 
 import abc
@@ -28,11 +29,9 @@ from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspac
 from tvf_planner.models.checkpoint import load_model
 from tvf_planner.models.foresight import VisualForesight
 from tvf_planner.models.gctn import GCTN
-from tvf_planner.normalization import observation_to_tensor, tensor_to_observation
-from tvf_planner.proposals import argmax_action, ProposedAction, rotation_bin_to_radians
-from tvf_planner.search import ActionValueModel, ForesightModel, search, SearchConfig
-from tvf_sim_bridge.oracle import oracle_action
-from tvf_sim_bridge.world import SimWorld
+from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
+from tvf_planner.search.proposals import argmax_action, ProposedAction, rotation_bin_to_radians
+from tvf_planner.search.tree_search import ActionValueModel, ForesightModel, search, SearchConfig
 
 POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 # The paper's two TVF variants: (K, depth).
@@ -158,28 +157,6 @@ def _check_grid(model: Any, workspace: Workspace, what: str) -> None:
                          f'{workspace.shape} at {workspace.pixel_size_m} m/pixel')
 
 
-class OraclePolicy(Policy):
-    """The scripted oracle (simulation only): reads the true block and target poses of the
-    world the episode runs in, ignoring the observations."""
-
-    name = 'oracle'
-
-    def __init__(self, world: SimWorld):
-        if not isinstance(world, SimWorld):
-            raise ValueError(f'OraclePolicy needs the SimWorld it acts in, got '
-                             f'{type(world).__name__}')
-        self.world = world
-
-    def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
-        if self.world.spec is None:
-            raise ValueError('OraclePolicy: the world has no scene; reset it first')
-        action = oracle_action(self.world.block_poses(), self.world.target_poses(),
-                               self.world.spec)
-        if action is None:
-            raise NoActionError('the oracle finds no free block or no fillable target')
-        return PlanStep(action=action, imagined_next=None, info={})
-
-
 class _LearnedPolicy(Policy):
     """Shared input handling: observations on the workspace grid, normalised tensors."""
 
@@ -254,12 +231,11 @@ class TvfPolicy(_LearnedPolicy):
             imagined_next=tensor_to_observation(result.imagined_next), info=info)
 
 
-def make_policy(name: str, gctn: Any = None, foresight: Any = None,
-                world: Optional[SimWorld] = None, k: Optional[int] = None,
+def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[int] = None,
                 depth: Optional[int] = None, workspace: Optional[Workspace] = None) -> Policy:
     """A policy by name (POLICY_NAMES) from models already in memory.
 
-    'oracle' needs `world`; 'gctn' needs `gctn`; 'tvf-small' / 'tvf-large' need both models
+    'gctn' needs `gctn`; 'tvf-small' / 'tvf-large' need both models
     and take K and depth from TVF_VARIANTS (other search options from TVF_VARIANT_OPTIONS);
     'tvf' needs both models and `k` and `depth`.
     """
@@ -268,9 +244,9 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None,
     if name != 'tvf' and (k is not None or depth is not None):
         raise ValueError(f"policy {name!r} takes no k or depth (only 'tvf' does)")
     if name == 'oracle':
-        if world is None:
-            raise ValueError("policy 'oracle' needs the SimWorld it acts in")
-        return OraclePolicy(world)
+        raise ValueError('policy oracle reads the true poses of the simulator: build it with '
+                         'tvf_sim_bridge.oracle_policy (the planner node reads the oracle '
+                         'topic of the sim bridge instead)')
     if gctn is None:
         raise ValueError(f'policy {name!r} needs a GCTN model')
     if name == 'gctn':
@@ -287,9 +263,8 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None,
 
 
 def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
-                vf_path: Optional[Union[str, Path]] = None, world: Optional[SimWorld] = None,
-                k: Optional[int] = None, depth: Optional[int] = None,
-                workspace: Optional[Workspace] = None) -> Policy:
+                vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
+                depth: Optional[int] = None, workspace: Optional[Workspace] = None) -> Policy:
     """`make_policy` with the models it needs loaded from checkpoint files (CPU).
 
     FileNotFoundError names a missing checkpoint; ValueError (models.checkpoint's
@@ -303,9 +278,11 @@ def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
         if paths[kind] is None or not Path(paths[kind]).is_file():
             raise FileNotFoundError(f'policy {name!r} needs a {kind} checkpoint: '
                                     f'{paths[kind]} does not exist (train one first)')
+    if name == 'oracle':
+        return make_policy(name)
     if workspace is None:
-        workspace = world.workspace if world is not None else load_workspace()
+        workspace = load_workspace()
     models = {kind: load_model(paths[kind], expected_model=kind, workspace=workspace)
               for kind in needs}
-    return make_policy(name, gctn=models.get('gctn'), foresight=models.get('vf'), world=world,
-                       k=k, depth=depth, workspace=workspace)
+    return make_policy(name, gctn=models.get('gctn'), foresight=models.get('vf'), k=k,
+                       depth=depth, workspace=workspace)

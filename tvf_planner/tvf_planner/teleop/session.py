@@ -4,7 +4,7 @@ An operator clicks a pick, then a place (world points from RViz or pixels of the
 map); the place yaw (the block's turn, as the oracle writes it; the pick yaw is always 0)
 can be changed until the second click. The pair becomes a command for the executor; once
 the executor reports that command (by its stamp) succeeded, it is recorded as a step in the
-dataset format (tvf_planner.dataset). Nothing is written before `finish`.
+dataset format (tvf_planner.learning.dataset). Nothing is written before `finish`.
 
 Observations (the episode's frames, N + 1 for N steps; the last one is the goal):
 - after step k (= before step k + 1): the first observation stamped after the executor's
@@ -35,9 +35,9 @@ import numpy as np
 
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
-from tvf_planner.dataset import Episode, episode_path, episode_seed, EpisodeStep, SPLITS
-from tvf_planner.planning_loop import (EXECUTOR_DONE_STATES, ExecutorReport, HeightConfig,
-                                       tip_heights, TipHeights)
+from tvf_planner.learning.dataset import Episode, episode_path, episode_seed, EpisodeStep, SPLITS
+from tvf_planner.runtime.planning_loop import (EXECUTOR_DONE_STATES, ExecutorReport, HeightConfig,
+                                               tip_heights, TipHeights)
 
 SOURCE = 'teleop'
 _NS_PER_S = 1_000_000_000

@@ -9,11 +9,12 @@ import pytest
 import torch
 
 from tvf_perception.observation import Observation
-from tvf_planner.evaluate import (combine_task_results, evaluate_policy, main,
-                                  results_markdown, split_averages, timing_summary,
-                                  write_results)
-from tvf_planner.policies import GctnPolicy, OraclePolicy, PlanStep, Policy
+from tvf_planner.search.policies import GctnPolicy, PlanStep, Policy
+from tvf_sim_bridge.oracle_policy import OraclePolicy
 from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.tools.evaluate import (combine_task_results, evaluate_policy, main,
+                                           results_markdown, split_averages, timing_summary,
+                                           write_results)
 from tvf_sim_bridge.world import SimWorld
 
 

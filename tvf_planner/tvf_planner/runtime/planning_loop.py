@@ -30,8 +30,7 @@ import numpy as np
 from scipy import ndimage
 
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import PickPlace, Workspace
-from tvf_sim_bridge.tasks import BLOCK_SIZE_M
+from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Workspace
 
 # Executor states (tvf_executor.execution): a command is over in any of these.
 EXECUTOR_BUSY_STATE = 'executing'

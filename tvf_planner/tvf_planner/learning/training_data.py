@@ -17,10 +17,10 @@ import numpy as np
 import torch
 
 from tvf_perception.workspace import Workspace, wrap_angle
-from tvf_planner.augmentation import augment
-from tvf_planner.dataset import list_episodes, read_episode
+from tvf_planner.learning.augmentation import augment
+from tvf_planner.learning.dataset import list_episodes, read_episode
 from tvf_planner.models.gctn import rotation_bin
-from tvf_planner.normalization import BACKGROUND, normalize_arrays
+from tvf_planner.models.normalization import BACKGROUND, normalize_arrays
 
 IDENTITY_FRACTION = 1.0 / 8.0
 

@@ -1,6 +1,6 @@
 """tvf-generate-demos: scripted-oracle demonstrations in the simulated world.
 
-One episode file per accepted demo (tvf_planner.dataset format). A rerun resumes: episodes
+One episode file per accepted demo (tvf_planner.learning.dataset format). A rerun resumes: episodes
 already on disk are kept, seeds rejected before are skipped (they are listed in
 `<output>/<split>/<task>/rejected.json`), so nothing is generated twice.
 """
@@ -15,9 +15,10 @@ from typing import Dict, List, Sequence
 from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_json
-from tvf_planner.dataset import (DatasetError, Episode, episode_path, episode_seed, EpisodeStep,
-                                 read_episode, scene_rng, SPLITS, write_episode)
+from tvf_planner.learning.dataset import (DatasetError, Episode, episode_path, episode_seed,
+                                          EpisodeStep, read_episode, SPLITS, write_episode)
 from tvf_sim_bridge.oracle_rollout import RANDOM_ACTIONS_PER_TRAINING_DEMO, run_oracle_episode
+from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.tasks import load_task, task_names, TaskSpec
 from tvf_sim_bridge.world import SimWorld
 
