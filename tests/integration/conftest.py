@@ -36,9 +36,10 @@ from tvf_perception import ros_interfaces
 from tvf_perception.config_files import package_config_path
 from tvf_perception.image_messages import image_to_array
 from tvf_perception.perception_node import PerceptionNode
+from tvf_perception.pick_place_messages import tip_pose, yaw_of
+from tvf_perception.ros_interfaces import EXECUTOR_STATUS_QOS, stamp_to_ns as stamp_ns
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D
-from tvf_planner.nodes.planner_node import (EXECUTOR_STATUS_QOS, PlannerNode, stamp_ns, tip_pose,
-                                            yaw_of)
+from tvf_planner.nodes.planner_node import PlannerNode
 from tvf_planner.nodes.teleop_node import TeleopNode
 from tvf_planner.runtime.planning_loop import tip_heights
 from tvf_sim_bridge.sim_bridge_node import SimBridgeNode

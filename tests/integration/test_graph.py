@@ -12,10 +12,10 @@ import time
 import pytest
 
 from tvf_perception import ros_interfaces
+from tvf_perception.pick_place_messages import tip_pose
 from tvf_perception.workspace import Pose2D
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
-from tvf_planner.nodes.planner_node import tip_pose
 
 pytestmark = pytest.mark.ros
 

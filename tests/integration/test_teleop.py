@@ -20,9 +20,10 @@ from std_srvs.srv import SetBool
 
 from tests.integration.conftest import Recorder, wait_for
 from tvf_perception import ros_interfaces
+from tvf_perception.pick_place_messages import yaw_of
+from tvf_perception.ros_interfaces import stamp_to_ns as stamp_ns
 from tvf_planner.learning.dataset import episode_path, episode_seed, list_episodes, read_episode
 from tvf_planner.learning.train import main as train_main
-from tvf_planner.nodes.planner_node import stamp_ns, yaw_of
 from tvf_planner.nodes.teleop_node import TeleopNode
 
 pytestmark = pytest.mark.ros
@@ -79,7 +80,8 @@ def teleop(graph, tmp_path_factory):
     probe = graph.probe
     io = Teleop(node, root, killed_temp, commands, statuses,
                 probe.create_publisher(PointStamped, ros_interfaces.CLICKED_POINT_TOPIC, 10),
-                probe.create_publisher(Point, ros_interfaces.HEIGHTMAP_COLOR_CLICK_TOPIC, 10),
+                probe.create_publisher(Point, ros_interfaces.HEIGHTMAP_COLOR_TOPIC
+                                       + ros_interfaces.IMAGE_CLICK_SUFFIX, 10),
                 probe.create_publisher(Float64, ros_interfaces.TELEOP_PLACE_YAW_TOPIC, 10))
     for publisher in (io.clicked, io.pixel, io.yaw):
         wait_for(lambda: publisher.get_subscription_count() > 0, 10.0, 'the teleop node')

@@ -18,7 +18,7 @@ import torch
 
 from tests.ros_fixtures import RosHarness
 from tvf_executor.execution import ExecutorStatus, Stamp
-from tvf_executor.executor_node import status_message
+from tvf_executor.status_messages import status_message
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, image_to_array
 from tvf_perception.observation import Observation

@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
+from tvf_executor.status import ExecutorReport, stamp_text_to_ns
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
-from tvf_planner.runtime.planning_loop import (ExecutorReport, FINISH, goal_difference,
-                                               goal_reached, GoalTest, HeightConfig, LoopConfig,
-                                               PLAN, PlanningLoop, stamp_text_to_ns, tip_heights,
-                                               WAIT)
+from tvf_planner.runtime.planning_loop import (FINISH, goal_difference, goal_reached, GoalTest,
+                                               HeightConfig, LoopConfig, PLAN, PlanningLoop,
+                                               tip_heights, WAIT)
 
 S = 1_000_000_000
 

@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from tests.tvf_planner.conftest import block_box, render
+from tvf_executor.status import ExecutorReport
 from tvf_perception.workspace import Pose2D
 from tvf_planner.learning.dataset import (episode_path, EpisodeStep, list_episodes, read_episode,
                                           write_episode)
-from tvf_planner.runtime.planning_loop import ExecutorReport, tip_heights
+from tvf_planner.runtime.planning_loop import tip_heights
 from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
                                         remove_stale_temp_files, TeleopCommand, TeleopConfig,
                                         TeleopRejected, TeleopSession)
@@ -404,8 +405,8 @@ import os, sys, time
 import numpy as np
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace
+from tvf_executor.status import ExecutorReport
 from tvf_planner.learning.dataset import write_episode
-from tvf_planner.runtime.planning_loop import ExecutorReport
 from tvf_planner.teleop.session import TeleopConfig, TeleopSession
 
 workspace, now = load_workspace(), 10**11

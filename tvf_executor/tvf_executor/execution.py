@@ -31,22 +31,13 @@ import numpy as np
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.motion import MotionPlan, MotionRejected, plan_pick_place
 from tvf_executor.robot import JointLimits, RobotDescription
+from tvf_executor.status import (KEY_COMMAND_STAMP, KEY_COMPLETION_TIME, KEY_PHASE, KEY_REASON,
+                                 KEY_STATE, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, READY_STATES,
+                                 Stamp, STATE_EXECUTING, STATE_FAILED, STATE_IDLE,
+                                 STATE_REJECTED, STATE_SUCCEEDED)
 from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, plan_joint_motion,
                                      TrajectoryError)
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
-
-STATE_IDLE = 'idle'
-STATE_EXECUTING = 'executing'
-STATE_SUCCEEDED = 'succeeded'
-STATE_REJECTED = 'rejected'
-STATE_FAILED = 'failed'
-# The planner may send a new command in these states (after a newer observation).
-READY_STATES = (STATE_IDLE, STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED)
-
-# diagnostic_msgs/DiagnosticStatus levels, kept here as plain numbers (no ROS import).
-LEVEL_OK = 0
-LEVEL_WARN = 1
-LEVEL_ERROR = 2
 
 # Phases the run adds to the plan's own (motion.PHASE_*) after a failed grasp.
 PHASE_RETREAT_FROM_PICK = 'retreat_from_pick'
@@ -126,28 +117,6 @@ class ExecutorConfig:
                              f'{height!r}')
         if not isinstance(self.return_home, bool):
             raise ValueError(f'executor return_home must be a bool, got {self.return_home!r}')
-
-
-@dataclass(frozen=True, order=True)
-class Stamp:
-    """A ROS time (builtin_interfaces/Time) without ROS: whole seconds and nanoseconds."""
-
-    sec: int = 0
-    nanosec: int = 0
-
-    def __post_init__(self):
-        if not (0 <= int(self.nanosec) < 1_000_000_000):
-            raise ValueError(f'nanosec must be in [0, 1e9), got {self.nanosec}')
-        object.__setattr__(self, 'sec', int(self.sec))
-        object.__setattr__(self, 'nanosec', int(self.nanosec))
-
-    @classmethod
-    def from_nanoseconds(cls, nanoseconds: int) -> 'Stamp':
-        sec, nanosec = divmod(int(nanoseconds), 1_000_000_000)
-        return cls(sec, nanosec)
-
-    def __str__(self) -> str:
-        return f'{self.sec}.{self.nanosec:09d}'
 
 
 @dataclass(frozen=True)
@@ -271,9 +240,9 @@ class ExecutorStatus:
 
     def key_values(self) -> List[Tuple[str, str]]:
         completion = '' if self.completion_time is None else str(self.completion_time)
-        return [('state', self.state), ('phase', self.phase),
-                ('command_stamp', str(self.command_stamp)), ('completion_time', completion),
-                ('reason', self.reason)]
+        return [(KEY_STATE, self.state), (KEY_PHASE, self.phase),
+                (KEY_COMMAND_STAMP, str(self.command_stamp)), (KEY_COMPLETION_TIME, completion),
+                (KEY_REASON, self.reason)]
 
 
 class StatusBoard:

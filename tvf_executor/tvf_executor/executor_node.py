@@ -23,7 +23,7 @@ import time
 from typing import Optional
 
 from builtin_interfaces.msg import Duration, Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -36,31 +36,19 @@ from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tvf_executor.execution import (command_from_poses, CommandRejected, ExecutorConfig,
-                                    ExecutorStatus, hand_pose_from_tip, joint_positions_by_name,
-                                    JointReading, PickPlaceRun, plan_command, Stamp, StatusBoard,
-                                    SuctionReply)
+                                    hand_pose_from_tip, joint_positions_by_name, JointReading,
+                                    PickPlaceRun, plan_command, Stamp, StatusBoard, SuctionReply)
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.motion import MotionPlan
 from tvf_executor.robot import load_robot_description
+from tvf_executor.status_messages import status_message
 from tvf_executor.trajectory import JointTrajectorySamples
+from tvf_perception.pick_place_messages import message_arrays
 from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_STATUS_TOPIC, HAND_POSE_TOPIC,
                                            JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC, LATCHED_QOS,
                                            PICK_PLACE_TOPIC, SENSOR_QOS, SUCTION_GRASPED_TOPIC,
                                            SUCTION_SERVICE)
 from tvf_perception.workspace import load_workspace
-
-STATUS_NAME = 'tvf_executor'
-_LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
-
-
-def status_message(status: ExecutorStatus) -> DiagnosticArray:
-    array = DiagnosticArray()
-    array.header.stamp = Time(sec=status.command_stamp.sec,
-                              nanosec=status.command_stamp.nanosec)
-    array.status.append(DiagnosticStatus(
-        level=_LEVELS[status.level], name=STATUS_NAME, message=status.message,
-        values=[KeyValue(key=key, value=value) for key, value in status.key_values()]))
-    return array
 
 
 def trajectory_message(samples: JointTrajectorySamples, joint_names, stamp: Time
@@ -249,11 +237,9 @@ class ExecutorNode(Node):
                                 f'{current.command_stamp}')
             return
         try:
-            command = command_from_poses(
-                [[p.position.x, p.position.y, p.position.z] for p in message.poses],
-                [[p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
-                 for p in message.poses],
-                message.header.frame_id, self.workspace, self.config.max_tilt_rad)
+            positions, orientations = message_arrays(message)
+            command = command_from_poses(positions, orientations, message.header.frame_id,
+                                         self.workspace, self.config.max_tilt_rad)
             reading = self.latest_joint_reading()
             if reading is None:
                 raise CommandRejected('no joint_states received yet')

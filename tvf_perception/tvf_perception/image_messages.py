@@ -6,6 +6,7 @@ import numpy as np
 from sensor_msgs.msg import Image
 
 from tvf_perception.observation import Observation
+from tvf_perception.ros_interfaces import stamp_to_ns
 
 _ENCODINGS = {
     # encoding: (dtype, channels)
@@ -109,7 +110,7 @@ class HeightmapPairs:
         if array.shape[:2] != self._grid_shape:
             raise ImageEncodingError(f'heightmap {kind} is {array.shape[:2]}, the '
                                      f'workspace grid {self._grid_shape}')
-        stamp = int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
+        stamp = stamp_to_ns(message.header.stamp)
         if kind == 'color':
             self.latest_color_stamp_ns = max(stamp, self.latest_color_stamp_ns or 0)
         mine = self._pending[kind]

@@ -50,7 +50,6 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
 
@@ -63,25 +62,14 @@ from tvf_perception.image_messages import (array_to_image, color_to_rgb, depth_t
                                            image_to_array, ImageEncodingError)
 from tvf_perception.workspace import load_workspace
 
-# Images subscribed reliably (parameter reliable_images): best effort drops most
-# megabyte-sized images between processes unless the DDS transport is tuned (see the module
-# docstring).
-RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.VOLATILE)
 # camera_info's K may differ from the calibration's by float rounding only.
 K_TOLERANCE_PX = 1e-3
-_NS_PER_S = 1_000_000_000
 _THROTTLE_S = 2.0
 _COLOR, _DEPTH = 'color', 'depth'
 
 
 class FrameSetError(ValueError):
     """A synchronised set of images that cannot be fused; the message names the camera."""
-
-
-def stamp_to_ns(stamp) -> int:
-    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
 
 
 class PerceptionNode(Node):
@@ -132,12 +120,12 @@ class PerceptionNode(Node):
             raise ValueError(f'{calibration_file}: cameras not fixed in {base!r} must share one '
                              f'parent frame (one hand pose topic), got {wrist_parents}')
         self._sync = FrameSync([(c.name, kind) for c in self.cameras for kind in (_COLOR, _DEPTH)],
-                               tolerance_ns=int(round(sync_tolerance_s * _NS_PER_S)),
+                               tolerance_ns=int(round(sync_tolerance_s * ros_interfaces.NS_PER_S)),
                                queue_size=sync_queue_size)
-        self._hand_pose_tolerance_ns = int(round(hand_pose_tolerance_s * _NS_PER_S))
+        self._hand_pose_tolerance_ns = int(round(hand_pose_tolerance_s * ros_interfaces.NS_PER_S))
         self._hand_poses = StampedHistory()
         self._infos: Dict[str, CameraInfo] = {}
-        self._info_grace_ns = int(round(info_grace_s * _NS_PER_S))
+        self._info_grace_ns = int(round(info_grace_s * ros_interfaces.NS_PER_S))
         self._started_ns = self.get_clock().now().nanoseconds
         self._info_topics = {c.name: info_topic.format(camera=c.name) for c in self.cameras}
         self.published_count = 0
@@ -146,7 +134,7 @@ class PerceptionNode(Node):
 
         self._color_pub = self.create_publisher(Image, color_out, ros_interfaces.LATCHED_QOS)
         self._height_pub = self.create_publisher(Image, height_out, ros_interfaces.LATCHED_QOS)
-        qos = RELIABLE_SENSOR_QOS if reliable_images else ros_interfaces.SENSOR_QOS
+        qos = ros_interfaces.RELIABLE_SENSOR_QOS if reliable_images else ros_interfaces.SENSOR_QOS
         for camera in self.cameras:
             name = camera.name
             self.create_subscription(
@@ -173,7 +161,8 @@ class PerceptionNode(Node):
 
     # --- inputs -------------------------------------------------------------------------
     def _on_image(self, camera: str, kind: str, message: Image) -> None:
-        synced = self._sync.push((camera, kind), stamp_to_ns(message.header.stamp), message)
+        synced = self._sync.push((camera, kind), ros_interfaces.stamp_to_ns(message.header.stamp),
+                                 message)
         if synced is not None:
             self._process(synced)
 
@@ -188,7 +177,7 @@ class PerceptionNode(Node):
         if not np.all(np.isfinite(values)) or abs(np.linalg.norm(quat) - 1.0) > 1e-3:
             self._reject(f'hand pose is not finite with a unit quaternion: {values}; ignored')
             return
-        self._hand_poses.add(stamp_to_ns(message.header.stamp),
+        self._hand_poses.add(ros_interfaces.stamp_to_ns(message.header.stamp),
                              pose_matrix((position.x, position.y, position.z), quat))
 
     # --- a synchronised set -------------------------------------------------------------

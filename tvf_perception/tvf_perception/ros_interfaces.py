@@ -1,4 +1,4 @@
-"""Default names and QoS of every topic and service of the TVF graph, in one place.
+"""Default names and QoS of every topic and service of the TVF graph, and stamps, in one place.
 
 Each node takes these as parameter defaults, so a real robot is wired by remapping or by
 parameters (README: real-robot bring-up). Only standard interfaces are used.
@@ -49,7 +49,6 @@ TELEOP_STATUS_TOPIC = '/tvf/teleop/status'
 # rqt_image_view publishes left clicks on an image as geometry_msgs/Point on
 # `<image topic>_mouse_left` (x the column, y the row).
 IMAGE_CLICK_SUFFIX = '_mouse_left'
-HEIGHTMAP_COLOR_CLICK_TOPIC = HEIGHTMAP_COLOR_TOPIC + IMAGE_CLICK_SUFFIX
 TELEOP_PLACE_YAW_TOPIC = '/tvf/teleop/place_yaw_deg'
 TELEOP_FINISH_SERVICE = '/tvf/teleop/finish'
 TELEOP_ABORT_SERVICE = '/tvf/teleop/abort'
@@ -77,3 +76,22 @@ LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 COMMAND_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+
+# Images subscribed reliably (perception's parameter reliable_images): best effort drops most
+# megabyte-sized images between processes unless the DDS transport is tuned.
+RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE)
+
+# Executor statuses as their readers subscribe: reliable and latched like the publisher, deep
+# enough to keep a refusal published right before the status of the command that executes.
+EXECUTOR_STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+NS_PER_S = 1_000_000_000
+
+
+def stamp_to_ns(stamp) -> int:
+    """Integer nanoseconds of a builtin_interfaces/Time."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)

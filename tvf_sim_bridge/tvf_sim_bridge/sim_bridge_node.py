@@ -61,7 +61,7 @@ import json
 import math
 from typing import Optional, Tuple
 
-from geometry_msgs.msg import Pose, PoseArray
+from geometry_msgs.msg import PoseArray
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
@@ -78,7 +78,8 @@ from trajectory_msgs.msg import JointTrajectory
 from tvf_perception import ros_interfaces
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.image_messages import array_to_image
-from tvf_perception.workspace import BLOCK_SIZE_M
+from tvf_perception.pick_place_messages import pick_place_message
+from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
@@ -96,13 +97,8 @@ DEPTH_ENCODINGS = ('32FC1', '16UC1')
 # (the block is still motionless at the instant of release) and no later than the timeout.
 SETTLE_MIN_DELAY_S = 0.1
 SETTLE_TIMEOUT_S = 3.0
-_NS_PER_S = 1_000_000_000
 _STEPS_PER_S = round(1.0 / TIME_STEP_S)
 _THROTTLE_S = 2.0
-
-
-def _yaw_quaternion(yaw: float) -> Tuple[float, float, float, float]:
-    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
 
 
 def command_from_message(message: JointTrajectory) -> JointTrajectoryCommand:
@@ -304,7 +300,8 @@ class SimBridgeNode(Node):
 
     # --- time and physics ---------------------------------------------------------------
     def _physics_ns(self) -> int:
-        return self._physics_epoch_ns + self._physics_steps * _NS_PER_S // _STEPS_PER_S
+        return (self._physics_epoch_ns
+                + self._physics_steps * ros_interfaces.NS_PER_S // _STEPS_PER_S)
 
     def _seconds(self, stamp_ns: int) -> float:
         """Follower time: seconds since the node started."""
@@ -312,13 +309,13 @@ class SimBridgeNode(Node):
 
     def _on_physics_tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        due = (now_ns - self._physics_ns()) * _STEPS_PER_S // _NS_PER_S
+        due = (now_ns - self._physics_ns()) * _STEPS_PER_S // ros_interfaces.NS_PER_S
         max_steps = max(1, int(self._max_catch_up_s * _STEPS_PER_S))
         if due > max_steps:
             self.get_logger().warn(
                 f'physics fell {due * TIME_STEP_S:.3f} s behind real time; skipping ahead',
                 throttle_duration_sec=_THROTTLE_S)
-            self._physics_epoch_ns = now_ns - max_steps * _NS_PER_S // _STEPS_PER_S
+            self._physics_epoch_ns = now_ns - max_steps * ros_interfaces.NS_PER_S // _STEPS_PER_S
             self._physics_steps = 0
             due = max_steps
         for _ in range(max(int(due), 0)):
@@ -372,7 +369,7 @@ class SimBridgeNode(Node):
                                    throttle_duration_sec=_THROTTLE_S)
             return
         now_ns = self.get_clock().now().nanoseconds
-        stamp_ns = message.header.stamp.sec * _NS_PER_S + message.header.stamp.nanosec
+        stamp_ns = ros_interfaces.stamp_to_ns(message.header.stamp)
         # A trajectory stamped in the past (a loaded machine delivered it late) is played
         # whole from its arrival: sampling it mid-way would make the arm jump.
         start_ns = max(stamp_ns, now_ns)
@@ -500,36 +497,25 @@ class SimBridgeNode(Node):
                                        'blocks': len(self.world.block_ids)})
         return response
 
-    def oracle_poses(self) -> Optional[Tuple[Pose, Pose]]:
-        """The oracle's next (pick, place) as poses in the convention of the module
-        docstring, or None when it has nothing to do."""
+    def oracle_command(self) -> Tuple[Optional[PickPlace], float, float]:
+        """The oracle's next action and the tip heights of its pick (the top of the block it
+        picks) and place (the top of the target it fills); (None, 0, 0) when it has nothing
+        left to do."""
         blocks, targets = self.world.block_poses(), self.world.target_poses()
         action = oracle_action(blocks, targets, self.world.spec)
         if action is None:
-            return None
+            return None, 0.0, 0.0
         half = 0.5 * BLOCK_SIZE_M
         block = int(np.argmin(np.hypot(blocks[:, 0] - action.pick.x,
                                        blocks[:, 1] - action.pick.y)))
         target = int(np.argmin(np.hypot(targets[:, 0] - action.place.x,
                                         targets[:, 1] - action.place.y)))
-        poses = []
-        for pose2d, z in ((action.pick, blocks[block, 2] + half),
-                          (action.place, targets[target, 2] + half)):
-            pose = Pose()
-            pose.position.x, pose.position.y, pose.position.z = pose2d.x, pose2d.y, float(z)
-            (pose.orientation.x, pose.orientation.y, pose.orientation.z,
-             pose.orientation.w) = _yaw_quaternion(pose2d.yaw)
-            poses.append(pose)
-        return poses[0], poses[1]
+        return action, float(blocks[block, 2] + half), float(targets[target, 2] + half)
 
     def _publish_oracle_action(self) -> None:
-        message = PoseArray()
-        message.header.stamp = Time(nanoseconds=self._physics_ns()).to_msg()
-        message.header.frame_id = self.world.workspace.frame_id
-        poses = self.oracle_poses()
-        if poses is not None:
-            message.poses = list(poses)
-        self._oracle_pub.publish(message)
+        self._oracle_pub.publish(pick_place_message(
+            *self.oracle_command(), self.world.workspace.frame_id,
+            Time(nanoseconds=self._physics_ns()).to_msg()))
 
     def destroy_node(self):
         self.world.close()

@@ -32,74 +32,38 @@ import time
 from typing import Any, Dict, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Pose, PoseArray
+from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from tvf_executor.status import ExecutorReport, STATE_SUCCEEDED
+from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
+from tvf_perception.pick_place_messages import action_of, pick_place_message
+from tvf_perception.workspace import load_workspace, PickPlace
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
-from tvf_planner.runtime.planning_loop import (Decision, ExecutorReport, FINISH, GoalTest,
-                                               HeightConfig, LoopConfig, PLAN, PlanningLoop,
-                                               stamp_text_to_ns, tip_heights, WAIT)
+from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, HeightConfig,
+                                               LoopConfig, PLAN, PlanningLoop, tip_heights, WAIT)
 from tvf_planner.search.policies import load_policy, NoActionError, POLICY_NAMES
 
-_NS_PER_S = 1_000_000_000
 _THROTTLE_S = 2.0
 # While running, what the loop waits for is logged this often.
 _WAIT_LOG_PERIOD_S = 10.0
 # Colour and height images wait this many stamps for their partner.
 _PAIRING_DEPTH = 4
-# Executor statuses: reliable and latched like the publisher, deep enough to keep a refusal
-# published right before the status of the command that is executing.
-EXECUTOR_STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STATUS_WAITING = 'waiting for goal'
 STATUS_GOAL = 'goal captured'
 STATUS_STOPPED = 'stopped'
 FINISHED_ORACLE_DONE = 'finished: the oracle has nothing left to do'
-
-
-def stamp_ns(stamp) -> int:
-    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
-
-
-def yaw_of(orientation) -> float:
-    """Yaw about z of a geometry_msgs/Quaternion (assumed a pure yaw)."""
-    return wrap_angle(2.0 * math.atan2(orientation.z, orientation.w))
-
-
-def tip_pose(pose: Pose2D, z: float) -> Pose:
-    message = Pose()
-    message.position.x, message.position.y, message.position.z = (
-        float(pose.x), float(pose.y), float(z))
-    message.orientation.z = math.sin(0.5 * pose.yaw)
-    message.orientation.w = math.cos(0.5 * pose.yaw)
-    return message
-
-
-def executor_report(message: DiagnosticArray) -> ExecutorReport:
-    """The executor status in a DiagnosticArray; ValueError when it is not one."""
-    if not message.status:
-        raise ValueError('executor status array is empty')
-    status = message.status[0]
-    values = {item.key: item.value for item in status.values}
-    if 'state' not in values:
-        raise ValueError(f'executor status {status.message!r} has no state value')
-    return ExecutorReport(state=values['state'], command_stamp_ns=stamp_ns(message.header.stamp),
-                          completion_ns=stamp_text_to_ns(values.get('completion_time', '')),
-                          message=status.message)
 
 
 @dataclass(frozen=True)
@@ -205,7 +169,7 @@ class PlannerNode(Node):
         self.create_subscription(Image, topics['heightmap_height_topic'],
                                  lambda message: self._on_map('height', message), latched)
         self.create_subscription(DiagnosticArray, topics['executor_status_topic'],
-                                 self._on_executor_status, EXECUTOR_STATUS_QOS)
+                                 self._on_executor_status, ros_interfaces.EXECUTOR_STATUS_QOS)
         if self.policy_name == 'oracle':
             self.create_subscription(PoseArray, topics['oracle_action_topic'],
                                      self._on_oracle_action, latched)
@@ -263,7 +227,7 @@ class PlannerNode(Node):
         if concluded is None:
             return
         # rclpy ties a severity to each logging call site: one call per severity.
-        if concluded.state == 'succeeded':
+        if concluded.state == STATE_SUCCEEDED:
             self.get_logger().info(f'step {step}: executor {concluded.message}')
         else:
             self.get_logger().warn(f'step {step}: executor {concluded.message}')
@@ -371,11 +335,9 @@ class PlannerNode(Node):
                 self._set_status(finish_reason)
                 return
             now = self.get_clock().now()
-            message = PoseArray()
-            message.header.stamp = now.to_msg()
-            message.header.frame_id = self.workspace.frame_id
-            message.poses = [tip_pose(command.action.pick, command.pick_height_m),
-                             tip_pose(command.action.place, command.place_height_m)]
+            message = pick_place_message(command.action, command.pick_height_m,
+                                         command.place_height_m, self.workspace.frame_id,
+                                         now.to_msg())
             self._command_pub.publish(message)
             self._last_sent_ns = now.nanoseconds
             step = self.loop.command_sent(run_id, now.nanoseconds, now.nanoseconds)
@@ -400,7 +362,7 @@ class PlannerNode(Node):
         it was sent: the bridge republishes once the released block has settled), with the
         tip heights read off the observation as for every other policy."""
         needed_after = self._last_sent_ns if last_outcome is not None and \
-            last_outcome.state == 'succeeded' else -1
+            last_outcome.state == STATE_SUCCEEDED else -1
         with self._oracle_condition:
             fresh = self._oracle_condition.wait_for(
                 lambda: self._oracle is not None and self._oracle_received_ns > needed_after,
@@ -411,11 +373,10 @@ class PlannerNode(Node):
                                f'within {self._oracle_timeout_s:.1f} s')
         if not message.poses:
             raise NoActionError('the sim bridge oracle has nothing left to do')
-        if len(message.poses) != 2:
-            raise RuntimeError(f'oracle action has {len(message.poses)} poses, expected 2')
-        pick, place = message.poses
-        action = PickPlace(Pose2D(pick.position.x, pick.position.y, yaw_of(pick.orientation)),
-                           Pose2D(place.position.x, place.position.y, yaw_of(place.orientation)))
+        try:
+            action, _, _ = action_of(message)
+        except ValueError as error:
+            raise RuntimeError(f'oracle action: {error}') from error
         heights = tip_heights(observation.height_m, action, self.workspace, self.heights)
         return PlannedCommand(action, heights.pick_m, heights.place_m)
 

@@ -34,11 +34,12 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
+from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import HeightmapPairs
+from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_path, write_episode
-from tvf_planner.nodes.planner_node import executor_report, EXECUTOR_STATUS_QOS, tip_pose
 from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
                                         remove_stale_temp_files, TeleopCommand, TeleopConfig,
@@ -128,7 +129,7 @@ class TeleopNode(Node):
         self.create_subscription(Image, topics['heightmap_height_topic'],
                                  lambda message: self._on_map('height', message), latched)
         self.create_subscription(DiagnosticArray, topics['executor_status_topic'],
-                                 self._on_executor_status, EXECUTOR_STATUS_QOS)
+                                 self._on_executor_status, ros_interfaces.EXECUTOR_STATUS_QOS)
         self.create_subscription(PointStamped, topics['clicked_point_topic'],
                                  self._on_clicked_point, 10)
         self.create_subscription(Point, topics['pixel_click_topic'], self._on_pixel_click, 10)
@@ -254,11 +255,9 @@ class TeleopNode(Node):
 
     def _send(self, command: TeleopCommand) -> None:
         now = self.get_clock().now()
-        message = PoseArray()
-        message.header.stamp = now.to_msg()
-        message.header.frame_id = self.workspace.frame_id
-        message.poses = [tip_pose(command.action.pick, command.heights.pick_m),
-                         tip_pose(command.action.place, command.heights.place_m)]
+        message = pick_place_message(command.action, command.heights.pick_m,
+                                     command.heights.place_m, self.workspace.frame_id,
+                                     now.to_msg())
         self._command_pub.publish(message)
         self.session.command_sent(command, now.nanoseconds, now.nanoseconds)
         pick, place = command.action.pick, command.action.place

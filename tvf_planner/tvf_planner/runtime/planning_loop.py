@@ -29,14 +29,10 @@ from typing import Optional
 import numpy as np
 from scipy import ndimage
 
+from tvf_executor.status import DONE_STATES, ExecutorReport, NS_PER_S
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Workspace
 
-# Executor states (tvf_executor.execution): a command is over in any of these.
-EXECUTOR_BUSY_STATE = 'executing'
-EXECUTOR_DONE_STATES = ('succeeded', 'rejected', 'failed')
-EXECUTOR_STATES = ('idle', EXECUTOR_BUSY_STATE, *EXECUTOR_DONE_STATES)
-_NS_PER_S = 1_000_000_000
 
 # Decision kinds.
 WAIT = 'wait'
@@ -204,37 +200,6 @@ def tip_heights(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
 
 
 # --- the loop ------------------------------------------------------------------------------
-def stamp_text_to_ns(text: str) -> Optional[int]:
-    """Nanoseconds of a stamp written 'sec.nanosec' (the executor's key values); None for
-    ''; ValueError for anything else."""
-    if text == '':
-        return None
-    sec, dot, nanosec = text.partition('.')
-    if not dot or not sec.isdigit() or len(nanosec) != 9 or not nanosec.isdigit():
-        raise ValueError(f'stamp {text!r} is not written as <sec>.<9-digit nanosec>')
-    return int(sec) * _NS_PER_S + int(nanosec)
-
-
-@dataclass(frozen=True)
-class ExecutorReport:
-    """One executor status: its state, the stamp of the command it refers to and, for a
-    command that is over, its completion time (ns)."""
-
-    state: str
-    command_stamp_ns: int
-    completion_ns: Optional[int] = None
-    message: str = ''
-
-    def __post_init__(self):
-        if self.state not in EXECUTOR_STATES:
-            raise ValueError(f'unknown executor state {self.state!r}; expected one of '
-                             f'{list(EXECUTOR_STATES)}')
-
-    @property
-    def busy(self) -> bool:
-        return self.state == EXECUTOR_BUSY_STATE
-
-
 @dataclass(frozen=True)
 class Decision:
     """What to do now: WAIT (reason says for what), PLAN (from `observation`, the
@@ -296,7 +261,7 @@ class PlanningLoop:
         if self._pending_stamp_ns is None or report.command_stamp_ns != self._pending_stamp_ns:
             return None
         self._pending_acked = True
-        if report.state not in EXECUTOR_DONE_STATES:
+        if report.state not in DONE_STATES:
             return None
         completion = report.completion_ns if report.completion_ns is not None \
             else report.command_stamp_ns
@@ -308,7 +273,7 @@ class PlanningLoop:
     def observation_age_s(self, now_ns: int) -> Optional[float]:
         if self.observation_stamp_ns is None:
             return None
-        return (now_ns - self.observation_stamp_ns) / _NS_PER_S
+        return (now_ns - self.observation_stamp_ns) / NS_PER_S
 
     # --- control ------------------------------------------------------------------------
     def set_goal(self, goal: Observation) -> None:
@@ -347,7 +312,7 @@ class PlanningLoop:
         if self.planning:
             return Decision(WAIT, f'planning step {self.steps + 1}')
         if self._pending_stamp_ns is not None:
-            waited_s = (now_ns - self._pending_sent_ns) / _NS_PER_S
+            waited_s = (now_ns - self._pending_sent_ns) / NS_PER_S
             if not self._pending_acked and waited_s > self.config.command_ack_timeout_s:
                 return Decision(FINISH, f'error: the executor reported nothing about step '
                                         f'{self.steps} within '

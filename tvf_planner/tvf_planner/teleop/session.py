@@ -33,14 +33,13 @@ from typing import Deque, List, Optional, Tuple, Union
 
 import numpy as np
 
+from tvf_executor.status import DONE_STATES, ExecutorReport, NS_PER_S, STATE_SUCCEEDED
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_planner.learning.dataset import Episode, episode_path, episode_seed, EpisodeStep, SPLITS
-from tvf_planner.runtime.planning_loop import (EXECUTOR_DONE_STATES, ExecutorReport, HeightConfig,
-                                               tip_heights, TipHeights)
+from tvf_planner.runtime.planning_loop import HeightConfig, tip_heights, TipHeights
 
 SOURCE = 'teleop'
-_NS_PER_S = 1_000_000_000
 # Observations kept to find the first one after a completion reported late.
 _RECENT_OBSERVATIONS = 8
 # tvf_perception.atomic_io writes `<folder>/.<name>.<random>.tmp` and renames it over
@@ -238,11 +237,11 @@ class TeleopSession:
             else report.command_stamp_ns
         if flight is not None and report.command_stamp_ns == flight.stamp_ns:
             flight.acked = True
-            if report.state not in EXECUTOR_DONE_STATES:
+            if report.state not in DONE_STATES:
                 return None
             self._in_flight = None
             command = flight.command
-            if report.state == 'succeeded':
+            if report.state == STATE_SUCCEEDED:
                 self._steps.append(EpisodeStep.from_action(command.action, self.workspace,
                                                            command.is_random))
                 self._random = False
@@ -250,9 +249,9 @@ class TeleopSession:
             else:
                 self._failed += 1
                 message = f'step {command.step} not recorded: executor {report.message}'
-            self._after_command(completion, report.state == 'succeeded')
-            return CommandOutcome(command.step, report.state == 'succeeded', message)
-        if flight is None and report.state in EXECUTOR_DONE_STATES and (
+            self._after_command(completion, report.state == STATE_SUCCEEDED)
+            return CommandOutcome(command.step, report.state == STATE_SUCCEEDED, message)
+        if flight is None and report.state in DONE_STATES and (
                 self._fresh_after_ns is None or completion > self._fresh_after_ns):
             # Another command (not ours, or one we gave up on) ended: the scene may differ.
             self._after_command(completion, succeeded=False)
@@ -276,7 +275,7 @@ class TeleopSession:
         flight = self._in_flight
         if flight is None or flight.acked:
             return None
-        waited_s = (now_ns - flight.sent_ns) / _NS_PER_S
+        waited_s = (now_ns - flight.sent_ns) / NS_PER_S
         if waited_s <= self.config.command_ack_timeout_s:
             return None
         self._in_flight = None
@@ -316,7 +315,7 @@ class TeleopSession:
         if self._fresh_after_ns is not None and image_stamp_ns <= self._fresh_after_ns:
             raise TeleopRejected('stale image: the colour map was taken before the last '
                                  'command ended; click on the new one')
-        age_s = (now_ns - image_stamp_ns) / _NS_PER_S
+        age_s = (now_ns - image_stamp_ns) / NS_PER_S
         if age_s > self.max_image_age_s:
             raise TeleopRejected(f'stale image: the colour map is {age_s:.2f} s old (at most '
                                  f'{self.max_image_age_s:.2f} s): is perception running?')

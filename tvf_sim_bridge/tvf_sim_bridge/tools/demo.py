@@ -45,16 +45,18 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from tvf_executor.execution import SIMULATED_ROBOT_WATCHDOGS
+from tvf_executor.status import DONE_STATES
+from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
 from tvf_perception.atomic_io import atomic_write_json
 from tvf_perception.config_files import package_config_path
-from tvf_perception.image_messages import image_to_array, ImageEncodingError
+from tvf_perception.image_messages import HeightmapPairs, ImageEncodingError
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
+from tvf_perception.pick_place_messages import action_of
+from tvf_perception.ros_interfaces import stamp_to_ns
+from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
-from tvf_planner.nodes.planner_node import executor_report
-from tvf_planner.runtime.planning_loop import EXECUTOR_DONE_STATES
 from tvf_planner.search.policies import POLICY_NAMES
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.tools.evaluate import rollout_picture, write_picture
@@ -67,7 +69,6 @@ STARTUP_TIMEOUT_S = 90.0
 SERVICE_TIMEOUT_S = 30.0
 FRESH_MAP_TIMEOUT_S = 15.0
 STOP_GRACE_S = 5.0
-_NS_PER_S = 1_000_000_000
 _SPIN_SLICE_S = 0.02
 
 
@@ -124,10 +125,6 @@ class EpisodeRun:
     started_ns: int
     setup_s: float
     run_s: float
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
 
 
 def _command_line(spec: ChildSpec) -> List[str]:
@@ -203,8 +200,9 @@ def log_tail(child: Child, lines: int = 15) -> str:
     return '\n'.join(f'    {line}' for line in text[-lines:])
 
 
-class ImagePairs:
-    """Colour + height Image messages with the same stamp, paired into Observations.
+class MapRecorder:
+    """The colour + height maps of one topic pair (perception's, the goal, the imagined),
+    paired by `HeightmapPairs` and kept by stamp (the last 8), with arrival statistics.
 
     With `now_ns` (a clock), `arrivals` records every pair's stamp and the time it was
     completed, i.e. when the second of its two images arrived (the last ARRIVALS_KEPT).
@@ -212,8 +210,8 @@ class ImagePairs:
 
     ARRIVALS_KEPT = 100_000
 
-    def __init__(self, now_ns: Optional[Callable[[], int]] = None):
-        self._pending: Dict[str, Dict[int, object]] = {'color': {}, 'height': {}}
+    def __init__(self, grid_shape, now_ns: Optional[Callable[[], int]] = None):
+        self._pairs = HeightmapPairs(grid_shape)
         self.by_stamp: Dict[int, Observation] = {}
         self.latest_stamp_ns: Optional[int] = None
         self.count = 0
@@ -224,20 +222,12 @@ class ImagePairs:
 
     def add(self, kind: str, message: Image) -> None:
         try:
-            array, _ = image_to_array(message)
+            paired = self._pairs.add(kind, message)
         except ImageEncodingError:
             return
-        stamp = _stamp_ns(message.header.stamp)
-        other = self._pending['height' if kind == 'color' else 'color']
-        if stamp not in other:
-            self._pending[kind][stamp] = array
+        if paired is None:
             return
-        partner = other.pop(stamp)
-        color, height = (array, partner) if kind == 'color' else (partner, array)
-        try:
-            self.by_stamp[stamp] = Observation(color, height.astype('float32'))
-        except ValueError:
-            return
+        stamp, self.by_stamp[stamp] = paired
         if self.latest_stamp_ns is None or stamp > self.latest_stamp_ns:
             self.latest_stamp_ns = stamp
         if self._now_ns is not None:
@@ -265,8 +255,9 @@ class DemoDriver(Node):
         self.spinner = SingleThreadedExecutor(context=self.context)
         self.spinner.add_node(self)
         latched = ros_interfaces.LATCHED_QOS
-        self.maps = ImagePairs(self.now_ns)
-        self.goal_maps, self.imagined = ImagePairs(), ImagePairs()
+        grid = load_workspace().shape
+        self.maps = MapRecorder(grid, self.now_ns)
+        self.goal_maps, self.imagined = MapRecorder(grid), MapRecorder(grid)
         for pairs, color_topic, height_topic in (
                 (self.maps, ros_interfaces.HEIGHTMAP_COLOR_TOPIC,
                  ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
@@ -309,17 +300,18 @@ class DemoDriver(Node):
         self.run_started_ns = None
 
     def _on_command(self, message: PoseArray) -> None:
-        self.command_arrivals.append(StampedArrival(_stamp_ns(message.header.stamp),
+        self.command_arrivals.append(StampedArrival(stamp_to_ns(message.header.stamp),
                                                     self.now_ns()))
         self.commands.append(message)
         self.command_observations.append(self.maps.latest)
-        if len(message.poses) == 2:
-            pick, place = message.poses
-            yaw = math.degrees(2.0 * math.atan2(place.orientation.z, place.orientation.w))
-            self.say(f'step {len(self.commands)}: pick ({pick.position.x:.3f}, '
-                     f'{pick.position.y:.3f}, z {pick.position.z:.3f}) -> place '
-                     f'({place.position.x:.3f}, {place.position.y:.3f}, z '
-                     f'{place.position.z:.3f}, yaw {yaw:.0f} deg)')
+        try:
+            action, pick_z, place_z = action_of(message)
+        except ValueError:
+            return
+        pick, place = action.pick, action.place
+        self.say(f'step {len(self.commands)}: pick ({pick.x:.3f}, {pick.y:.3f}, z {pick_z:.3f})'
+                 f' -> place ({place.x:.3f}, {place.y:.3f}, z {place_z:.3f}, yaw '
+                 f'{math.degrees(place.yaw):.0f} deg)')
 
     def _on_planner_status(self, message: String) -> None:
         if message.data != self.planner_status:
@@ -331,12 +323,12 @@ class DemoDriver(Node):
             return
         arrival_ns = self.now_ns()
         status = message.status[0]
-        stamp = _stamp_ns(message.header.stamp)
+        stamp = stamp_to_ns(message.header.stamp)
         try:
             report = executor_report(message)
         except ValueError:
             report = None
-        if report is not None and report.state in EXECUTOR_DONE_STATES \
+        if report is not None and report.state in DONE_STATES \
                 and stamp not in self.executor_finals:
             self.executor_finals[stamp] = ExecutorFinal(report.state, report.completion_ns,
                                                         arrival_ns, report.message)
@@ -398,15 +390,6 @@ class DemoDriver(Node):
         return self.get_clock().now().nanoseconds
 
 
-def _action_of(message: PoseArray) -> PickPlace:
-    pick, place = message.poses
-
-    def pose(p):
-        return Pose2D(p.position.x, p.position.y,
-                      wrap_angle(2.0 * math.atan2(p.orientation.z, p.orientation.w)))
-    return PickPlace(pose(pick), pose(place))
-
-
 def wait_for_graph(driver: DemoDriver, timeout_s: float = STARTUP_TIMEOUT_S) -> float:
     """Wait until the bridge's and the planner's services are up and a heightmap has come;
     returns the seconds it took."""
@@ -464,20 +447,18 @@ def run_demo(args, driver: DemoDriver) -> Dict[str, object]:
     commands = [c for c in driver.commands if len(c.poses) == 2]
     frames = {'observations': [o if o is not None else final
                                for o in driver.command_observations[:len(commands)]] + [final],
-              'imagined': [driver.imagined.by_stamp.get(_stamp_ns(c.header.stamp))
+              'imagined': [driver.imagined.by_stamp.get(stamp_to_ns(c.header.stamp))
                            for c in commands],
-              'actions': [_action_of(c) for c in commands]}
+              'actions': [action_of(c)[0] for c in commands]}
     picture_path = args.output / 'rollout.png'
     write_picture(picture_path, rollout_picture(goal, frames, load_workspace()))
     timings['total_s'] = time.monotonic() - began
     summary = {
         'policy': args.policy, 'task': args.task, 'seed': args.seed,
         'planner_status': driver.planner_status, 'evaluation': score,
-        'steps': [{'pick': [p.position.x, p.position.y, p.position.z],
-                   'place': [q.position.x, q.position.y, q.position.z],
-                   'place_yaw': wrap_angle(2.0 * math.atan2(q.orientation.z,
-                                                            q.orientation.w))}
-                  for p, q in (c.poses for c in commands)],
+        'steps': [{'pick': [a.pick.x, a.pick.y, pick_z], 'place': [a.place.x, a.place.y, place_z],
+                   'place_yaw': a.place.yaw}
+                  for a, pick_z, place_z in (action_of(c) for c in commands)],
         'heightmaps': {'received': driver.maps.count,
                        'longest_gap_s': driver.maps.longest_gap_s},
         'timings_s': timings, 'picture': str(picture_path)}
