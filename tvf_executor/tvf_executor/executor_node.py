@@ -25,9 +25,7 @@ from typing import Optional
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
-import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
@@ -43,6 +41,7 @@ from tvf_executor.motion import MotionPlan
 from tvf_executor.robot import load_robot_description
 from tvf_executor.status_messages import status_message
 from tvf_executor.trajectory import JointTrajectorySamples
+from tvf_perception.node_main import run_node
 from tvf_perception.pick_place_messages import message_arrays
 from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_STATUS_TOPIC, HAND_POSE_TOPIC,
                                            JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC, LATCHED_QOS,
@@ -282,17 +281,7 @@ class ExecutorNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ExecutorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ExecutorNode, args, name='executor')
 
 
 if __name__ == '__main__':

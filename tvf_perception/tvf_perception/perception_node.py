@@ -46,9 +46,6 @@ from typing import Dict, List, Optional
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
@@ -60,6 +57,7 @@ from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, Fus
                                    load_background_filter)
 from tvf_perception.image_messages import (array_to_image, color_to_rgb, depth_to_metres,
                                            image_to_array, ImageEncodingError)
+from tvf_perception.node_main import run_node
 from tvf_perception.workspace import load_workspace
 
 # camera_info's K may differ from the calibration's by float rounding only.
@@ -264,20 +262,7 @@ class PerceptionNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PerceptionNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        get_logger('perception').fatal(str(error))
-        raise SystemExit(1)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PerceptionNode, args, name='perception')
 
 
 if __name__ == '__main__':

@@ -64,9 +64,6 @@ from typing import Optional, Tuple
 from geometry_msgs.msg import PoseArray
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -78,6 +75,7 @@ from trajectory_msgs.msg import JointTrajectory
 from tvf_perception import ros_interfaces
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.image_messages import array_to_image
+from tvf_perception.node_main import run_node
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace
 from tvf_sim_bridge.oracle import oracle_action
@@ -523,20 +521,7 @@ class SimBridgeNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimBridgeNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        get_logger('sim_bridge').fatal(str(error))
-        raise SystemExit(1)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimBridgeNode, args, name='sim_bridge')
 
 
 if __name__ == '__main__':

@@ -34,9 +34,6 @@ from typing import Any, Dict, Optional
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Image
@@ -47,6 +44,7 @@ from tvf_executor.status import ExecutorReport, STATE_SUCCEEDED
 from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
+from tvf_perception.node_main import declare_dataclass_parameters, run_node
 from tvf_perception.observation import Observation
 from tvf_perception.pick_place_messages import action_of, pick_place_message
 from tvf_perception.workspace import load_workspace, PickPlace
@@ -97,11 +95,7 @@ class PlannerNode(Node):
         ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
         self._oracle_timeout_s = float(declare('oracle_timeout_s', 5.0))
         decide_period_s = float(declare('decide_period_s', 0.05))
-        heights = HeightConfig(
-            pick_window_px=int(declare('pick_window_px', HeightConfig.pick_window_px)),
-            block_height_m=float(declare('block_height_m', HeightConfig.block_height_m)),
-            release_clearance_m=float(declare('release_clearance_m',
-                                              HeightConfig.release_clearance_m)))
+        heights = declare_dataclass_parameters(self, HeightConfig())
         goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.01))
         goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
         workspace_file = str(declare('workspace_file', ''))
@@ -396,20 +390,7 @@ class PlannerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlannerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        get_logger('planner').fatal(str(error))
-        raise SystemExit(1)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlannerNode, args, name='planner')
 
 
 if __name__ == '__main__':

@@ -25,9 +25,6 @@ from pathlib import Path
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, PointStamped, PoseArray
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
@@ -37,6 +34,7 @@ from std_srvs.srv import SetBool, Trigger
 from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import HeightmapPairs
+from tvf_perception.node_main import declare_dataclass_parameters, run_node
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_path, write_episode
@@ -69,11 +67,7 @@ class TeleopNode(Node):
         split = str(declare('split', 'train'))
         seed = int(declare('seed', -1))
         ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
-        heights = HeightConfig(
-            pick_window_px=int(declare('pick_window_px', HeightConfig.pick_window_px)),
-            block_height_m=float(declare('block_height_m', HeightConfig.block_height_m)),
-            release_clearance_m=float(declare('release_clearance_m',
-                                              HeightConfig.release_clearance_m)))
+        heights = declare_dataclass_parameters(self, HeightConfig())
         workspace_file = str(declare('workspace_file', ''))
         topics = {name: str(declare(name, default)) for name, default in (
             ('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC),
@@ -324,20 +318,7 @@ class TeleopNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TeleopNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        get_logger('teleop').fatal(str(error))
-        raise SystemExit(1)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(TeleopNode, args, name='teleop')
 
 
 if __name__ == '__main__':

@@ -1,0 +1,63 @@
+"""What every TVF node shares: one `main()` and parameters declared from a config dataclass.
+
+    def main(args=None):
+        run_node(PlannerNode, args)
+
+`run_node` initialises rclpy, builds the node, spins it until Ctrl-C or an external
+shutdown, then destroys it and shuts rclpy down. A ValueError or FileNotFoundError while the
+node is built (a bad parameter, a missing file) is logged as one FATAL line naming the node,
+and the process exits with status 1, so a launch file or `ros2 run` shows the reason
+instead of a traceback.
+
+`declare_dataclass_parameters(node, defaults)` declares one parameter per field of a config
+dataclass instance, with the field's value as the default, and returns the dataclass built
+from the values the node was started with (the dataclass validates them).
+"""
+
+from dataclasses import fields, is_dataclass, replace
+from typing import Any, Callable, Optional, TypeVar
+
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+
+ConfigT = TypeVar('ConfigT')
+
+# Errors that mean "this node cannot start as configured": one FATAL line, exit status 1.
+STARTUP_ERRORS = (ValueError, FileNotFoundError)
+
+
+def declare_dataclass_parameters(node, defaults: ConfigT, read_only: bool = True,
+                                 prefix: str = '') -> ConfigT:
+    """Declare `prefix + field` for every field of the dataclass instance `defaults`; the
+    result is `defaults` with the values the node was given."""
+    if not is_dataclass(defaults):
+        raise TypeError(f'defaults must be a dataclass instance, got {type(defaults).__name__}')
+    descriptor = ParameterDescriptor(read_only=read_only)
+    values = {}
+    for field in fields(defaults):
+        default = getattr(defaults, field.name)
+        value = node.declare_parameter(prefix + field.name, default, descriptor).value
+        values[field.name] = type(default)(value) if isinstance(default, float) else value
+    return replace(defaults, **values)
+
+
+def run_node(make_node: Callable[..., Any], args: Optional[list] = None,
+             name: Optional[str] = None) -> None:
+    """The `main()` of a node (module docstring). `name` is the logger of the FATAL line
+    (default: the node class's name)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except STARTUP_ERRORS as error:
+        get_logger(name or getattr(make_node, '__name__', 'node')).fatal(str(error))
+        raise SystemExit(1)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
