@@ -8,7 +8,7 @@ turn), `imagined_next` the predicted next observation (TVF only) and `info` plai
 JSON-ready details (pixels, values, model-call counts).
 
 - `GctnPolicy(gctn)`: GCTN alone, the argmax pick and place.
-- `TvfPolicy(gctn, foresight, k, depth)`: TVF, the foresight tree search (search.py).
+- `TvfPolicy(gctn, foresight, k, depth)`: TVF, the foresight tree search (`tree_search.py`).
 
 `make_policy(name, ...)` builds one by name: 'gctn', 'tvf-small' (K 2, depth 1),
 'tvf-large' (K 3, depth 3) or 'tvf' (any K and depth). The scripted oracle reads the
@@ -36,16 +36,10 @@ from tvf_planner.search.tree_search import ActionValueModel, ForesightModel, sea
 POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 # The paper's two TVF variants: (K, depth).
 TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3, 3)}
-# Search options of the variants that differ from SearchConfig's (the paper's) defaults.
-# Both add GCTN's log prior to the node value (SearchConfig.prior_weight). Imagined outcomes
-# are often a near tie in L1, and foresight error then decided: at the paper's value
-# TVF-Small left GCTN's argmax on 40% of steps and did worse than GCTN alone on validation
-# seeds (base 1000, 20 per unseen task: 68.8% against 70.0%). The weights were chosen on
-# those seeds only (bench/results/validation_prior.md), the best unseen success, ties to
-# the smaller weight: TVF-Small 0.01 (77.5%; 0 gave 68.8%, 0.002 75.6%, 0.005 76.9%, 0.02
-# 74.4%, 0.05 73.8%), TVF-Large 0.005 (80.0%; 0 gave 74.4%, 0.002 78.8%, 0.01 80.0%).
-# The threshold stays the paper's 0.01: 1e-4 was worse on validation seeds for both
-# (validation_alpha.md).
+# Search options of the variants that differ from SearchConfig's (the paper's) defaults:
+# GCTN's log prior in the node value, so that a near tie in imagined L1 does not let
+# foresight error override GCTN's best action. Weights chosen on validation seeds
+# (docs/results.md, "Validation sweeps").
 TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {'tvf-small': {'prior_weight': 0.01},
                                                   'tvf-large': {'prior_weight': 0.005}}
 

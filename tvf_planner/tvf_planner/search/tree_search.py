@@ -65,11 +65,8 @@ class SearchConfig:
     gamma: discount in (0, 1] applied as gamma^(d - 1), favouring short paths.
     value_constant: C in V = gamma^(d - 1) * (C - L1).
     height_weight: weight of the height channel against each colour channel in the L1 of
-        the value; 1.0, the default, is the paper's plain mean of the four channels. 5.0
-        (the weighting of the foresight model's loss) makes depth-1 choices on the oracle
-        states of the unseen test episodes valid more often (95.4% -> 96.4% at K = 2;
-        bench/bench_proposals.py), but in closed loop TVF-Small did no better with it (66.9%
-        against 69.4% unseen success; bench/results/evaluation_attempt2.md).
+        the value; 1.0, the default, is the paper's plain mean of the four channels (a
+        larger weight did not help in closed loop: docs/results.md).
     prior_weight: lambda >= 0 of the GCTN prior added to every node's value,
         lambda * sum over the path of log(Q(a) / Q(argmax)) (`action_log_prior`), so that an
         action GCTN rates far below its best must look that much closer to the goal in
