@@ -1,7 +1,7 @@
 """Default names and QoS of every topic and service of the TVF graph, and stamps, in one place.
 
 Each node takes these as parameter defaults, so a real robot is wired by remapping or by
-parameters (README: real-robot bring-up). Only standard interfaces are used.
+parameters (docs/real_robot.md). Only standard interfaces are used.
 """
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
