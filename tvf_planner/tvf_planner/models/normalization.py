@@ -7,7 +7,6 @@ so every loss and metric in this package is computed on tensors made here.
 A normalised observation is a (4, H, W) float32 tensor: channels R, G, B, height.
 """
 
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -48,13 +47,6 @@ def observation_to_tensor(observation: Observation) -> torch.Tensor:
     return torch.from_numpy(normalize_arrays(observation.color, observation.height_m))
 
 
-def observations_to_tensor(observations: Sequence[Observation]) -> torch.Tensor:
-    """A batch of observations as a normalised (B, 4, H, W) float32 tensor."""
-    if len(observations) == 0:
-        raise ValueError('need at least one observation, got an empty sequence')
-    return torch.stack([observation_to_tensor(o) for o in observations])
-
-
 def tensor_to_observation(tensor: torch.Tensor) -> Observation:
     """Invert `observation_to_tensor` (colour rounded and clipped to uint8, heights >= 0)."""
     if tensor.ndim != 3 or tensor.shape[0] != NUM_CHANNELS:
@@ -64,11 +56,3 @@ def tensor_to_observation(tensor: torch.Tensor) -> Observation:
     color = np.clip(np.rint(raw[..., :3] * 255.0), 0, 255).astype(np.uint8)
     height_m = np.maximum(raw[..., 3], 0.0).astype(np.float32)
     return Observation(np.ascontiguousarray(color), np.ascontiguousarray(height_m))
-
-
-def background_tensor(shape: Sequence[int], device=None) -> torch.Tensor:
-    """A normalised empty table of `shape` = (..., 4, H, W)."""
-    if len(shape) < 3 or shape[-3] != NUM_CHANNELS:
-        raise ValueError(f'shape must end in (4, H, W), got {tuple(shape)}')
-    values = torch.tensor(BACKGROUND, dtype=torch.float32, device=device)
-    return values.view(NUM_CHANNELS, 1, 1).expand(*shape).clone()
