@@ -4,20 +4,26 @@ import numpy as np
 import pytest
 
 from tvf_executor.kinematics import PandaKinematics, UnreachableError
-from tvf_executor.robot import load_robot_description
+from tvf_executor.robot import load_robot_description, ROBOTS
 from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, line_deviation_m,
                                      plan_cartesian_line, plan_joint_motion, TrajectoryError)
 
 
 @pytest.fixture(scope='module')
-def limits():
-    return load_robot_description().joint_limits
+def limits(robot):
+    return robot.joint_limits
+
+
+# Every limit check runs for each shipped robot description.
+@pytest.fixture(scope='module', params=ROBOTS)
+def robot(request):
+    return load_robot_description(robot=request.param)
 
 
 @pytest.fixture(scope='module')
-def kinematics():
-    with PandaKinematics() as panda:
-        yield panda
+def kinematics(robot):
+    with PandaKinematics(robot) as arm:
+        yield arm
 
 
 def random_configurations(limits, rng, count):
@@ -115,7 +121,8 @@ def test_check_limits_catches_a_position_violation(limits, valid_samples):
     positions[:, 3] = np.minimum(positions[:, 3] + 2.0, limits.position_max[3] + 0.01)
     found = check_limits(modified(valid_samples, positions=positions), limits)
     assert 'position' in kinds(found)
-    assert any('joint 4' in m and 'above its limit -0.0698' in m for m in found)
+    bound = f'above its limit {limits.position_max[3]:.6g}'
+    assert any('joint 4' in m and bound in m for m in found)
 
 
 def test_check_limits_catches_a_velocity_violation(limits, valid_samples):
@@ -141,8 +148,8 @@ def test_check_limits_catches_an_acceleration_violation(limits, valid_samples):
     accelerations = valid_samples.accelerations.copy()
     accelerations[5, 6] = -1.05 * limits.acceleration_max[6]
     found = check_limits(modified(valid_samples, accelerations=accelerations), limits)
-    assert any(m.startswith('acceleration: joint 7') and 'below its limit -20' in m
-               for m in found)
+    bound = f'below its limit {-limits.acceleration_max[6]:.6g}'
+    assert any(m.startswith('acceleration: joint 7') and bound in m for m in found)
 
 
 def test_check_limits_catches_a_jerk_violation(limits):

@@ -1,4 +1,5 @@
-"""Tip FK / tool-down IK of the Panda (tvf_executor.kinematics)."""
+"""Tip FK / tool-down IK (tvf_executor.kinematics), on the Panda's description (its joint
+limits set the numbers below); the FR3 shares the model (test at the end)."""
 
 import os
 
@@ -9,6 +10,7 @@ import pytest
 
 from tvf_executor.execution import ExecutorConfig
 from tvf_executor.kinematics import PandaKinematics, tip_rotation, tip_yaw_of, UnreachableError
+from tvf_executor.robot import load_robot_description
 from tvf_perception.workspace import wrap_angle
 
 SUCTION_EXTENSION_M = 0.06
@@ -16,7 +18,7 @@ SUCTION_EXTENSION_M = 0.06
 
 @pytest.fixture(scope='module')
 def kinematics():
-    with PandaKinematics() as panda:
+    with PandaKinematics(load_robot_description(robot='panda')) as panda:
         yield panda
 
 
@@ -35,14 +37,14 @@ def assert_tip_pose(kinematics, q, position, yaw):
 
 def test_home_tip_is_above_the_workspace_pointing_down(kinematics, home):
     pose = kinematics.fk(home)
-    # config/robot.yaml: tip at about (0.21, 0, 0.32) m, above the workspace's 0.28 m.
+    # config/robots/panda.yaml: tip at about (0.21, 0, 0.32) m, above the workspace's 0.28 m.
     np.testing.assert_allclose(pose[:3, 3], [0.21, 0.0, 0.32], atol=5e-3)
     np.testing.assert_allclose(pose[:3, :3], tip_rotation(0.0), atol=1e-3)
 
 
 def test_tip_is_the_suction_extension_beyond_the_urdf_grasp_target(kinematics, home):
     # The URDF's panda_grasptarget link lies 0.105 m below panda_hand: an independent
-    # reference; config/robot.yaml's tip is a 6 cm extension further along the tool axis.
+    # reference; config/robots/panda.yaml's tip is a 6 cm extension further along the tool axis.
     client = pybullet.connect(pybullet.DIRECT)
     try:
         robot = pybullet.loadURDF(
@@ -123,7 +125,7 @@ def test_far_target_is_unreachable_with_its_position_error(kinematics, home):
 def test_target_needing_joint_4_beyond_its_limit_is_rejected(kinematics, home):
     # Close to the base the elbow must fold beyond joint 4's minimum (-3.0718 rad); the
     # pybullet solver's soft limits return it anyway, and ik must refuse it.
-    with pytest.raises(UnreachableError, match=r'joint 4 \(panda_joint4\) at -3\.\d+ rad is '
+    with pytest.raises(UnreachableError, match=r'joint 4 \(fer_joint4\) at -3\.\d+ rad is '
                                                r'0\.\d+ rad below its minimum -3\.0718'):
         kinematics.ik([0.2, 0.0, 0.2], 0.0, home)
 
@@ -152,3 +154,16 @@ def test_closed_kinematics_refuses_work():
     with pytest.raises(RuntimeError, match='closed'):
         panda.fk(np.zeros(7))
     panda.close()
+
+
+def test_the_fr3_uses_the_same_model_under_its_own_names_and_limits(kinematics, home):
+    fr3 = load_robot_description(robot='fr3')
+    assert fr3.arm_joint_names == tuple(f'fr3_joint{j}' for j in range(1, 8))
+    assert fr3.robot_type == 'fr3'
+    with PandaKinematics(fr3) as model:
+        np.testing.assert_allclose(model.fk(home), kinematics.fk(home), atol=1e-12)
+        # Joint 6 of the FR3 cannot go below 0.5445 rad (the Panda's: -0.0175 rad).
+        low_wrist = home.copy()
+        low_wrist[5] = 0.3
+        assert kinematics.limits.positions_within(low_wrist)
+        assert not model.limits.positions_within(low_wrist)

@@ -1,6 +1,6 @@
 """Forward and inverse kinematics of the Panda's suction tip, on a private pybullet client.
 
-The tip frame is the tool mount link (config/robot.yaml `tool_mount_link`) moved
+The tip frame is the tool mount link (config/robots/*.yaml `tool_mount_link`) moved
 `tip_offset_m` along its own z axis. Every pose this module solves for has the tool pointing
 straight down (tip z axis = -base z) and is rotated by a yaw about the vertical: the tip x
 axis is (cos yaw, sin yaw, 0) in the base frame.
@@ -69,7 +69,7 @@ def _as_vector(values, size: int, name: str) -> np.ndarray:
 
 
 class PandaKinematics:
-    """Tip FK and tool-down IK for the Panda of `description` (default: config/robot.yaml).
+    """Tip FK and tool-down IK for the arm of `description` (default: the default robot).
 
     Owns a pybullet DIRECT client; close it with `close()` or use the object as a context
     manager.
@@ -111,7 +111,7 @@ class PandaKinematics:
             if info[2] != pybullet.JOINT_FIXED:
                 movable.append(index)
         try:
-            self._arm_joints = [joint_by_name[n] for n in self.description.arm_joint_names]
+            self._arm_joints = [joint_by_name[n] for n in self.description.model_joint_names]
             self._tool_link = link_by_name[self.description.tool_mount_link]
         except KeyError as error:
             raise ValueError(f'robot model lacks joint or link {error}') from error

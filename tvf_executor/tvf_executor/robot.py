@@ -1,4 +1,11 @@
-"""The robot description (config/robot.yaml): joints, suction tool, home pose, limits."""
+"""Robot descriptions (config/robots/<robot>.yaml): joints, suction tool, home pose, limits.
+
+One file per supported arm, chosen by name (the nodes' `robot` parameter): `fr3` (Franka
+Research 3, franka_ros2 joint names fr3_joint1..7) and `panda` (Franka Emika Panda, robot
+type `fer`, fer_joint1..7). Both arms share one kinematic model (the pybullet Panda URDF),
+whose own joint names (`model_joint_names`) are mapped to the names on the wire
+(`arm_joint_names`) by position.
+"""
 
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,26 +51,48 @@ class SuctionTool:
     tip_length_m: float
 
 
+# The arms with a shipped description; the real-robot default is the current Franka arm.
+ROBOTS = ('fr3', 'panda')
+DEFAULT_ROBOT = 'fr3'
+
+
 @dataclass(frozen=True)
 class RobotDescription:
+    """robot_type: franka_ros2's name of the arm (fr3, fer), which names its joints and its
+    trajectory controller. arm_joint_names: the joints as commands and joint states name
+    them; model_joint_names: the same joints in the kinematic model, in the same order."""
+
+    robot_type: str
     base_frame: str
     arm_joint_names: Tuple[str, ...]
+    model_joint_names: Tuple[str, ...]
     tool_mount_link: str
     suction_tool: SuctionTool
     home_joint_positions: np.ndarray
     joint_limits: JointLimits
+    cartesian_speed_max_m_s: float
 
 
-def load_robot_description(path: Optional[Union[str, Path]] = None) -> RobotDescription:
-    """Read config/robot.yaml of tvf_executor (or `path`)."""
-    path = Path(path) if path is not None else package_config_path('tvf_executor', 'robot.yaml')
+def robot_description_path(robot: str) -> Path:
+    """The shipped description file of `robot` (one of ROBOTS)."""
+    if robot not in ROBOTS:
+        raise ValueError(f'unknown robot {robot!r}: expected one of {list(ROBOTS)}')
+    return package_config_path('tvf_executor', f'robots/{robot}.yaml')
+
+
+def load_robot_description(path: Optional[Union[str, Path]] = None,
+                           robot: str = DEFAULT_ROBOT) -> RobotDescription:
+    """Read the shipped description of `robot` (config/robots/<robot>.yaml), or `path`."""
+    path = Path(path) if path is not None else robot_description_path(robot)
     try:
         data = yaml.safe_load(path.read_text())
         limits = data['joint_limits']
         tool = data['suction_tool']
         description = RobotDescription(
+            robot_type=str(data['robot_type']),
             base_frame=str(data['base_frame']),
             arm_joint_names=tuple(str(n) for n in data['arm_joint_names']),
+            model_joint_names=tuple(str(n) for n in data['model_joint_names']),
             tool_mount_link=str(data['tool_mount_link']),
             suction_tool=SuctionTool(float(tool['tip_offset_m']), float(tool['tip_radius_m']),
                                      float(tool['tip_length_m'])),
@@ -71,10 +100,17 @@ def load_robot_description(path: Optional[Union[str, Path]] = None) -> RobotDesc
             joint_limits=JointLimits(
                 *(np.asarray(limits[key], dtype=np.float64) for key in (
                     'position_min_rad', 'position_max_rad', 'velocity_max_rad_s',
-                    'acceleration_max_rad_s2', 'jerk_max_rad_s3'))))
+                    'acceleration_max_rad_s2', 'jerk_max_rad_s3'))),
+            cartesian_speed_max_m_s=float(data['cartesian_speed_max_m_s']))
     except (OSError, yaml.YAMLError, KeyError, TypeError) as error:
         raise ValueError(f'{path}: bad robot description: {error!r}') from error
     joints = len(description.arm_joint_names)
+    if len(description.model_joint_names) != joints or \
+            len(set(description.arm_joint_names)) != joints:
+        raise ValueError(f'{path}: arm_joint_names and model_joint_names need {joints} '
+                         'distinct names each')
+    if not description.cartesian_speed_max_m_s > 0:
+        raise ValueError(f'{path}: cartesian_speed_max_m_s must be positive')
     if description.joint_limits.position_min.shape != (joints,) or \
             description.home_joint_positions.shape != (joints,):
         raise ValueError(f'{path}: limits and home pose need {joints} values')

@@ -6,8 +6,9 @@ arm's position targets from the latest trajectory at each step, then publishes t
 states stamped with the physics time.
 
 Robot interface (what a ros2_control Panda with a suction gripper offers):
-- publishes sensor_msgs/JointState on `joint_states_topic` (arm joint names of
-  tvf_executor's robot description; positions, and velocities as the mean over the last
+- publishes sensor_msgs/JointState on `joint_states_topic` (the arm joint names of
+  tvf_executor's description of `robot`, fer_joint* or fr3_joint*, mapped onto the pybullet
+  Panda's joints; positions, and velocities as the mean over the last
   tick), stamped with the physics time. While the cameras render (about 0.15 s, see
   below) physics and joint states pause and then catch up;
 - follows trajectory_msgs/JointTrajectory on `trajectory_topic` like a
@@ -75,6 +76,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from tvf_executor.robot import ROBOTS
 from tvf_perception import ros_interfaces
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.image_messages import array_to_image
@@ -84,8 +86,8 @@ from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sim_cameras import load_sim_cameras
 from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task
 from tvf_sim_bridge.trajectory_follower import JointTrajectoryCommand, TrajectoryFollower
-from tvf_sim_bridge.world import (SETTLE_ANGULAR_SPEED_RAD_S, SETTLE_LINEAR_SPEED_M_S, SimWorld,
-                                  TIME_STEP_S)
+from tvf_sim_bridge.world import (SETTLE_ANGULAR_SPEED_RAD_S, SETTLE_LINEAR_SPEED_M_S,
+                                  SIM_ROBOT, SimWorld, TIME_STEP_S)
 
 SIM_SET_SILENT_SERVICE = ros_interfaces.SIM_SET_SILENT_SERVICE
 DRIVER_QOS = ros_interfaces.DRIVER_QOS
@@ -163,6 +165,10 @@ class SimBridgeNode(Node):
         self._task = str(declare('task', 'tower').value)
         self._seed = int(declare('seed', 0).value)
         calibration_file = declare('calibration_file', '', read_only).value
+        robot_name = str(declare('robot', SIM_ROBOT, read_only).value)
+        if robot_name not in ROBOTS:
+            raise ValueError(f'parameter robot must be one of {list(ROBOTS)}, got '
+                             f'{robot_name!r}')
         joint_states_topic = declare('joint_states_topic', ros_interfaces.JOINT_STATES_TOPIC,
                                      read_only).value
         trajectory_topic = declare('trajectory_topic', ros_interfaces.JOINT_TRAJECTORY_TOPIC,
@@ -206,9 +212,11 @@ class SimBridgeNode(Node):
             raise ValueError(problem)
 
         cameras = load_calibration(calibration_file) if calibration_file else load_sim_cameras()
-        self.world = SimWorld(cameras=cameras)
+        self.world = SimWorld(cameras=cameras, robot=robot_name)
         self.last_error = ''
         robot = self.world.robot
+        # `{robot_type}` in the topic (the default) names the chosen arm's controller.
+        trajectory_topic = trajectory_topic.format(robot_type=robot.robot_type)
         self._joint_names = robot.arm_joint_names
         self._follower = TrajectoryFollower(self._joint_names, robot.joint_limits,
                                             robot.home_joint_positions)

@@ -39,6 +39,9 @@ TIME_STEP_S = 1.0 / 240.0
 GRAVITY_M_S2 = -9.81
 PANDA_URDF = os.path.join('franka_panda', 'panda.urdf')
 PANDA_FINGER_LINKS = ('panda_leftfinger', 'panda_rightfinger')
+# The simulated arm is the pybullet Panda; either shipped description (its joint names and
+# limits) can drive it (SimWorld's `robot`, the sim bridge's `robot` parameter).
+SIM_ROBOT = 'panda'
 
 TABLE_RGBA = (0.80, 0.74, 0.62, 1.0)
 STAND_RGBA = (0.45, 0.47, 0.50, 1.0)
@@ -91,7 +94,9 @@ class SimWorld:
     or call `close()`."""
 
     def __init__(self, workspace: Workspace = None, cameras: Sequence[CameraModel] = None,
-                 with_robot: bool = True, background: BackgroundFilter = None):
+                 with_robot: bool = True, background: BackgroundFilter = None,
+                 robot: str = SIM_ROBOT):
+        self._robot_name = robot
         self.workspace = workspace if workspace is not None else load_workspace()
         self.cameras: List[CameraModel] = list(cameras) if cameras is not None \
             else load_sim_cameras()
@@ -144,7 +149,7 @@ class SimWorld:
 
     def _load_robot(self) -> None:
         client = self.client_id
-        self.robot = load_robot_description()
+        self.robot = load_robot_description(robot=self._robot_name)
         self._robot_id = p.loadURDF(
             os.path.join(pybullet_data.getDataPath(), PANDA_URDF), basePosition=(0, 0, 0),
             useFixedBase=True, flags=p.URDF_IGNORE_VISUAL_SHAPES, physicsClientId=client)
@@ -153,7 +158,7 @@ class SimWorld:
             info = p.getJointInfo(self._robot_id, joint, physicsClientId=client)
             names[info[1].decode()] = joint
             names[info[12].decode()] = joint  # link names share the joint's index
-        missing = [n for n in self.robot.arm_joint_names + (self.robot.tool_mount_link,)
+        missing = [n for n in self.robot.model_joint_names + (self.robot.tool_mount_link,)
                    + PANDA_FINGER_LINKS if n not in names]
         if missing:
             raise ValueError(f'{PANDA_URDF}: robot description names {missing} that the URDF '
@@ -161,7 +166,7 @@ class SimWorld:
         self._link_index = dict(names)
         base_name = p.getBodyInfo(self._robot_id, physicsClientId=client)[0].decode()
         self._link_index[base_name] = -1
-        self._arm_joints = [names[n] for n in self.robot.arm_joint_names]
+        self._arm_joints = [names[n] for n in self.robot.model_joint_names]
         self._finger_joints = [names[n] for n in PANDA_FINGER_LINKS]
         self._arm_max_force = [p.getJointInfo(self._robot_id, j, physicsClientId=client)[10]
                                for j in self._arm_joints]

@@ -1,10 +1,15 @@
-# The Panda with a suction cup: the one description of the arm that the executor (IK,
-# trajectories) and the sim bridge (pybullet model) both read through
-# tvf_executor.robot.load_robot_description().
+# The Franka Panda (franka_ros2 robot_type `fer`) with a suction cup: the one description of
+# the arm that the executor (IK, trajectories, limit checks) and the sim bridge (pybullet
+# model) both read through tvf_executor.robot.load_robot_description(robot='panda').
+robot_type: fer
 base_frame: panda_link0
-arm_joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5,
-                  panda_joint6, panda_joint7]
-# Link the suction tool is mounted on (pybullet_data franka_panda/panda.urdf).
+# The names on the wire (JointTrajectory, JointState): franka_ros2's <robot_type>_joint1..7.
+arm_joint_names: [fer_joint1, fer_joint2, fer_joint3, fer_joint4, fer_joint5, fer_joint6,
+                  fer_joint7]
+# The same joints in the kinematic model (pybullet_data franka_panda/panda.urdf), in order.
+model_joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5,
+                    panda_joint6, panda_joint7]
+# Link of the model the suction tool is mounted on.
 tool_mount_link: panda_hand
 suction_tool:
   # The suction tip (the point that touches a block's top) lies this far below the
@@ -26,3 +31,6 @@ joint_limits:
   velocity_max_rad_s: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
   acceleration_max_rad_s2: [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
   jerk_max_rad_s3: [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0]
+# Cartesian translation limit of the flange (Franka datasheet, FER): a ceiling that the
+# executor's max_tip_speed_m_s must stay below.
+cartesian_speed_max_m_s: 1.7
