@@ -28,8 +28,8 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from tests.tvf_executor.fake_robot import samples_from_trajectory
-from tvf_executor.execution import SIMULATED_ROBOT_WATCHDOGS
 from tvf_executor.executor_node import ExecutorNode
+from tvf_executor.parameter_files import sim_executor_parameters
 from tvf_executor.robot import load_robot_description
 from tvf_executor.trajectory import check_limits
 from tvf_perception import ros_interfaces
@@ -43,7 +43,10 @@ from tvf_planner.planning_loop import tip_heights
 from tvf_planner.teleop_node import TeleopNode
 from tvf_sim_bridge.sim_bridge_node import SimBridgeNode
 
-DESCRIPTION = load_robot_description()
+SIM_EXECUTOR_PARAMETERS = sim_executor_parameters()
+DESCRIPTION = load_robot_description(robot=SIM_EXECUTOR_PARAMETERS['robot'])
+TRAJECTORY_TOPIC = ros_interfaces.JOINT_TRAJECTORY_TOPIC.format(
+    robot_type=DESCRIPTION.robot_type)
 STARTUP_TIMEOUT_S = 30.0
 
 
@@ -100,8 +103,7 @@ class Graph:
         self._planner_spin = None
         try:
             self.probe = self._add(Node('integration_probe', context=self.context))
-            self.trajectories = self.record(JointTrajectory,
-                                            ros_interfaces.JOINT_TRAJECTORY_TOPIC, 100)
+            self.trajectories = self.record(JointTrajectory, TRAJECTORY_TOPIC, 100)
             self.joint_states = self.record(JointState, ros_interfaces.JOINT_STATES_TOPIC, 10)
             self.executor_status = self.record(
                 DiagnosticArray, ros_interfaces.EXECUTOR_STATUS_TOPIC, EXECUTOR_STATUS_QOS)
@@ -116,11 +118,11 @@ class Graph:
             cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
             self.perception = self._add(PerceptionNode(context=self.context, parameter_overrides=[
                 Parameter('calibration_file', value=str(cameras))]))
-            # Four nodes share one process and two cores here: the simulated robot's
-            # watchdogs (a real robot keeps the defaults).
+            # The simulator's executor parameters (config/executor_sim.yaml): four nodes
+            # share one process and two cores here.
             self.executor_node = self._add(ExecutorNode(context=self.context, parameter_overrides=[
                 Parameter(name, value=value)
-                for name, value in SIMULATED_ROBOT_WATCHDOGS.items()]))
+                for name, value in SIM_EXECUTOR_PARAMETERS.items()]))
             wait_for(lambda: len(self.heights) > 0, STARTUP_TIMEOUT_S, 'the first heightmap')
             wait_for(lambda: len(self.joint_states) > 0, STARTUP_TIMEOUT_S, 'joint states')
         except BaseException:

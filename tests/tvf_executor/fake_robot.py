@@ -1,4 +1,4 @@
-"""A small in-process stand-in for the Panda, its trajectory controller and suction cup.
+"""A small in-process stand-in for a Franka arm, its trajectory controller and suction cup.
 
 It takes trajectory_msgs/JointTrajectory like a JointTrajectoryController, follows the
 samples (linear interpolation between them, `speed` times faster than real time), publishes
@@ -61,7 +61,8 @@ class FakePanda(Node):
         self._active: Optional[Tuple[JointTrajectorySamples, float]] = None
         self._state_publisher = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
         self._grasp_publisher = self.create_publisher(Bool, SUCTION_GRASPED_TOPIC, 10)
-        self.create_subscription(JointTrajectory, JOINT_TRAJECTORY_TOPIC, self._on_trajectory,
+        self.trajectory_topic = JOINT_TRAJECTORY_TOPIC.format(robot_type=description.robot_type)
+        self.create_subscription(JointTrajectory, self.trajectory_topic, self._on_trajectory,
                                  10)
         if offer_suction:
             self.create_service(SetBool, SUCTION_SERVICE, self._on_suction)

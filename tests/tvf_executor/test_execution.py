@@ -322,13 +322,16 @@ def test_silent_robot_aborts_without_a_hold(plan, kinematics):
     assert link.kinds() == ['trajectory', 'trajectory']  # no hold, suction never switched on
 
 
-def test_silence_while_holding_switches_the_suction_off(plan, kinematics):
+def test_silence_while_holding_leaves_the_suction_on(plan, kinematics):
     link = SimulatedLink(kinematics.description.home_joint_positions)
     start_of_lift = sum(p.samples.duration for p in plan.phases[:2])
     link.silent_after = start_of_lift + 0.2
     outcome, _, _ = run(plan, kinematics, link)
     assert outcome.phase == 'lift' and 'no joint_states' in outcome.reason
-    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'trajectory', 'off']
+    # No hold towards a silent robot, and the held block is not dropped from the lift.
+    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'trajectory']
+    assert outcome.suction_left_on and not outcome.stopped
+    assert 'suction left on' in outcome.reason
 
 
 def test_final_point_not_reached_aborts_with_a_hold(plan, kinematics):
@@ -344,15 +347,73 @@ def test_final_point_not_reached_aborts_with_a_hold(plan, kinematics):
     assert runner.sent[-1] is hold
 
 
-def test_unanswered_suction_aborts_and_tries_to_switch_it_off(plan, kinematics):
+def test_unanswered_suction_aborts_with_a_hold_and_leaves_the_suction(plan, kinematics):
     link = SimulatedLink(kinematics.description.home_joint_positions, suction_answers=False)
     outcome, _, _ = run(plan, kinematics, link, suction_timeout_s=0.3)
     assert outcome.phase == 'descend_to_pick'
     assert outcome.reason.startswith('suction service did not answer within 0.30 s '
                                      '(switching it on after descend_to_pick)')
-    assert outcome.reason.endswith('switching the suction off got no confirmation')
-    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'trajectory', 'off']
+    # It may have gripped: the suction is left as it is for the operator to decide.
+    assert outcome.suction_left_on and 'suction left on' in outcome.reason
+    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'trajectory']
     assert link.events[3][1].num_samples == 1  # the hold: joint states are still live
+
+
+class StoppingLink(SimulatedLink):
+    """Calls `runner.stop` (as the node's stop service does from another thread) once the
+    virtual clock passes `stop_at`, from inside a wait."""
+
+    def __init__(self, q0, stop_at, **options):
+        super().__init__(q0, **options)
+        self.stop_at, self.runner, self.stop_reply, self.stop_index = stop_at, None, None, None
+
+    def wait_s(self, seconds):
+        result = super().wait_s(seconds)
+        if self.stop_reply is None and self.t >= self.stop_at:
+            self.stop_reply = self.runner.stop('operator stop')
+            self.stop_index = len(self.events)
+        return result
+
+
+def run_with_stop(plan, kinematics, link, **config):
+    phases = []
+    runner = PickPlaceRun(plan, link, kinematics.description.joint_limits,
+                          kinematics.description, ExecutorConfig(**config), phases.append)
+    link.runner = runner
+    return runner.execute(), phases, runner
+
+
+def test_stop_mid_transfer_holds_at_once_keeps_the_block_and_sends_nothing_more(plan,
+                                                                               kinematics):
+    home = kinematics.description.home_joint_positions
+    mid_transfer = sum(p.samples.duration for p in plan.phases[:3]) + \
+        0.5 * plan.phase('transfer').samples.duration
+    link = StoppingLink(home, mid_transfer)
+    outcome, phases, runner = run_with_stop(plan, kinematics, link)
+    assert not outcome.succeeded and outcome.stopped and outcome.phase == 'transfer'
+    assert outcome.reason.startswith('operator stop (during transfer)')
+    assert link.stop_reply == 'holding at the measured joint positions'
+    # The hold is the last thing sent, sent by stop() itself; the suction stays on.
+    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'trajectory', 'trajectory',
+                            'trajectory']
+    assert link.stop_index == len(link.events)
+    hold = link.events[-1][1]
+    assert hold.num_samples == 1 and runner.sent[-1] is hold
+    assert outcome.suction_left_on and 'suction left on' in outcome.reason
+    assert phases == ['approach', 'descend_to_pick', 'lift', 'transfer']
+    # A second stop changes nothing.
+    assert runner.stop('again').startswith('already stopped') and len(link.events) == 6
+
+
+def test_stop_with_stale_joint_states_sends_no_hold(plan, kinematics):
+    home = kinematics.description.home_joint_positions
+    # Joint states end at 0.1 s; the stop at about 0.255 s comes just before the watchdog
+    # would see them 0.152 s old at the next poll.
+    link = StoppingLink(home, 0.253)
+    link.silent_after = 0.1
+    outcome, _, _ = run_with_stop(plan, kinematics, link, joint_state_timeout_s=0.152)
+    assert outcome.stopped and link.stop_reply.endswith('old: no hold sent')
+    assert link.kinds() == ['trajectory']
 
 
 def test_a_trajectory_breaking_the_limits_is_never_sent(plan, kinematics):

@@ -37,8 +37,10 @@ STATUS_RECORD_QOS = QoSProfile(depth=100, reliability=LATCHED_QOS.reliability,
 DESCRIPTION = load_robot_description()
 LIMITS = DESCRIPTION.joint_limits
 # Generous enough for a loaded 2-core CI machine (the fake robot shares the process and its
-# GIL), short enough to keep the suite fast.
-FAST = {'joint_state_timeout_s': 1.0, 'suction_timeout_s': 3.0}
+# GIL), short enough to keep the suite fast; the simulator's speeds rather than the
+# real-robot defaults (whose tip speeds test_execution checks).
+FAST = {'joint_state_timeout_s': 1.0, 'suction_timeout_s': 3.0, 'safety_factor': 0.9,
+        'max_tip_speed_m_s': 1.5, 'final_approach_distance_m': 0.0}
 PICK = (0.50, 0.00, 0.04)
 PLACE = (0.50, 0.10, 0.04)
 FULL_PHASES = ['approach', 'descend_to_pick', 'lift', 'transfer', 'descend_to_place', 'retreat',
@@ -297,10 +299,11 @@ def test_silent_robot_fails_the_command_and_the_node_recovers(rig):
     text, values, level = harness.wait_final(401, 5.0)
     assert values['state'] == 'failed' and level == DiagnosticStatus.ERROR
     assert 'no joint_states' in text, text
-    # No hold trajectory towards a robot that does not answer; the suction went off.
+    # No hold trajectory towards a robot that does not answer; the held block stays held.
     assert len(harness.robot.trajectories()) == 4
     assert harness.phases(401)[-1] == values['phase'] == 'transfer'
-    assert harness.robot.suction_calls() == [True, False]
+    assert harness.robot.suction_calls() == [True]
+    assert harness.robot.suction_on and 'suction left on' in text
     harness.robot.go_silent(False)
     seen = len(harness.hand_poses())
     harness.wait(lambda: len(harness.hand_poses()) > seen, 5.0, 'joint states again')
@@ -315,6 +318,8 @@ def test_missing_suction_service_fails_and_holds(rig):
     text, values, _ = harness.wait_final(501)
     assert values['state'] == 'failed' and 'suction service did not answer' in text, text
     assert values['phase'] == 'descend_to_pick'
+    # The hold and the status travel on different topics: either may arrive first.
+    harness.wait(lambda: len(harness.robot.trajectories()) == 3, 5.0, 'the hold')
     messages = assert_trajectories_within_limits(harness.robot)
     # Approach and descent, then a one-point hold at the last known position.
     assert len(messages) == 3 and len(messages[2].points) == 1
@@ -322,7 +327,9 @@ def test_missing_suction_service_fails_and_holds(rig):
                                atol=1e-9)
     # The node accepts the next command (here it fails the same way, after moving).
     harness.send(pick_place(502, pick=(0.45, -0.1, 0.04)))
-    assert harness.wait_final(502)[1]['state'] == 'failed'
+    final = harness.wait_final(502)
+    assert final[1]['state'] == 'failed', final
+    harness.wait(lambda: len(harness.robot.trajectories()) == 6, 5.0, 'the second hold')
     assert len(assert_trajectories_within_limits(harness.robot)) == 6
 
 
@@ -347,7 +354,7 @@ def test_no_grasp_retreats_straight_up_without_lifting(rig, switch):
 
 def test_parameter_file_holds_the_node_defaults(repo_root, ros):
     path = Path(repo_root) / 'tvf_executor' / 'config' / 'executor.yaml'
-    parameters = yaml.safe_load(path.read_text())['executor_node']['ros__parameters']
+    parameters = yaml.safe_load(path.read_text())['/**']['ros__parameters']
     node = ros.add_node(ExecutorNode(context=ros.context))
     declared = set(node.list_parameters([], 0).names)
     declared -= {'use_sim_time', 'start_type_description_service'}  # every node has them

@@ -49,15 +49,16 @@ def joint_states(ros, bridge):
 
 @pytest.fixture(scope='module')
 def trajectory_pub(ros, bridge):
-    publisher = ros.publisher(JointTrajectory, ros_interfaces.JOINT_TRAJECTORY_TOPIC,
-                              ros_interfaces.COMMAND_QOS)
+    # The bridge's default robot is the Panda (robot type fer): fer_arm_controller.
+    publisher = ros.publisher(JointTrajectory, ros_interfaces.JOINT_TRAJECTORY_TOPIC.format(
+        robot_type=bridge.world.robot.robot_type), ros_interfaces.COMMAND_QOS)
     assert ros.wait_for_subscribers(publisher)
     return publisher
 
 
 @pytest.fixture(scope='module')
-def kinematics():
-    with PandaKinematics() as model:
+def kinematics(bridge):
+    with PandaKinematics(bridge.world.robot) as model:
         yield model
 
 

@@ -6,7 +6,7 @@ import pytest
 from tvf_executor.robot import load_robot_description
 from tvf_sim_bridge.trajectory_follower import JointTrajectoryCommand, TrajectoryFollower
 
-ROBOT = load_robot_description()
+ROBOT = load_robot_description(robot='panda')
 NAMES = ROBOT.arm_joint_names
 HOME = ROBOT.home_joint_positions
 

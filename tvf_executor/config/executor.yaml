@@ -1,19 +1,25 @@
-# Parameters of tvf_executor's executor_node (`--ros-args --params-file executor.yaml`).
-# The values are the node's defaults (tvf_executor.execution.ExecutorConfig and
+# Parameters of tvf_executor's executor_node for a real arm
+# (`--ros-args --params-file executor.yaml`). `/**` applies them whatever the node's name and
+# namespace. The values are the node's defaults (tvf_executor.execution.ExecutorConfig and
 # tvf_perception.ros_interfaces); a test loads this file into the node, so a misspelt or
-# retired name fails there. Change what the robot needs: the controller's topic, timeouts.
-executor_node:
+# retired name fails there. The simulator runs with executor_sim.yaml instead.
+/**:
   ros__parameters:
-    # Wiring (ros2_control's JointTrajectoryController listens on <controller>/joint_trajectory).
-    pick_place_topic: /tvf/planner/pick_place
-    trajectory_topic: /panda_arm_controller/joint_trajectory
-    joint_states_topic: /joint_states
-    suction_service: /suction/set
-    suction_grasped_topic: /suction/grasped
-    status_topic: /tvf/executor/status
-    hand_pose_topic: /tvf/executor/hand_pose
+    # The arm: fr3 (joints fr3_joint1..7) or panda (fer_joint1..7); config/robots/<robot>.yaml.
+    robot: fr3
+    # Wiring. Relative names: `-r __ns:=/cell1` moves them all. `{robot_type}` is fr3 or fer:
+    # the JointTrajectoryController franka_ros2 calls <robot_type>_arm_controller.
+    pick_place_topic: tvf/planner/pick_place
+    trajectory_topic: '{robot_type}_arm_controller/joint_trajectory'
+    joint_states_topic: joint_states
+    suction_service: suction/set
+    suction_grasped_topic: suction/grasped
+    status_topic: tvf/executor/status
+    hand_pose_topic: tvf/executor/hand_pose
+    stop_service: tvf/executor/stop
+    release_service: tvf/executor/release
     status_period_s: 1.0
-    # Empty: the packages' config/workspace.yaml and config/robot.yaml.
+    # Empty: tvf_perception's config/workspace.yaml and config/robots/<robot>.yaml.
     workspace_file: ''
     robot_description_file: ''
     # A phase is done when every joint is this close (rad) to its final point, at the
@@ -28,8 +34,13 @@ executor_node:
     # Lowest tip height while carrying: the held block's bottom is one block lower, and must
     # pass above the tallest structure (three blocks on a stand: 0.125 m).
     transfer_height_m: 0.2
-    # Fraction of the Franka velocity, acceleration and jerk limits that motions use.
-    safety_factor: 0.9
+    # Speeds for a first bring-up: 0.4 of the joint velocity, acceleration and jerk limits,
+    # the suction tip never faster than 0.25 m/s (the flange may do 3.0 m/s on an FR3,
+    # 1.7 m/s on a Panda), and the last 3 cm onto a block or onto its place at 0.05 m/s.
+    safety_factor: 0.4
+    max_tip_speed_m_s: 0.25
+    final_approach_distance_m: 0.03
+    final_approach_speed_m_s: 0.05
     sample_dt_s: 0.01
     max_tilt_rad: 0.01
     hold_time_s: 0.2

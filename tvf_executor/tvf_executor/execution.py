@@ -11,14 +11,21 @@ and suction client; a plain fake in the tests): per phase it sends the samples, 
 the trajectory's duration has passed and the joint states show its final point reached
 (within duration + motion_timeout_s), and switches the suction at the bottom of the
 descents. The grasp is checked before lifting; without one the suction is switched off and
-the tip goes straight back up (and home). When the robot or the suction service stops
-answering the run aborts: nothing more is sent, the arm is told to hold where it was last
-seen (only while its joint states are live) and the suction is switched off if it may be on.
+the tip goes straight back up (and home).
+
+Ending a run early:
+- `stop(reason)` (the stop service, SIGINT/SIGTERM), from any thread: the hold (a one-point
+  trajectory at the measured joint positions) is sent before it returns, and nothing is
+  sent after it; the run ends in state `stopped`.
+- a fault (the robot or the suction service stops answering, a phase misses its deadline):
+  the run aborts in state `failed`, sending the same hold while the joint states are live.
+Either way the suction is left as it is, so a held block stays held; the operator decides
+what happens to it (the node's release service).
 
 `StatusBoard` owns the state the node reports (idle, executing <phase>, succeeded,
-rejected, failed), thread-safe, so the worker thread and the node's callbacks share it.
-Watchdog times are steady-clock seconds (`time.monotonic` in the node): a robot that stops
-answering is a wall-clock matter even when the ROS clock runs on simulation time.
+rejected, failed, stopped), thread-safe, so the worker thread and the node's callbacks share
+it. Watchdog times are steady-clock seconds (`time.monotonic` in the node): a robot that
+stops answering is a wall-clock matter even when the ROS clock runs on simulation time.
 """
 
 from dataclasses import dataclass, replace
@@ -31,8 +38,8 @@ import numpy as np
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.motion import MotionPlan, MotionRejected, plan_pick_place
 from tvf_executor.robot import JointLimits, RobotDescription
-from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, plan_joint_motion,
-                                     TrajectoryError)
+from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, limit_tip_speed,
+                                     plan_joint_motion, TrajectoryError)
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
 
 STATE_IDLE = 'idle'
@@ -40,8 +47,9 @@ STATE_EXECUTING = 'executing'
 STATE_SUCCEEDED = 'succeeded'
 STATE_REJECTED = 'rejected'
 STATE_FAILED = 'failed'
+STATE_STOPPED = 'stopped'
 # The planner may send a new command in these states (after a newer observation).
-READY_STATES = (STATE_IDLE, STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED)
+READY_STATES = (STATE_IDLE, STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED, STATE_STOPPED)
 
 # diagnostic_msgs/DiagnosticStatus levels, kept here as plain numbers (no ROS import).
 LEVEL_OK = 0
@@ -63,14 +71,8 @@ class ExecutionFailed(RuntimeError):
     """A run that had to stop; the message is the reason reported as 'failed: <reason>'."""
 
 
-# Watchdogs for the pybullet bridge on a small machine. The bridge is one Python process
-# whose physics catch-up and camera renders can hold it for up to about a second on two
-# busy cores, which the defaults (made for a real Panda's 1 kHz joint states) take for a
-# dead robot. The joint-state watchdog stays well inside the motion deadline, so a robot
-# that really goes silent is still reported as such. tvf-demo, bench_graph and the
-# integration tests run the executor with these.
-SIMULATED_ROBOT_WATCHDOGS = {'joint_state_timeout_s': 2.0, 'motion_timeout_s': 6.0,
-                             'suction_timeout_s': 3.0}
+class RunStopped(ExecutionFailed):
+    """The run was stopped on request (PickPlaceRun.stop); reported as 'stopped: <reason>'."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,12 @@ class ExecutorConfig:
     transfer_height_m: the lowest tip height while carrying a block from pick to place (its
         bottom then hangs one block lower): above the tallest structure on the table plus a
         block, or the held block sweeps the top off a tower it passes (0 = no floor).
-    safety_factor: fraction of the Franka velocity, acceleration and jerk limits planned to.
+    safety_factor: fraction of the robot's joint velocity, acceleration and jerk limits
+        planned to.
+    max_tip_speed_m_s: the fastest the suction tip moves in any phase (Cartesian limit).
+    final_approach_distance_m: the last part of both descents (onto the block, onto the
+        place), planned as its own line at final_approach_speed_m_s (0 = no separate part).
+    final_approach_speed_m_s: the tip speed limit of that final approach.
     sample_dt_s: trajectory sample period (every sample is sent).
     max_tilt_rad: the largest tilt of a command's orientation from a pure yaw.
     hold_time_s: time_from_start of the single point of a hold trajectory.
@@ -102,7 +109,12 @@ class ExecutorConfig:
     grasp_timeout_s: float = 0.5
     approach_height_m: float = 0.10
     transfer_height_m: float = 0.20
-    safety_factor: float = 0.9
+    # Conservative real-robot speeds (docs/real_cell_bringup.md); the simulator's parameter
+    # file (config/executor_sim.yaml) runs faster.
+    safety_factor: float = 0.4
+    max_tip_speed_m_s: float = 0.25
+    final_approach_distance_m: float = 0.03
+    final_approach_speed_m_s: float = 0.05
     sample_dt_s: float = 0.01
     max_tilt_rad: float = 0.01
     hold_time_s: float = 0.2
@@ -112,7 +124,8 @@ class ExecutorConfig:
     def __post_init__(self):
         for name in ('goal_tolerance_rad', 'motion_timeout_s', 'joint_state_timeout_s',
                      'suction_timeout_s', 'grasp_timeout_s', 'approach_height_m',
-                     'sample_dt_s', 'max_tilt_rad', 'hold_time_s', 'poll_period_s'):
+                     'sample_dt_s', 'max_tilt_rad', 'hold_time_s', 'poll_period_s',
+                     'max_tip_speed_m_s', 'final_approach_speed_m_s'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'executor {name} must be a positive number, got {value!r}')
@@ -124,6 +137,11 @@ class ExecutorConfig:
         if not (isinstance(height, (int, float)) and math.isfinite(height) and height >= 0):
             raise ValueError(f'executor transfer_height_m must be a number >= 0, got '
                              f'{height!r}')
+        distance = self.final_approach_distance_m
+        if not (isinstance(distance, (int, float)) and math.isfinite(distance)
+                and 0 <= distance < self.approach_height_m):
+            raise ValueError(f'executor final_approach_distance_m must be in [0, '
+                             f'approach_height_m), got {distance!r}')
         if not isinstance(self.return_home, bool):
             raise ValueError(f'executor return_home must be a bool, got {self.return_home!r}')
 
@@ -210,7 +228,10 @@ def plan_command(command: PickPlaceCommand, q_start, kinematics: PandaKinematics
                                q_start, kinematics, description.joint_limits, workspace,
                                approach_height_m=config.approach_height_m,
                                transfer_height_m=config.transfer_height_m, q_home=q_home,
-                               dt=config.sample_dt_s, safety_factor=config.safety_factor)
+                               dt=config.sample_dt_s, safety_factor=config.safety_factor,
+                               max_tip_speed_m_s=config.max_tip_speed_m_s,
+                               final_approach_distance_m=config.final_approach_distance_m,
+                               final_approach_speed_m_s=config.final_approach_speed_m_s)
     except MotionRejected as error:
         raise CommandRejected(str(error)) from error
     for phase in plan.phases:
@@ -257,13 +278,14 @@ class ExecutorStatus:
     def message(self) -> str:
         if self.state == STATE_EXECUTING:
             return f'executing {self.phase}'
-        if self.state in (STATE_REJECTED, STATE_FAILED):
+        if self.state in (STATE_REJECTED, STATE_FAILED, STATE_STOPPED):
             return f'{self.state}: {self.reason}'
         return self.state
 
     @property
     def level(self) -> int:
-        return {STATE_REJECTED: LEVEL_WARN, STATE_FAILED: LEVEL_ERROR}.get(self.state, LEVEL_OK)
+        return {STATE_REJECTED: LEVEL_WARN, STATE_FAILED: LEVEL_ERROR,
+                STATE_STOPPED: LEVEL_WARN}.get(self.state, LEVEL_OK)
 
     @property
     def busy(self) -> bool:
@@ -310,11 +332,13 @@ class StatusBoard:
                 raise RuntimeError('no command is executing')
             self._set(replace(self._status, phase=phase))
 
-    def finish(self, succeeded: bool, reason: str, completion_time: Stamp):
+    def finish(self, succeeded: bool, reason: str, completion_time: Stamp,
+               stopped: bool = False):
         with self._lock:
             if not self._status.busy:
                 raise RuntimeError('no command is executing')
-            state = STATE_SUCCEEDED if succeeded else STATE_FAILED
+            state = STATE_SUCCEEDED if succeeded else STATE_STOPPED if stopped else \
+                STATE_FAILED
             self._set(replace(self._status, state=state, reason='' if succeeded else reason,
                               completion_time=completion_time))
 
@@ -375,9 +399,14 @@ class RobotLink(Protocol):
 
 @dataclass(frozen=True)
 class RunOutcome:
+    """succeeded; the phase it ended in; why not; stopped: ended by PickPlaceRun.stop;
+    suction_left_on: the run ended with the suction (maybe) on, holding what it holds."""
+
     succeeded: bool
     phase: str
     reason: str = ''
+    stopped: bool = False
+    suction_left_on: bool = False
 
 
 class PickPlaceRun:
@@ -387,8 +416,11 @@ class PickPlaceRun:
     def __init__(self, plan: MotionPlan, robot: RobotLink, limits: JointLimits,
                  description: RobotDescription, config: ExecutorConfig,
                  report_phase: Callable[[str], None],
-                 log: Callable[[str], None] = lambda message: None):
+                 log: Callable[[str], None] = lambda message: None,
+                 kinematics: Optional[PandaKinematics] = None):
         self._plan = plan
+        # For the tip speed limit of the way home after a missed grasp (None: no limit).
+        self._kinematics = kinematics
         self._robot = robot
         self._limits = limits
         self._description = description
@@ -398,6 +430,46 @@ class PickPlaceRun:
         self._suction_maybe_on = False
         self._phase = plan.phases[0].name if plan.phases else ''
         self.sent: List[JointTrajectorySamples] = []
+        # Sending and stopping exclude each other, so nothing is sent after a stop's hold.
+        self._send_lock = threading.Lock()
+        self._stop_reason: Optional[str] = None
+        self._stopped = threading.Event()
+
+    # --- stopping ---------------------------------------------------------------------
+    def stop(self, reason: str) -> str:
+        """End the run now, from any thread: the hold at the measured joint positions is
+        sent before this returns (when they are live), and the run sends nothing after it
+        and leaves the suction as it is. Returns what was done, for the caller's reply."""
+        with self._send_lock:
+            if self._stop_reason is not None:
+                return f'already stopped ({self._stop_reason})'
+            self._stop_reason = reason
+            self._stopped.set()
+            return self._send_hold_locked()
+
+    @property
+    def stopped(self) -> bool:
+        return self._stopped.is_set()
+
+    def _send_hold_locked(self) -> str:
+        reading = self._robot.latest_joint_reading()
+        if reading is None:
+            return 'no joint states ever received: no hold sent'
+        age = self._robot.now_s() - reading.received_s
+        if age > self._config.joint_state_timeout_s:
+            # A hold at a stale position would pull the arm back to where it was.
+            return f'joint states are {age:.2f} s old: no hold sent'
+        hold = hold_samples(reading.positions, self._config.hold_time_s)
+        problems = check_limits(hold, self._limits)
+        if problems:
+            return f'the measured positions break the limits ({problems[0]}): no hold sent'
+        self._robot.send_trajectory(hold)
+        self.sent.append(hold)
+        return 'holding at the measured joint positions'
+
+    def _check_stopped(self):
+        if self._stopped.is_set():
+            raise RunStopped(f'{self._stop_reason} (during {self._phase})')
 
     # --- motion -----------------------------------------------------------------------
     def _fresh_reading(self) -> JointReading:
@@ -416,10 +488,13 @@ class PickPlaceRun:
         problems = check_limits(samples, self._limits)
         if problems:
             raise ExecutionFailed(f'refused to send {self._phase}: ' + '; '.join(problems[:3]))
-        self._robot.send_trajectory(samples)
-        self.sent.append(samples)
+        with self._send_lock:
+            self._check_stopped()
+            self._robot.send_trajectory(samples)
+            self.sent.append(samples)
 
     def _move(self, phase: str, samples: JointTrajectorySamples):
+        self._check_stopped()
         self._phase = phase
         self._report_phase(phase)
         self._fresh_reading()
@@ -429,6 +504,7 @@ class PickPlaceRun:
         sent_s = self._robot.now_s()
         end_s, deadline = sent_s + samples.duration, sent_s + allowed
         while True:
+            self._check_stopped()
             error = float(np.max(np.abs(self._fresh_reading().positions - target)))
             # Done once the joints are there and the controller's own trajectory is over
             # (its command is at rest), so the next phase starts from rest without a jump.
@@ -443,6 +519,7 @@ class PickPlaceRun:
 
     # --- suction ----------------------------------------------------------------------
     def _suction(self, on: bool) -> SuctionReply:
+        self._check_stopped()
         if on:
             self._suction_maybe_on = True
         timeout = self._config.suction_timeout_s
@@ -469,6 +546,7 @@ class PickPlaceRun:
 
     def _after_missed_grasp(self, descent: JointTrajectorySamples, problem: str) -> RunOutcome:
         reason = f'{REASON_NO_GRASP}: {problem}'
+        self._check_stopped()
         self._log(f'{reason}; switching the suction off and retreating straight up')
         reply = self._robot.call_suction(False, self._config.suction_timeout_s)
         if reply is not None and reply.success:
@@ -479,13 +557,19 @@ class PickPlaceRun:
             self._move(PHASE_RETREAT_FROM_PICK, reversed_samples(descent))
             if self._config.return_home:
                 try:
-                    home = plan_joint_motion(
-                        descent.start_positions, self._description.home_joint_positions,
-                        self._limits, self._config.sample_dt_s, self._config.safety_factor,
-                        straight_line=True)
+                    home = limit_tip_speed(
+                        lambda scale: plan_joint_motion(
+                            descent.start_positions, self._description.home_joint_positions,
+                            self._limits, self._config.sample_dt_s,
+                            self._config.safety_factor, straight_line=True,
+                            time_scale=scale),
+                        self._kinematics,
+                        None if self._kinematics is None else self._config.max_tip_speed_m_s)
                 except TrajectoryError as error:
                     raise ExecutionFailed(f'cannot plan the way home: {error}') from error
                 self._move(PHASE_HOME_AFTER_MISS, home)
+        except RunStopped:
+            raise
         except ExecutionFailed as error:
             raise ExecutionFailed(f'{reason}; then {error}') from error
         return RunOutcome(False, self._phase, reason)
@@ -507,26 +591,27 @@ class PickPlaceRun:
                         raise ExecutionFailed('the suction service refused to release: '
                                               f'{reply.message or "no message"}')
             return RunOutcome(True, self._phase)
+        except RunStopped as stop:
+            # The hold went out with the stop itself.
+            reason = str(stop) + self._suction_note()
+            self._log(f'stopped: {reason}')
+            return RunOutcome(False, self._phase, reason, stopped=True,
+                              suction_left_on=self._suction_maybe_on)
         except ExecutionFailed as failure:
             return self._abort(str(failure))
 
+    def _suction_note(self) -> str:
+        return ('; suction left on, a held block stays held (release it with the release '
+                'service)' if self._suction_maybe_on else '')
+
     def _abort(self, reason: str) -> RunOutcome:
         self._log(f'aborting: {reason}')
-        reading = self._robot.latest_joint_reading()
-        live = (reading is not None and self._robot.now_s() - reading.received_s
-                <= self._config.joint_state_timeout_s)
-        if live:
-            hold = hold_samples(reading.positions, self._config.hold_time_s)
-            if not check_limits(hold, self._limits):
-                self._robot.send_trajectory(hold)
-                self.sent.append(hold)
-        if self._suction_maybe_on:
-            reply = self._robot.call_suction(False, self._config.suction_timeout_s)
-            if reply is None or not reply.success:
-                reason += '; switching the suction off got no confirmation'
-            else:
-                self._suction_maybe_on = False
-        return RunOutcome(False, self._phase, reason)
+        with self._send_lock:
+            if not self._stopped.is_set():  # a stop's hold, if any, was the last word
+                self._send_hold_locked()
+        reason += self._suction_note()
+        return RunOutcome(False, self._phase, reason, stopped=self._stopped.is_set(),
+                          suction_left_on=self._suction_maybe_on)
 
 
 def joint_positions_by_name(names: Sequence[str], positions: Sequence[float],

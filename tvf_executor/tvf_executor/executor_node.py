@@ -1,4 +1,16 @@
-"""ROS 2 node executing [pick, place] commands on the Panda (core: tvf_executor.execution).
+"""ROS 2 node executing [pick, place] commands on a Franka arm (core: tvf_executor.execution).
+
+The arm is the parameter `robot` (fr3 or panda: config/robots/<robot>.yaml), which names the
+joints in commands and joint states and, through `{robot_type}` in the default
+`trajectory_topic`, the franka_ros2 controller. Before anything moves a command is refused
+(status `rejected`, the reason naming the topic) when nothing subscribes to the trajectory
+topic or the joint states are missing or stale.
+
+Services (std_srvs/Trigger): `stop_service` ends the running command at once with a hold at
+the measured joint positions (state `stopped`; the suction stays as it is); `release_service`
+switches the suction off while no command runs (the operator's decision after a stop or an
+abort with a held block). SIGINT and SIGTERM stop the running command the same way before
+the node shuts down (main()).
 
 Subscribes the planner's geometry_msgs/PoseArray [pick, place] and the robot's joint states;
 sends trajectory_msgs/JointTrajectory (every 10 ms sample, as a ros2_control
@@ -18,21 +30,24 @@ client each), so the node stays correct on a multi-threaded executor.
 """
 
 from dataclasses import fields
+import signal
 import threading
 import time
-from typing import Optional
+from typing import Optional, Tuple
 
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException
+from rclpy.duration import Duration as RclpyDuration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tvf_executor.execution import (command_from_poses, CommandRejected, ExecutorConfig,
@@ -40,13 +55,14 @@ from tvf_executor.execution import (command_from_poses, CommandRejected, Executo
                                     JointReading, PickPlaceRun, plan_command, Stamp,
                                     StatusBoard, SuctionReply)
 from tvf_executor.kinematics import PandaKinematics
-from tvf_executor.motion import MotionPlan
-from tvf_executor.robot import load_robot_description
+from tvf_executor.robot import DEFAULT_ROBOT, load_robot_description, ROBOTS
 from tvf_executor.trajectory import JointTrajectorySamples
-from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_STATUS_TOPIC, HAND_POSE_TOPIC,
-                                           JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC,
-                                           LATCHED_QOS, PICK_PLACE_TOPIC, SENSOR_QOS,
-                                           SUCTION_GRASPED_TOPIC, SUCTION_SERVICE)
+from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_RELEASE_SERVICE,
+                                           EXECUTOR_STATUS_TOPIC, EXECUTOR_STOP_SERVICE,
+                                           HAND_POSE_TOPIC, JOINT_STATES_TOPIC,
+                                           JOINT_TRAJECTORY_TOPIC, LATCHED_QOS,
+                                           PICK_PLACE_TOPIC, SENSOR_QOS, SUCTION_GRASPED_TOPIC,
+                                           SUCTION_SERVICE)
 from tvf_perception.workspace import load_workspace
 
 STATUS_NAME = 'tvf_executor'
@@ -114,17 +130,28 @@ class ExecutorNode(Node):
             ('pick_place_topic', PICK_PLACE_TOPIC), ('trajectory_topic', JOINT_TRAJECTORY_TOPIC),
             ('joint_states_topic', JOINT_STATES_TOPIC), ('suction_service', SUCTION_SERVICE),
             ('suction_grasped_topic', SUCTION_GRASPED_TOPIC),
-            ('status_topic', EXECUTOR_STATUS_TOPIC), ('hand_pose_topic', HAND_POSE_TOPIC))}
+            ('status_topic', EXECUTOR_STATUS_TOPIC), ('hand_pose_topic', HAND_POSE_TOPIC),
+            ('stop_service', EXECUTOR_STOP_SERVICE),
+            ('release_service', EXECUTOR_RELEASE_SERVICE))}
         status_period_s = float(self.declare_parameter('status_period_s', 1.0).value)
+        robot = str(self.declare_parameter('robot', DEFAULT_ROBOT).value)
         workspace_file = self.declare_parameter('workspace_file', '').value
         robot_file = self.declare_parameter('robot_description_file', '').value
         if not status_period_s > 0:
             raise ValueError(f'status_period_s must be positive, got {status_period_s}')
+        if robot not in ROBOTS:
+            raise ValueError(f'parameter robot must be one of {list(ROBOTS)}, got {robot!r}')
         self.workspace = load_workspace(workspace_file or None)
-        self.description = load_robot_description(robot_file or None)
+        self.description = load_robot_description(robot_file or None, robot=robot)
         if self.description.base_frame != self.workspace.frame_id:
             raise ValueError(f'robot base frame {self.description.base_frame!r} differs from '
                              f'the workspace frame {self.workspace.frame_id!r}')
+        if self.config.max_tip_speed_m_s >= self.description.cartesian_speed_max_m_s:
+            raise ValueError(f'max_tip_speed_m_s {self.config.max_tip_speed_m_s} m/s is not '
+                             f'below the {robot} limit '
+                             f'{self.description.cartesian_speed_max_m_s} m/s')
+        topic['trajectory_topic'] = topic['trajectory_topic'].format(
+            robot_type=self.description.robot_type)
         self.suction_grasped_topic = topic['suction_grasped_topic']
         self.shutting_down = threading.Event()
         self._joint_lock = threading.Lock()
@@ -132,6 +159,7 @@ class ExecutorNode(Node):
         self._grasp_condition = threading.Condition()
         self._grasp_reading = None  # (value, steady-clock seconds received)
         self._worker: Optional[threading.Thread] = None
+        self._run: Optional[PickPlaceRun] = None
         # One pybullet client per callback group that uses one: they never run concurrently.
         self.planning_kinematics = PandaKinematics(self.description)
         self._hand_kinematics = PandaKinematics(self.description)
@@ -139,6 +167,7 @@ class ExecutorNode(Node):
         # Reentrant, with locks for what must not run twice at once (module docstring).
         callbacks = ReentrantCallbackGroup()
         self._command_lock = threading.Lock()
+        self._run_lock = threading.Lock()
         self._hand_lock = threading.Lock()
         self._trajectory_publisher = self.create_publisher(
             JointTrajectory, topic['trajectory_topic'], 10)
@@ -147,20 +176,36 @@ class ExecutorNode(Node):
         self._hand_publisher = self.create_publisher(PoseStamped, topic['hand_pose_topic'], 10)
         self._suction_client = self.create_client(SetBool, topic['suction_service'],
                                                   callback_group=callbacks)
-        self.create_subscription(JointState, topic['joint_states_topic'], self._on_joint_state,
-                                 SENSOR_QOS, callback_group=callbacks)
+        self._joint_state_subscription = self.create_subscription(
+            JointState, topic['joint_states_topic'], self._on_joint_state, SENSOR_QOS,
+            callback_group=callbacks)
         self.create_subscription(Bool, self.suction_grasped_topic, self._on_grasped, SENSOR_QOS,
                                  callback_group=callbacks)
         self.create_subscription(PoseArray, topic['pick_place_topic'], self._on_command,
                                  COMMAND_QOS, callback_group=callbacks)
+        self.create_service(Trigger, topic['stop_service'], self._on_stop,
+                            callback_group=callbacks)
+        self.create_service(Trigger, topic['release_service'], self._on_release,
+                            callback_group=callbacks)
         self.board = StatusBoard(lambda status: self._status_publisher.publish(
             status_message(status)))
         self.board.republish()
         self.create_timer(status_period_s, self.board.republish, callback_group=callbacks)
         self._link = _RosRobotLink(self)
         self.get_logger().info(
-            f'executor ready: commands on {topic["pick_place_topic"]}, trajectories on '
-            f'{topic["trajectory_topic"]}, suction {topic["suction_service"]}')
+            f'executor ready ({robot}): commands on {topic["pick_place_topic"]}, '
+            f'trajectories on {self.trajectory_topic}, joint states on '
+            f'{self.joint_states_topic}, suction {topic["suction_service"]}, stop '
+            f'{topic["stop_service"]}')
+
+    @property
+    def trajectory_topic(self) -> str:
+        """The resolved (namespaced, remapped) trajectory topic."""
+        return self._trajectory_publisher.topic_name
+
+    @property
+    def joint_states_topic(self) -> str:
+        return self._joint_state_subscription.topic_name
 
     # --- robot state ------------------------------------------------------------------
     def latest_joint_reading(self) -> Optional[JointReading]:
@@ -254,59 +299,154 @@ class ExecutorNode(Node):
                 [[p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
                  for p in message.poses],
                 message.header.frame_id, self.workspace, self.config.max_tilt_rad)
-            reading = self.latest_joint_reading()
-            if reading is None:
-                raise CommandRejected('no joint_states received yet')
-            age = time.monotonic() - reading.received_s
-            if age > self.config.joint_state_timeout_s:
-                raise CommandRejected(f'robot not answering: no joint_states for {age:.2f} s')
+            reading = self._check_robot_connected()
             plan = plan_command(command, reading.positions, self.planning_kinematics,
                                 self.workspace, self.config)
+            # Checked again after planning: a controller that went away meanwhile.
+            self._check_robot_connected()
         except CommandRejected as error:
             self._reject(stamp, str(error))
             return
-        self.board.begin(stamp, plan.phases[0].name)
+        run = PickPlaceRun(plan, self._link, self.description.joint_limits, self.description,
+                           self.config, self.board.executing, log=self.get_logger().info,
+                           kinematics=self.planning_kinematics)
+        with self._run_lock:
+            if self.shutting_down.is_set():
+                self._reject(stamp, 'the executor is shutting down')
+                return
+            self.board.begin(stamp, plan.phases[0].name)
+            self._run = run
         self.get_logger().info(f'executing command {stamp}: {command.action} '
                                f'({plan.duration:.2f} s of motion)')
-        self._worker = threading.Thread(target=self._execute, args=(plan,), daemon=True,
+        self._worker = threading.Thread(target=self._execute, args=(run,), daemon=True,
                                         name='tvf_executor_run')
         self._worker.start()
 
-    def _execute(self, plan: MotionPlan):
-        run = PickPlaceRun(plan, self._link, self.description.joint_limits, self.description,
-                           self.config, self.board.executing, log=self.get_logger().info)
+    def _check_robot_connected(self) -> JointReading:
+        """The latest joint reading; CommandRejected naming the topic when nothing listens to
+        the trajectories or the joint states are missing or stale."""
+        if self._trajectory_publisher.get_subscription_count() == 0:
+            raise CommandRejected(f'nothing subscribes to {self.trajectory_topic}: is the '
+                                  'trajectory controller running, and is this its topic?')
+        reading = self.latest_joint_reading()
+        if reading is None:
+            raise CommandRejected(f'no joint states received on {self.joint_states_topic}')
+        age = time.monotonic() - reading.received_s
+        if age > self.config.joint_state_timeout_s:
+            raise CommandRejected(f'joint states on {self.joint_states_topic} are {age:.2f} s '
+                                  f'old (limit {self.config.joint_state_timeout_s:.2f} s): '
+                                  'the robot is not answering')
+        return reading
+
+    def _execute(self, run: PickPlaceRun):
+        stopped = False
         try:
             outcome = run.execute()
-            succeeded, reason = outcome.succeeded, outcome.reason
+            succeeded, reason, stopped = outcome.succeeded, outcome.reason, outcome.stopped
         except Exception as error:  # a bug must not kill the node: report it and stay alive
             succeeded, reason = False, f'internal error: {error!r}'
         if succeeded:
             self.get_logger().info('command succeeded')
+        elif stopped:
+            self.get_logger().warn(f'command stopped: {reason}')
         else:
             self.get_logger().error(f'command failed: {reason}')
-        self.board.finish(succeeded, reason, self._now_stamp())
+        with self._run_lock:
+            self._run = None
+            self.board.finish(succeeded, reason, self._now_stamp(), stopped=stopped)
 
-    def destroy_node(self):
-        self.shutting_down.set()
+    # --- stop and operator services -----------------------------------------------------
+    def stop_motion(self, reason: str) -> Tuple[bool, str]:
+        """Stop the running command now (PickPlaceRun.stop); (whether a command was
+        running, what was done)."""
+        with self._run_lock:
+            run = self._run
+        if run is None:
+            return False, 'no command running: nothing to stop'
+        done = run.stop(reason)
+        self.get_logger().warn(f'stop: {reason}: {done}')
+        return True, done
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response):
+        running, done = self.stop_motion('stop requested')
+        response.success = True
+        response.message = done if not running else f'stopped the running command: {done}'
+        return response
+
+    def _on_release(self, request: Trigger.Request, response: Trigger.Response):
+        current = self.board.status
+        if current.busy:
+            response.success = False
+            response.message = (f'refused: command {current.command_stamp} is executing '
+                                f'({current.phase}); stop it first')
+            return response
+        reply = self.call_suction(False, self.config.suction_timeout_s)
+        if reply is None:
+            response.success = False
+            response.message = (f'the suction service did not answer within '
+                                f'{self.config.suction_timeout_s:.2f} s')
+        else:
+            response.success = reply.success
+            response.message = ('suction off: a held block was released where it is'
+                                if reply.success else f'the suction service refused: '
+                                f'{reply.message or "no message"}')
+        self.get_logger().warn(f'release: {response.message}')
+        return response
+
+    def shut_down(self, reason: str) -> None:
+        """Stop any running command (its hold is sent now, while the publisher still works)
+        and end the worker; the node accepts no command afterwards. Idempotent."""
+        with self._run_lock:
+            self.shutting_down.set()
+        self.stop_motion(reason)
         if self._worker is not None:
             self._worker.join(timeout=5.0)
+        # Let the reliable hold reach the controller before the publisher goes away.
+        self._trajectory_publisher.wait_for_all_acked(RclpyDuration(seconds=1.0))
+
+    def destroy_node(self):
+        self.shut_down('executor shutting down')
         self.planning_kinematics.close()
         self._hand_kinematics.close()
         return super().destroy_node()
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    """Spin the node until SIGINT or SIGTERM; then stop the running command (the hold goes
+    out while the context is still valid), destroy the node and exit 0.
+
+    rclpy's own signal handler would shut the context down first, after which the run's
+    thread can no longer publish (RCLError: publisher's context is invalid) and the arm
+    plays its last trajectory to the end; so rclpy installs none here, and the spin loop
+    wakes every 50 ms to see the signal."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    received = threading.Event()
+    names = {}
+
+    def on_signal(number, frame):
+        names.setdefault('signal', signal.Signals(number).name)
+        received.set()
+
+    previous = {number: signal.signal(number, on_signal)
+                for number in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
         node = ExecutorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not received.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+        if received.is_set():
+            node.get_logger().warn(f'{names["signal"]}: stopping')
+            node.shut_down(f'executor received {names["signal"]}')
+    except ExternalShutdownException:
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 if __name__ == '__main__':

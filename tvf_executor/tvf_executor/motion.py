@@ -17,8 +17,8 @@ import numpy as np
 
 from tvf_executor.kinematics import PandaKinematics, tip_yaw_of, UnreachableError
 from tvf_executor.robot import JointLimits
-from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, plan_cartesian_line,
-                                     plan_joint_motion, TrajectoryError)
+from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, limit_tip_speed,
+                                     plan_cartesian_line, plan_joint_motion, TrajectoryError)
 from tvf_perception.workspace import PickPlace, Workspace, wrap_angle
 
 
@@ -104,7 +104,10 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
                     q_home=None,
                     pick_tip_yaw: Optional[float] = None, dt: float = 0.01,
                     safety_factor: float = 0.9, line_max_deviation_m: float = 0.005,
-                    transfer_max_deviation_m: float = 0.02) -> MotionPlan:
+                    transfer_max_deviation_m: float = 0.02,
+                    max_tip_speed_m_s: Optional[float] = None,
+                    final_approach_distance_m: float = 0.0,
+                    final_approach_speed_m_s: Optional[float] = None) -> MotionPlan:
     """Plan one pick-and-place from q_start (7,), or raise MotionRejected with the reason.
 
     The tip goes to `approach_height_m` above the pick, straight down to `pick_height_m`
@@ -113,7 +116,10 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
     above the place while the wrist turns by place.yaw - pick.yaw, straight down to
     `place_height_m` (release) and straight up by `approach_height_m`; then to `q_home` if
     given. `pick_tip_yaw` fixes the wrist yaw at the pick (default: chosen, see module doc).
-    Every phase is rest-to-rest and passes check_limits.
+    Every phase is rest-to-rest and passes check_limits. With `max_tip_speed_m_s` no phase
+    moves the tip faster; the last `final_approach_distance_m` of both descents (onto the
+    block and onto the place) are a separate, rest-to-rest line at no more than
+    `final_approach_speed_m_s` (0: no separate final approach).
     """
     pick, place = action.pick, action.place
     for label, pose in (('pick', pick), ('place', place)):
@@ -128,6 +134,10 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
         raise MotionRejected(f'approach_height_m must be positive, got {approach_height_m}')
     if not (np.isfinite(transfer_height_m) and transfer_height_m >= 0):
         raise MotionRejected(f'transfer_height_m must be >= 0, got {transfer_height_m}')
+    if not (np.isfinite(final_approach_distance_m)
+            and 0 <= final_approach_distance_m < approach_height_m):
+        raise MotionRejected(f'final_approach_distance_m must be in [0, approach_height_m '
+                             f'{approach_height_m}), got {final_approach_distance_m}')
     for label, height in (('pick', pick_height_m), ('place', place_height_m)):
         if not (np.isfinite(height) and workspace.z_min <= height <= workspace.z_max):
             raise MotionRejected(f'{label} height {height} m lies outside the workspace z '
@@ -153,32 +163,54 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
             pick_yaw, place_yaw = float(pick_tip_yaw), float(pick_tip_yaw) + turn
         phases = []
 
+        def segment(q_from, goal, yaw=None, deviation=line_max_deviation_m,
+                    speed=max_tip_speed_m_s):
+            return plan_cartesian_line(
+                kinematics, q_from, goal, limits, tip_yaw_goal=yaw, dt=dt,
+                safety_factor=safety_factor, max_deviation_m=deviation,
+                max_tip_speed_m_s=speed)
+
         def line(name, goal, yaw=None, deviation=line_max_deviation_m, suction=None):
-            samples = plan_cartesian_line(
-                kinematics, phases[-1].samples.final_positions, goal, limits,
-                tip_yaw_goal=yaw, dt=dt, safety_factor=safety_factor,
-                max_deviation_m=deviation)
-            phases.append(MotionPhase(name, samples, suction))
+            phases.append(MotionPhase(name, segment(phases[-1].samples.final_positions, goal,
+                                                    yaw, deviation), suction))
+
+        def descent(name, goal, suction):
+            # Down to final_approach_distance_m above the goal, then slowly the rest.
+            q_from = phases[-1].samples.final_positions
+            if final_approach_distance_m <= 0:
+                phases.append(MotionPhase(name, segment(q_from, goal), suction))
+                return
+            slow = final_approach_speed_m_s
+            if max_tip_speed_m_s is not None:
+                slow = max_tip_speed_m_s if slow is None else min(slow, max_tip_speed_m_s)
+            above = goal + np.array([0.0, 0.0, final_approach_distance_m])
+            fast = segment(q_from, above)
+            phases.append(MotionPhase(name, JointTrajectorySamples.concatenate(
+                [fast, segment(fast.final_positions, goal, speed=slow)]), suction))
+
+        def joint_move(q_from, q_to):
+            return limit_tip_speed(
+                lambda scale: plan_joint_motion(q_from, q_to, limits, dt, safety_factor,
+                                                straight_line=True, time_scale=scale),
+                kinematics, max_tip_speed_m_s)
 
         step = PHASE_APPROACH
         q_pick_above = kinematics.ik(pick_above, pick_yaw, q_start)
-        phases.append(MotionPhase(PHASE_APPROACH, plan_joint_motion(
-            q_start, q_pick_above, limits, dt, safety_factor, straight_line=True)))
+        phases.append(MotionPhase(PHASE_APPROACH, joint_move(q_start, q_pick_above)))
         step = PHASE_DESCEND_TO_PICK
-        line(PHASE_DESCEND_TO_PICK, pick_touch, suction=True)
+        descent(PHASE_DESCEND_TO_PICK, pick_touch, suction=True)
         step = PHASE_LIFT
         line(PHASE_LIFT, pick_travel)
         step = PHASE_TRANSFER
         line(PHASE_TRANSFER, place_travel, yaw=place_yaw, deviation=transfer_max_deviation_m)
         step = PHASE_DESCEND_TO_PLACE
-        line(PHASE_DESCEND_TO_PLACE, place_touch, suction=False)
+        descent(PHASE_DESCEND_TO_PLACE, place_touch, suction=False)
         step = PHASE_RETREAT
         line(PHASE_RETREAT, place_retreat)
         if q_home is not None:
             step = PHASE_HOME
-            phases.append(MotionPhase(PHASE_HOME, plan_joint_motion(
-                phases[-1].samples.final_positions, q_home, limits, dt, safety_factor,
-                straight_line=True)))
+            phases.append(MotionPhase(PHASE_HOME, joint_move(
+                phases[-1].samples.final_positions, q_home)))
     except (UnreachableError, TrajectoryError) as error:
         raise MotionRejected(f'pick-and-place {action} rejected while planning {step}: '
                              f'{error}') from error

@@ -11,7 +11,7 @@ the derivative over [t1, t2], so it can never exceed a bound that the derivative
 """
 
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 import ruckig
@@ -153,8 +153,8 @@ def _ruckig_rest_to_rest(start: np.ndarray, goal: np.ndarray, max_velocity: np.n
 
 
 def plan_joint_motion(q_start, q_goal, limits: JointLimits, dt: float = 0.01,
-                      safety_factor: float = 0.9, straight_line: bool = False
-                      ) -> JointTrajectorySamples:
+                      safety_factor: float = 0.9, straight_line: bool = False,
+                      time_scale: float = 1.0) -> JointTrajectorySamples:
     """Time-optimal, jerk-limited, rest-to-rest motion from q_start to q_goal, sampled every
     `dt` seconds plus the exact final time.
 
@@ -164,9 +164,14 @@ def plan_joint_motion(q_start, q_goal, limits: JointLimits, dt: float = 0.01,
     to 1, so the path in joint space is exactly the segment between the ends (ruckig's own
     phase synchronisation silently falls back to time synchronisation when the limiting
     joint's scaled profile breaks another joint's jerk or acceleration limit).
+    `time_scale` k >= 1 plays the same path k times slower: ruckig then plans under the
+    bounds divided by k, k^2 and k^3, whose time-optimal profile is exactly the original one
+    stretched in time (so every speed, Cartesian ones included, drops by k).
     """
     if not dt > 0:
         raise TrajectoryError(f'dt must be positive, got {dt}')
+    if not (np.isfinite(time_scale) and time_scale >= 1.0):
+        raise TrajectoryError(f'time_scale must be >= 1, got {time_scale}')
     if not 0 < safety_factor <= 1:
         raise TrajectoryError(f'safety_factor must be in (0, 1], got {safety_factor}')
     q_start = _check_configuration(q_start, limits, 'start configuration')
@@ -176,8 +181,9 @@ def plan_joint_motion(q_start, q_goal, limits: JointLimits, dt: float = 0.01,
     delta = q_goal - q_start
     if np.all(np.abs(delta) <= 1e-12):
         return JointTrajectorySamples(np.zeros(1), q_goal[None], zeros[None], zeros[None])
-    bounds = [safety_factor * limits.velocity_max, safety_factor * limits.acceleration_max,
-              safety_factor * limits.jerk_max]
+    bounds = [safety_factor * limits.velocity_max / time_scale,
+              safety_factor * limits.acceleration_max / time_scale ** 2,
+              safety_factor * limits.jerk_max / time_scale ** 3]
     if straight_line:
         # Joint j moves delta_j * s, so s may move at most bound_j / |delta_j| for every j.
         moving = np.abs(delta) > 1e-12
@@ -258,6 +264,46 @@ def check_limits(samples: JointTrajectorySamples, limits: JointLimits,
     return violations
 
 
+# A motion is slowed until its sampled tip speed peak is at most this fraction of the limit:
+# the speed between two samples can exceed the larger of theirs by a little.
+TIP_SPEED_MARGIN = 0.95
+
+
+def tip_speeds(kinematics: PandaKinematics, samples: JointTrajectorySamples) -> np.ndarray:
+    """Speed (m/s) of the suction tip at each sample: |J(q) dq/dt|, by FK one short step
+    along the joint velocity."""
+    step_s = 1e-4
+    here = kinematics.fk_batch(samples.positions)[:, :3, 3]
+    ahead = kinematics.fk_batch(samples.positions + step_s * samples.velocities)[:, :3, 3]
+    return np.linalg.norm(ahead - here, axis=1) / step_s
+
+
+def limit_tip_speed(plan: Callable[[float], JointTrajectorySamples],
+                    kinematics: PandaKinematics,
+                    max_tip_speed_m_s: Optional[float]) -> JointTrajectorySamples:
+    """`plan(time_scale)`, slowed down (a larger time_scale) until the tip speed stays below
+    `max_tip_speed_m_s` at every sample (None: no Cartesian limit, plan(1.0))."""
+    samples = plan(1.0)
+    if max_tip_speed_m_s is None:
+        return samples
+    if not (np.isfinite(max_tip_speed_m_s) and max_tip_speed_m_s > 0):
+        raise TrajectoryError(f'max_tip_speed_m_s must be positive, got {max_tip_speed_m_s}')
+    allowed = TIP_SPEED_MARGIN * float(max_tip_speed_m_s)
+    scale = 1.0
+    for _ in range(4):
+        peak = float(np.max(tip_speeds(kinematics, samples)))
+        if peak <= allowed:
+            return samples
+        # Speeds fall exactly as 1 / time_scale; the extra 1 % absorbs the sampling.
+        scale *= 1.01 * peak / allowed
+        samples = plan(scale)
+    peak = float(np.max(tip_speeds(kinematics, samples)))
+    if peak > allowed:
+        raise TrajectoryError(f'could not slow the motion below the tip speed limit '
+                              f'{max_tip_speed_m_s} m/s (peak {peak:.3f} m/s)')
+    return samples
+
+
 def line_deviation_m(points: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """Distance (K,) of each point (K, 3) from the segment start -> end."""
     points = np.asarray(points, dtype=np.float64)
@@ -273,7 +319,8 @@ def plan_cartesian_line(kinematics: PandaKinematics, q_start, tip_goal, limits: 
                         tip_yaw_goal: Optional[float] = None, dt: float = 0.01,
                         safety_factor: float = 0.9, max_deviation_m: float = 0.005,
                         max_tilt_rad: float = 0.05, ik_step_m: float = 0.01,
-                        max_segments: int = 16) -> JointTrajectorySamples:
+                        max_segments: int = 16, max_tip_speed_m_s: Optional[float] = None
+                        ) -> JointTrajectorySamples:
     """A (near) straight tip move from fk(q_start) to `tip_goal` (3,), tool pointing down,
     its yaw going linearly to `tip_yaw_goal` (default: the start yaw).
 
@@ -285,6 +332,7 @@ def plan_cartesian_line(kinematics: PandaKinematics, q_start, tip_goal, limits: 
     it is split at the IK node nearest its middle.
     Splits meet at rest (ruckig waypoints would need intermediate_positions, which the PyPI
     build sends to a cloud service), so a short vertical move is usually one segment.
+    With `max_tip_speed_m_s` each segment is slowed until the tip stays below that speed.
     Raises UnreachableError (from IK) or TrajectoryError.
     """
     q_start = _check_configuration(q_start, limits, 'start configuration')
@@ -337,8 +385,11 @@ def plan_cartesian_line(kinematics: PandaKinematics, q_start, tip_goal, limits: 
     if len(cuts) > max_segments:
         raise TrajectoryError(f'the line from {start} to {goal} needs {len(cuts)} segments '
                               f'(> {max_segments}) to stay within {max_deviation_m} m')
-    parts = [plan_joint_motion(nodes[a], nodes[b], limits, dt, safety_factor,
-                               straight_line=True) for a, b in cuts]
+    parts = [limit_tip_speed(
+        lambda scale, a=a, b=b: plan_joint_motion(nodes[a], nodes[b], limits, dt,
+                                                  safety_factor, straight_line=True,
+                                                  time_scale=scale),
+        kinematics, max_tip_speed_m_s) for a, b in cuts]
     samples = JointTrajectorySamples.concatenate(parts)
     # Verify the path that will actually be executed (the sweep above is discrete).
     distance, tilt = off_line(samples.positions)

@@ -1,6 +1,10 @@
-"""Locate the files a package installs under share/<package>/config."""
+"""Locate the files a package installs under share/<package>/config, and read ROS parameter
+files without ROS."""
 
 from pathlib import Path
+from typing import Any, Dict, Union
+
+import yaml
 
 
 def _candidates(package: str, relative: str):
@@ -36,3 +40,26 @@ def package_config_dir(package: str, relative: str) -> Path:
         tried.append(str(candidate))
     raise FileNotFoundError(
         f'config folder {relative!r} of package {package!r} not found (looked in {tried})')
+
+
+def load_parameter_file(path: Union[str, Path], node_name: str) -> Dict[str, Any]:
+    """The parameters a ROS parameter file (`--ros-args --params-file`) sets for the node
+    `node_name`: those under the wildcard key `/**` and those under the node's own name
+    (with or without a leading '/'), the latter winning, as rcl applies them. ValueError
+    naming the file when it is not such a file."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ValueError(f'{path}: cannot read the parameter file: {error}') from error
+    if not isinstance(data, dict):
+        raise ValueError(f'{path}: a parameter file maps node names to ros__parameters')
+    parameters: Dict[str, Any] = {}
+    for key in ('/**', node_name, '/' + node_name.lstrip('/')):
+        entry = data.get(key)
+        if entry is None:
+            continue
+        if not isinstance(entry, dict) or not isinstance(entry.get('ros__parameters'), dict):
+            raise ValueError(f'{path}: {key!r} must hold a ros__parameters mapping')
+        parameters.update(entry['ros__parameters'])
+    return parameters

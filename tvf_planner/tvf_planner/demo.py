@@ -44,7 +44,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from tvf_executor.execution import SIMULATED_ROBOT_WATCHDOGS
+from tvf_executor.parameter_files import sim_executor_parameters
 from tvf_perception import ros_interfaces
 from tvf_perception.atomic_io import atomic_write_json
 from tvf_perception.config_files import package_config_path
@@ -518,7 +518,7 @@ def _child_specs(args, max_steps: int) -> List[ChildSpec]:
                   # Between processes only reliable delivery gets megabyte images through.
                   {'calibration_file': str(cameras), 'reliable_images': True}),
         ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node',
-                  dict(SIMULATED_ROBOT_WATCHDOGS)),
+                  sim_executor_parameters()),
         ChildSpec('planner', 'planner_node', 'tvf_planner.planner_node', planner),
     ]
 

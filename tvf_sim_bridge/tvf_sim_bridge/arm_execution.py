@@ -20,6 +20,7 @@ import numpy as np
 from tvf_executor.execution import (CommandRejected, ExecutorConfig, JointReading,
                                     PickPlaceCommand, PickPlaceRun, plan_command, SuctionReply)
 from tvf_executor.kinematics import PandaKinematics
+from tvf_executor.parameter_files import sim_executor_config
 from tvf_executor.trajectory import JointTrajectorySamples
 from tvf_perception.workspace import PickPlace
 from tvf_sim_bridge.trajectory_follower import JointTrajectoryCommand, TrajectoryFollower
@@ -87,11 +88,12 @@ class SimulatedArmExecutor:
     """Runs commands on `world`'s arm with the executor's core (module docstring). Holds a
     kinematics model (its own pybullet client): close it, or use it as a context manager."""
 
-    def __init__(self, world: SimWorld, config: ExecutorConfig = ExecutorConfig()):
+    def __init__(self, world: SimWorld, config: Optional[ExecutorConfig] = None):
+        """`config` defaults to the simulator's (tvf_executor config/executor_sim.yaml)."""
         if not world.has_robot:
             raise ValueError('SimulatedArmExecutor needs a SimWorld made with with_robot=True')
         self.world = world
-        self.config = config
+        self.config = config if config is not None else sim_executor_config()
         self.kinematics = PandaKinematics(world.robot)
         self.sent: tuple = ()  # the samples the last command sent
 
@@ -109,7 +111,7 @@ class SimulatedArmExecutor:
         except CommandRejected as error:
             return ArmOutcome(False, 'planning', str(error))
         run = PickPlaceRun(plan, link, world.robot.joint_limits, world.robot, self.config,
-                           report_phase=lambda phase: None)
+                           report_phase=lambda phase: None, kinematics=self.kinematics)
         outcome = run.execute()
         self.sent = tuple(run.sent)
         world.settle(SETTLE_AFTER_RUN_MAX_STEPS)
