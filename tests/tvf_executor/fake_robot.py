@@ -5,7 +5,8 @@ samples (linear interpolation between them, `speed` times faster than real time)
 sensor_msgs/JointState every `period_s`, and offers the std_srvs/SetBool suction service and
 the std_msgs/Bool grasp topic. Switches: `silent` (no joint states, no motion), `refuse_suction`
 (the service answers success=False), `grasp_works` (whether switching on grips something).
-Everything it received is recorded, in order, in `events`.
+Everything it received is recorded, in order, in `events`, with its arrival (time.monotonic)
+in `arrival_s`.
 """
 
 import threading
@@ -53,6 +54,7 @@ class FakePanda(Node):
         self.grasp_works = True
         self.suction_on = False
         self.events: List[Tuple[str, object]] = []
+        self.arrival_s: List[float] = []
         # Arm positions of every joint-state message, by its stamp (sec, nanosec).
         self.published: Dict[Tuple[int, int], np.ndarray] = {}
         self._lock = threading.Lock()
@@ -92,12 +94,14 @@ class FakePanda(Node):
         samples = samples_from_trajectory(message, self.joint_names)
         with self._lock:
             self.events.append(('trajectory', message))
+            self.arrival_s.append(time.monotonic())
             if not self.silent:
                 self._active = (samples, time.monotonic())
 
     def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
         with self._lock:
             self.events.append(('suction', bool(request.data)))
+            self.arrival_s.append(time.monotonic())
             refused = self.refuse_suction
             if not refused:
                 self.suction_on = bool(request.data)

@@ -383,8 +383,7 @@ def run_with_stop(plan, kinematics, link, **config):
     return runner.execute(), phases, runner
 
 
-def test_stop_mid_transfer_holds_at_once_keeps_the_block_and_sends_nothing_more(plan,
-                                                                               kinematics):
+def test_stop_mid_transfer_holds_keeps_the_block_and_sends_nothing_more(plan, kinematics):
     home = kinematics.description.home_joint_positions
     mid_transfer = sum(p.samples.duration for p in plan.phases[:3]) + \
         0.5 * plan.phase('transfer').samples.duration

@@ -7,6 +7,9 @@ Franka limits with trajectory.check_limits.
 import math
 from pathlib import Path
 import re
+import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -18,6 +21,7 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
+from std_srvs.srv import Trigger
 import yaml
 
 from tests.ros_fixtures import RosHarness
@@ -26,8 +30,9 @@ from tvf_executor.executor_node import ExecutorNode
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.robot import load_robot_description
 from tvf_executor.trajectory import check_limits
-from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_STATUS_TOPIC, HAND_POSE_TOPIC,
-                                           LATCHED_QOS, PICK_PLACE_TOPIC)
+from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_RELEASE_SERVICE,
+                                           EXECUTOR_STATUS_TOPIC, EXECUTOR_STOP_SERVICE,
+                                           HAND_POSE_TOPIC, LATCHED_QOS, PICK_PLACE_TOPIC)
 
 pytestmark = pytest.mark.ros
 
@@ -361,3 +366,152 @@ def test_parameter_file_holds_the_node_defaults(repo_root, ros):
     assert declared == set(parameters)
     for name, value in parameters.items():
         assert node.get_parameter(name).value == value, name
+
+
+# --- stop, release, checks before motion --------------------------------------------------
+def call_from_test_thread(harness, service_type, name, timeout_s=5.0):
+    """Call a service of the node while the BackgroundRig spins the probe; returns
+    (response, monotonic time of the call)."""
+    client = harness.ros.probe.create_client(service_type, name)
+    harness.wait(client.service_is_ready, timeout_s, f'service {name}')
+    called = time.monotonic()
+    future = client.call_async(service_type.Request())
+    harness.wait(future.done, timeout_s, f'the answer of {name}')
+    return future.result(), called
+
+
+def test_stop_mid_phase_holds_within_50_ms_and_nothing_follows(rig):
+    harness = rig(BackgroundRig)
+    harness.send(pick_place(701))
+    harness.wait(lambda: len(harness.robot.trajectories()) == 4, 15.0, 'the transfer')
+    harness.wait(lambda: not np.allclose(harness.robot.positions,
+                                         harness.robot.trajectories()[3].points[0].positions),
+                 5.0, 'the arm moving in the transfer')
+    response, called = call_from_test_thread(harness, Trigger, EXECUTOR_STOP_SERVICE)
+    assert response.success and 'holding at the measured joint positions' in response.message
+    text, values, level = harness.wait_final(701, 5.0)
+    assert (values['state'], values['phase'], level) == ('stopped', 'transfer',
+                                                         DiagnosticStatus.WARN)
+    assert text.startswith('stopped: stop requested (during transfer)'), text
+    harness.wait(lambda: len(harness.robot.trajectories()) == 5, 2.0, 'the hold')
+    time.sleep(0.5)  # nothing else may come
+    events = harness.robot.events
+    assert [kind for kind, _ in events] == ['trajectory'] * 2 + ['suction'] + \
+        ['trajectory'] * 3
+    hold, arrived = events[-1][1], harness.robot.arrival_s[-1]
+    assert len(hold.points) == 1 and list(hold.points[0].velocities) == [0.0] * 7
+    assert arrived - called < 0.05, f'hold {1e3 * (arrived - called):.1f} ms after the call'
+    # Held where the arm was when stopped: the robot settles there, mid-transfer.
+    settled = harness.robot.positions
+    np.testing.assert_allclose(hold.points[0].positions, settled, atol=0.02)
+    assert harness.robot.suction_on  # the held block stays held
+    assert_trajectories_within_limits(harness.robot)
+    # Idle again: a second stop has nothing to stop; the operator releases the block.
+    response, _ = call_from_test_thread(harness, Trigger, EXECUTOR_STOP_SERVICE)
+    assert response.success and 'nothing to stop' in response.message
+    response, _ = call_from_test_thread(harness, Trigger, EXECUTOR_RELEASE_SERVICE)
+    assert response.success and 'released' in response.message
+    assert not harness.robot.suction_on and harness.robot.suction_calls() == [True, False]
+    assert len(harness.robot.trajectories()) == 5
+
+
+def test_release_is_refused_while_a_command_runs(rig):
+    harness = rig()
+    harness.send(pick_place(801))
+    harness.wait(lambda: 'lift' in harness.phases(801), 15.0, 'the lift')
+    response = harness.ros.call(Trigger, EXECUTOR_RELEASE_SERVICE, Trigger.Request())
+    assert not response.success and 'stop it first' in response.message
+    assert harness.wait_final(801)[1]['state'] == 'succeeded'
+    assert harness.robot.suction_calls() == [True, False]
+
+
+def test_command_without_a_trajectory_subscriber_is_refused_naming_the_topic(rig):
+    harness = rig(parameters={'trajectory_topic': 'nobody/joint_trajectory'})
+    harness.send(pick_place(901))
+    text, values, _ = harness.wait_final(901, 10.0)
+    assert values['state'] == 'rejected'
+    assert 'nothing subscribes to /nobody/joint_trajectory' in text, text
+    assert harness.robot.events == []
+
+
+def test_command_with_stale_joint_states_is_refused_naming_the_topic(rig):
+    harness = rig(parameters={'joint_state_timeout_s': 0.3})
+    harness.robot.go_silent()
+    time.sleep(0.5)
+    harness.send(pick_place(902))
+    text, values, _ = harness.wait_final(902, 10.0)
+    assert values['state'] == 'rejected'
+    assert re.search(r'joint states on /joint_states are \d\.\d\d s old', text), text
+    assert harness.robot.events == []
+
+
+def test_a_namespaced_executor_puts_every_name_under_the_namespace(ros):
+    node = ros.add_node(ExecutorNode(context=ros.context, namespace='/cell1'))
+    assert node.trajectory_topic == '/cell1/fr3_arm_controller/joint_trajectory'
+    assert node.joint_states_topic == '/cell1/joint_states'
+    topics = {name for name, _ in node.get_publisher_names_and_types_by_node(
+        'executor_node', '/cell1')}
+    topics |= {name for name, _ in node.get_subscriber_names_and_types_by_node(
+        'executor_node', '/cell1')}
+    services = {name for name, _ in node.get_service_names_and_types_by_node(
+        'executor_node', '/cell1')}
+    clients = {name for name, _ in node.get_client_names_and_types_by_node(
+        'executor_node', '/cell1')}
+    assert {'/cell1/tvf/executor/status', '/cell1/tvf/planner/pick_place',
+            '/cell1/suction/grasped', '/cell1/tvf/executor/hand_pose'} <= topics
+    assert {'/cell1/tvf/executor/stop', '/cell1/tvf/executor/release'} <= services
+    assert '/cell1/suction/set' in clients
+    assert not [name for name in topics | services | clients
+                if not name.startswith('/cell1/') and not name.startswith('/rosout')
+                and not name.startswith('/parameter_events')]
+
+
+# --- SIGINT / SIGTERM in a real process -------------------------------------------------
+@pytest.mark.parametrize('signal_number', [signal.SIGINT, signal.SIGTERM],
+                         ids=['SIGINT', 'SIGTERM'])
+def test_a_signal_mid_transfer_sends_the_hold_and_exits_0(ros, signal_number):
+    robot = ros.add_node(FakePanda(DESCRIPTION, context=ros.context))
+    status_log = ros.subscribe(DiagnosticArray, EXECUTOR_STATUS_TOPIC, STATUS_RECORD_QOS)
+    commands = ros.publisher(PoseArray, PICK_PLACE_TOPIC, COMMAND_QOS)
+    arguments = [f'{name}:={value}' for name, value in FAST.items()]
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'tvf_executor.executor_node', '--ros-args',
+         *[item for argument in arguments for item in ('-p', argument)]],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert ros.spin_until(lambda: commands.get_subscription_count() > 0 and
+                              robot.count_publishers(robot.trajectory_topic) > 0 and
+                              len(status_log) > 0, 30.0), 'the executor process never came up'
+        # Discovery is per process: until the executor has seen the robot's subscription it
+        # refuses commands ('nothing subscribes to ...'); send again until it takes one.
+        for attempt in range(10):
+            commands.publish(pick_place(1001))
+            if ros.spin_until(lambda: len(robot.trajectories()) > 0 or any(
+                    array.header.stamp.sec == 1001 and array.status[0].message.startswith(
+                        'rejected') for array in status_log.messages), 10.0) and \
+                    robot.trajectories():
+                break
+            status_log.clear()
+        assert ros.spin_until(lambda: len(robot.trajectories()) == 4, 20.0), 'no transfer'
+        ros.spin_for(0.2)
+        moving = robot.positions
+        process.send_signal(signal_number)
+        assert ros.spin_until(lambda: process.poll() is not None, 20.0), 'still running'
+        ros.spin_for(0.3)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        output = process.communicate(timeout=10)[0]
+    assert process.returncode == 0, output
+    assert 'RCLError' not in output and 'Traceback' not in output, output
+    messages = robot.trajectories()
+    assert len(messages) == 5, output
+    hold = messages[-1]
+    assert len(hold.points) == 1
+    np.testing.assert_allclose(hold.points[0].positions, robot.positions, atol=0.02)
+    assert np.max(np.abs(robot.positions - moving)) < 0.3  # held, not carried to the end
+    final = [status for array in status_log.messages for status in array.status
+             if array.header.stamp.sec == 1001 and
+             {v.key: v.value for v in status.values}['state'] == 'stopped']
+    assert final and signal.Signals(signal_number).name in final[0].message, output
+    assert robot.suction_on and robot.suction_calls() == [True]

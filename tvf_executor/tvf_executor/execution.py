@@ -515,6 +515,7 @@ class PickPlaceRun:
                                       f'(still {error:.4f} rad away, tolerance '
                                       f'{self._config.goal_tolerance_rad:.4f} rad)')
             if self._robot.wait_s(self._config.poll_period_s):
+                self._check_stopped()
                 raise ExecutionFailed(f'executor shut down during {phase}')
 
     # --- suction ----------------------------------------------------------------------

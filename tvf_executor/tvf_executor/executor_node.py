@@ -160,6 +160,7 @@ class ExecutorNode(Node):
         self._grasp_reading = None  # (value, steady-clock seconds received)
         self._worker: Optional[threading.Thread] = None
         self._run: Optional[PickPlaceRun] = None
+        self._closing = False
         # One pybullet client per callback group that uses one: they never run concurrently.
         self.planning_kinematics = PandaKinematics(self.description)
         self._hand_kinematics = PandaKinematics(self.description)
@@ -311,7 +312,7 @@ class ExecutorNode(Node):
                            self.config, self.board.executing, log=self.get_logger().info,
                            kinematics=self.planning_kinematics)
         with self._run_lock:
-            if self.shutting_down.is_set():
+            if self._closing:
                 self._reject(stamp, 'the executor is shutting down')
                 return
             self.board.begin(stamp, plan.phases[0].name)
@@ -373,20 +374,33 @@ class ExecutorNode(Node):
         response.message = done if not running else f'stopped the running command: {done}'
         return response
 
-    def _on_release(self, request: Trigger.Request, response: Trigger.Response):
+    async def _on_release(self, request: Trigger.Request, response: Trigger.Response):
+        # A coroutine: the suction call's answer arrives through this same executor, which a
+        # blocking wait inside the callback would never let spin.
         current = self.board.status
+        timeout_s = self.config.suction_timeout_s
         if current.busy:
             response.success = False
             response.message = (f'refused: command {current.command_stamp} is executing '
                                 f'({current.phase}); stop it first')
             return response
-        reply = self.call_suction(False, self.config.suction_timeout_s)
-        if reply is None:
+        if not self._suction_client.service_is_ready():
             response.success = False
-            response.message = (f'the suction service did not answer within '
-                                f'{self.config.suction_timeout_s:.2f} s')
+            response.message = (f'the suction service {self._suction_client.srv_name} is not '
+                                'available')
+            return response
+        future = self._suction_client.call_async(SetBool.Request(data=False))
+        timer = self.create_timer(timeout_s, future.cancel)
+        try:
+            reply = await future
+        finally:
+            self.destroy_timer(timer)
+        if reply is None:
+            self._suction_client.remove_pending_request(future)
+            response.success = False
+            response.message = f'the suction service did not answer within {timeout_s:.2f} s'
         else:
-            response.success = reply.success
+            response.success = bool(reply.success)
             response.message = ('suction off: a held block was released where it is'
                                 if reply.success else f'the suction service refused: '
                                 f'{reply.message or "no message"}')
@@ -397,8 +411,10 @@ class ExecutorNode(Node):
         """Stop any running command (its hold is sent now, while the publisher still works)
         and end the worker; the node accepts no command afterwards. Idempotent."""
         with self._run_lock:
-            self.shutting_down.set()
+            self._closing = True  # no new command from here on
+        # The stop first: its reason is what the run reports, not the wake-up below.
         self.stop_motion(reason)
+        self.shutting_down.set()
         if self._worker is not None:
             self._worker.join(timeout=5.0)
         # Let the reliable hold reach the controller before the publisher goes away.
