@@ -3,8 +3,8 @@
     .venv/bin/python bench/bench_pick_place_time.py [--commands 12] [--seed 0]
         [--output bench/results/pick_place_time.json]
 
-For each arm (fr3, panda) and each parameter file (tvf_executor config/executor.yaml: the
-real-robot defaults; config/executor_sim.yaml: the simulator's), plans the same random
+For each arm (fr3, panda) and each parameter file (tvf_executor config/params/executor.yaml: the
+real-robot defaults; config/params/executor_sim.yaml: the simulator's), plans the same random
 pick-and-place commands from the home pose with the executor's own planner (plan_command)
 and reports the motion duration of a whole command (home, pick, place, home) and of each
 phase, and the peak suction-tip speed per phase. This is planned motion time: the time a

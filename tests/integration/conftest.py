@@ -118,7 +118,7 @@ class Graph:
             cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
             self.perception = self._add(PerceptionNode(context=self.context, parameter_overrides=[
                 Parameter('calibration_file', value=str(cameras))]))
-            # The simulator's executor parameters (config/executor_sim.yaml): four nodes
+            # The simulator's executor parameters (config/params/executor_sim.yaml): four nodes
             # share one process and two cores here.
             self.executor_node = self._add(ExecutorNode(context=self.context, parameter_overrides=[
                 Parameter(name, value=value)

@@ -358,7 +358,7 @@ def test_no_grasp_retreats_straight_up_without_lifting(rig, switch):
 
 
 def test_parameter_file_holds_the_node_defaults(repo_root, ros):
-    path = Path(repo_root) / 'tvf_executor' / 'config' / 'executor.yaml'
+    path = Path(repo_root) / 'tvf_executor' / 'config' / 'params' / 'executor.yaml'
     parameters = yaml.safe_load(path.read_text())['/**']['ros__parameters']
     node = ros.add_node(ExecutorNode(context=ros.context))
     declared = set(node.list_parameters([], 0).names)

@@ -1,4 +1,4 @@
-"""The real-robot defaults (ExecutorConfig(), config/executor.yaml) are slow enough for a
+"""The real-robot defaults (ExecutorConfig(), config/params/executor.yaml) are slow enough for a
 first bring-up, for both arms: the suction tip under max_tip_speed_m_s in every phase, the
 last final_approach_distance_m onto the block and onto the place under
 final_approach_speed_m_s, and the joints under safety_factor of their limits."""

@@ -110,7 +110,7 @@ class ExecutorConfig:
     approach_height_m: float = 0.10
     transfer_height_m: float = 0.20
     # Conservative real-robot speeds (docs/real_cell_bringup.md); the simulator's parameter
-    # file (config/executor_sim.yaml) runs faster.
+    # file (config/params/executor_sim.yaml) runs faster.
     safety_factor: float = 0.4
     max_tip_speed_m_s: float = 0.25
     final_approach_distance_m: float = 0.03

@@ -1,5 +1,5 @@
-"""The executor's shipped parameter files (config/executor.yaml for a real arm,
-config/executor_sim.yaml for the pybullet bridge), read without ROS.
+"""The executor's shipped parameter files (config/params/executor.yaml for a real arm,
+config/params/executor_sim.yaml for the pybullet bridge), read without ROS.
 
 `sim_executor_parameters()` is what tvf-demo, the integration tests and the simulated-arm
 evaluation give the executor; `executor_config(...)` turns such a dict into the core's
@@ -13,8 +13,8 @@ from tvf_executor.execution import ExecutorConfig
 from tvf_perception.config_files import load_parameter_file, package_config_path
 
 EXECUTOR_NODE_NAME = 'executor_node'
-REAL_PARAMETER_FILE = 'executor.yaml'
-SIM_PARAMETER_FILE = 'executor_sim.yaml'
+REAL_PARAMETER_FILE = 'params/executor.yaml'
+SIM_PARAMETER_FILE = 'params/executor_sim.yaml'
 
 
 def executor_parameters(file_name: str = REAL_PARAMETER_FILE) -> Dict[str, Any]:

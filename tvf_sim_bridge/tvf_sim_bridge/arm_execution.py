@@ -89,7 +89,7 @@ class SimulatedArmExecutor:
     kinematics model (its own pybullet client): close it, or use it as a context manager."""
 
     def __init__(self, world: SimWorld, config: Optional[ExecutorConfig] = None):
-        """`config` defaults to the simulator's (tvf_executor config/executor_sim.yaml)."""
+        """`config` defaults to the simulator's (tvf_executor config/params/executor_sim.yaml)."""
         if not world.has_robot:
             raise ValueError('SimulatedArmExecutor needs a SimWorld made with with_robot=True')
         self.world = world

@@ -1,0 +1,197 @@
+"""Static check of the shipped launch and parameter files (the launch library is not
+installable here, so nothing is launched).
+
+Each `tvf_*/launch/*.launch.py` is parsed with ast: it must define
+generate_launch_description; every `Node(...)` must name a package of this repository and
+an executable among that package's console_scripts; every `package_config_path(package,
+relative)` must name a file that exists (and that setup.py installs); the parameter files
+and dict keys in a Node's `parameters` must set only parameters that the node declares.
+The declared parameters are read from the node itself: its class (the Node subclass of the
+console script's module) is instantiated in-process with the files' values, which also
+shows that the node accepts them. Every parameter file in config/params/ uses the `/**`
+key only and is used by some launch file.
+"""
+
+import ast
+from dataclasses import dataclass, field
+import importlib
+import inspect
+from typing import Dict, List, Set, Tuple
+
+import pytest
+import rclpy
+from rclpy.node import Node as RosNode
+from rclpy.parameter import Parameter
+import yaml
+
+from tests.conftest import REPO_ROOT
+from tvf_perception.config_files import load_parameter_file
+
+PACKAGES = ('tvf_perception', 'tvf_sim_bridge', 'tvf_executor', 'tvf_planner')
+LAUNCH_FILES = sorted(REPO_ROOT.glob('tvf_*/launch/*.launch.py'))
+# What the issue asks for: the simulated demo, the real cell and teleop.
+REQUIRED_LAUNCH_FILES = {'tvf_planner/launch/sim_demo.launch.py',
+                         'tvf_planner/launch/real_cell.launch.py',
+                         'tvf_planner/launch/teleop.launch.py'}
+# Parameters without a default that a launch file always passes as an argument; the value
+# here only lets the node start.
+REQUIRED_VALUES = {
+    'perception_node': lambda tmp: {'calibration_file': str(
+        REPO_ROOT / 'tvf_sim_bridge' / 'config' / 'sim_cameras.yaml')},
+    'teleop_node': lambda tmp: {'output_dir': str(tmp), 'task': 'tower'},
+    'sim_bridge_node': lambda tmp: {'camera_rate_hz': 0.0},
+}
+
+
+@dataclass
+class NodeUse:
+    launch_file: str
+    package: str
+    executable: str
+    parameter_files: List[Tuple[str, str]] = field(default_factory=list)
+    parameter_keys: Set[str] = field(default_factory=set)
+
+
+def _constant(node) -> str:
+    if not (isinstance(node, ast.Constant) and isinstance(node.value, str)):
+        raise AssertionError(f'line {node.lineno}: expected a string literal, got '
+                             f'{ast.dump(node)}')
+    return node.value
+
+
+def _call_name(call: ast.Call) -> str:
+    func = call.func
+    return func.id if isinstance(func, ast.Name) else \
+        func.attr if isinstance(func, ast.Attribute) else ''
+
+
+def _config_reference(call: ast.Call) -> Tuple[str, str]:
+    assert len(call.args) == 2 and not call.keywords, \
+        f'line {call.lineno}: package_config_path(package, relative) with two literals'
+    return _constant(call.args[0]), _constant(call.args[1])
+
+
+def parse_launch_file(path) -> Tuple[List[NodeUse], List[Tuple[str, str]]]:
+    """The Node(...) uses and every package_config_path reference of one launch file."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert 'generate_launch_description' in functions, f'{path}: no generate_launch_description'
+    references = [_config_reference(call) for call in ast.walk(tree)
+                  if isinstance(call, ast.Call) and _call_name(call) == 'package_config_path']
+    uses = []
+    for call in ast.walk(tree):
+        if not (isinstance(call, ast.Call) and _call_name(call) == 'Node'):
+            continue
+        keywords = {k.arg: k.value for k in call.keywords}
+        use = NodeUse(str(path.relative_to(REPO_ROOT)), _constant(keywords['package']),
+                      _constant(keywords['executable']))
+        parameters = keywords.get('parameters')
+        if parameters is not None:
+            assert isinstance(parameters, ast.List), f'{path}: parameters must be a list'
+            for item in parameters.elts:
+                if isinstance(item, ast.Call) and _call_name(item) == 'str':
+                    item = item.args[0]
+                if isinstance(item, ast.Call) and _call_name(item) == 'package_config_path':
+                    use.parameter_files.append(_config_reference(item))
+                elif isinstance(item, ast.Dict):
+                    use.parameter_keys |= {_constant(key) for key in item.keys}
+                else:
+                    raise AssertionError(f'{path} line {item.lineno}: a parameter entry must '
+                                         'be package_config_path(...) or a dict')
+        uses.append(use)
+    return uses, references
+
+
+def console_scripts(package: str) -> Dict[str, str]:
+    """name -> 'module:function' of the package's setup.py entry points (parsed, not run)."""
+    tree = ast.parse((REPO_ROOT / package / 'setup.py').read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values):
+                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
+                    entries = [_constant(item) for item in value.elts]
+                    return dict(tuple(part.strip() for part in entry.split('='))
+                                for entry in entries)
+    raise AssertionError(f'{package}/setup.py has no console_scripts')
+
+
+ALL_USES = [use for path in LAUNCH_FILES for use in parse_launch_file(path)[0]]
+
+
+def test_the_required_launch_files_exist_and_setup_installs_them():
+    found = {str(path.relative_to(REPO_ROOT)) for path in LAUNCH_FILES}
+    assert REQUIRED_LAUNCH_FILES <= found, found
+    for package in {path.relative_to(REPO_ROOT).parts[0] for path in LAUNCH_FILES}:
+        setup = (REPO_ROOT / package / 'setup.py').read_text()
+        assert "glob('launch/*.py')" in setup and "share_tree('config')" in setup, package
+
+
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
+def test_launch_file_names_existing_executables_and_files(path):
+    uses, references = parse_launch_file(path)
+    assert uses, f'{path} starts no node'
+    for use in uses:
+        assert use.package in PACKAGES, use
+        scripts = console_scripts(use.package)
+        assert use.executable in scripts, \
+            f'{path}: {use.package} has no executable {use.executable} ({sorted(scripts)})'
+    for package, relative in references:
+        assert package in PACKAGES, (path, package)
+        assert (REPO_ROOT / package / 'config' / relative).is_file(), \
+            f'{path}: {package}/config/{relative} does not exist'
+
+
+def test_every_parameter_file_is_wildcard_keyed_and_used():
+    used = {(p, r) for use in ALL_USES for p, r in use.parameter_files}
+    for path in sorted(REPO_ROOT.glob('tvf_*/config/params/*.yaml')):
+        data = yaml.safe_load(path.read_text())
+        assert list(data) == ['/**'], f'{path}: keys {list(data)}, expected only /**'
+        assert set(data['/**']) == {'ros__parameters'}, path
+        package = path.relative_to(REPO_ROOT).parts[0]
+        assert (package, f'params/{path.name}') in used, f'{path} is used by no launch file'
+
+
+def _node_class(package: str, executable: str):
+    module = importlib.import_module(console_scripts(package)[executable].split(':')[0])
+    classes = [value for value in vars(module).values() if inspect.isclass(value)
+               and issubclass(value, RosNode) and value.__module__ == module.__name__]
+    assert len(classes) == 1, f'{module.__name__}: expected one Node class, got {classes}'
+    return classes[0]
+
+
+def _distinct_uses():
+    seen, result = set(), []
+    for use in ALL_USES:
+        key = (use.package, use.executable, tuple(use.parameter_files))
+        if key not in seen:
+            seen.add(key)
+            result.append(use)
+    return result
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('use', _distinct_uses(),
+                         ids=lambda u: f'{u.executable}-' + '+'.join(
+                             r.split('/')[-1] for _, r in u.parameter_files))
+def test_parameter_files_set_only_declared_parameters(use, tmp_path):
+    values = {}
+    for package, relative in use.parameter_files:
+        values.update(load_parameter_file(REPO_ROOT / package / 'config' / relative, 'any'))
+    required = REQUIRED_VALUES.get(use.executable, lambda tmp: {})(tmp_path)
+    overrides = [Parameter(name, value=value) for name, value in {**values, **required}.items()]
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = _node_class(use.package, use.executable)(context=context,
+                                                         parameter_overrides=overrides)
+        try:
+            declared = set(node._parameters)
+            for name, value in values.items():
+                if name in declared and name not in required:
+                    assert node.get_parameter(name).value == value, name
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    undeclared = (set(values) | use.parameter_keys) - declared
+    assert not undeclared, f'{use.launch_file}: {use.executable} does not declare {undeclared}'

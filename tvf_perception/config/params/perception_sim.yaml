@@ -1,0 +1,6 @@
+# perception_node against the pybullet sim bridge (over perception.yaml); the launch file
+# passes tvf_sim_bridge's config/sim_cameras.yaml as calibration_file.
+/**:
+  ros__parameters:
+    # Between processes only reliable delivery gets megabyte images through.
+    reliable_images: true

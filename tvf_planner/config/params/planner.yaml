@@ -1,0 +1,36 @@
+# Parameters of tvf_planner's planner_node (`--ros-args --params-file planner.yaml`); `/**`
+# applies them whatever the node's name and namespace. gctn_checkpoint and vf_checkpoint are
+# left to their defaults: the shipped models in share/tvf_planner/models.
+/**:
+  ros__parameters:
+    # tvf-large, tvf-small, gctn (or oracle, in simulation only).
+    policy: tvf-large
+    # 0: the policy's own K and depth.
+    k: 0
+    depth: 0
+    max_steps: 8
+    # An observation older than this is not planned on (s).
+    max_observation_age_s: 5.0
+    command_ack_timeout_s: 5.0
+    oracle_timeout_s: 5.0
+    decide_period_s: 0.05
+    pick_window_px: 1
+    block_height_m: 0.04
+    release_clearance_m: 0.005
+    goal_xy_tolerance_m: 0.01
+    goal_max_pixels: 6
+    workspace_file: ''
+    # Relative names (`-r __ns:=/cell1` moves them).
+    heightmap_color_topic: tvf/heightmap/color
+    heightmap_height_topic: tvf/heightmap/height
+    executor_status_topic: tvf/executor/status
+    oracle_action_topic: tvf/sim/oracle_action
+    pick_place_topic: tvf/planner/pick_place
+    imagined_color_topic: tvf/planner/imagined/color
+    imagined_height_topic: tvf/planner/imagined/height
+    goal_color_topic: tvf/planner/goal/color
+    goal_height_topic: tvf/planner/goal/height
+    status_topic: tvf/planner/status
+    capture_goal_service: tvf/planner/capture_goal
+    start_service: tvf/planner/start
+    stop_service: tvf/planner/stop
