@@ -182,8 +182,8 @@ def test_parameter_files_set_only_declared_parameters(use, tmp_path):
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
-        node = _node_class(use.package, use.executable)(context=context,
-                                                         parameter_overrides=overrides)
+        node_class = _node_class(use.package, use.executable)
+        node = node_class(context=context, parameter_overrides=overrides)
         try:
             declared = set(node._parameters)
             for name, value in values.items():
