@@ -48,3 +48,45 @@ def test_colcon_builds_workspace_and_installs_executables(repo_root, tmp_path):
     assert '--episodes' in shown.stdout
     # colcon --symlink-install may leave egg-info next to the sources; those are ignored.
     shutil.rmtree(tmp_path / 'build', ignore_errors=True)
+
+
+def test_a_plain_install_ships_the_models_and_finds_them_in_share(repo_root, tmp_path):
+    # A copy of the package beside a copy of models/, as in the repository, so that the build
+    # leaves nothing in the source tree; installed non-editable (what colcon build without
+    # --symlink-install does: setup.py's data_files into <prefix>/share).
+    shutil.copytree(repo_root / 'tvf_planner', tmp_path / 'src' / 'tvf_planner',
+                    ignore=shutil.ignore_patterns('*.egg-info', '__pycache__', 'build'))
+    shutil.copytree(repo_root / 'models', tmp_path / 'src' / 'models')
+    prefix = tmp_path / 'install'
+    result = subprocess.run(
+        [sys.executable, '-m', 'pip', 'install', '--quiet', '--no-deps', '--no-build-isolation',
+         # --ignore-installed: leave the venv's editable tvf_planner alone.
+         '--ignore-installed', '--disable-pip-version-check', '--prefix', str(prefix),
+         str(tmp_path / 'src' / 'tvf_planner')],
+        capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    share = prefix / 'share' / 'tvf_planner' / 'models'
+    for name in ('gctn.pt', 'vf.pt'):
+        assert (share / name).read_bytes() == (repo_root / 'models' / name).read_bytes()
+    site = next(prefix.glob('lib/python*/site-packages'))
+    env = dict(os.environ, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(prefix))
+    env.pop('TVF_MODELS_DIR', None)
+    probe = ('import tvf_planner, tvf_planner.shipped_models as m; '
+             'print(tvf_planner.__file__); print(m.default_gctn_path()); '
+             'print(m.default_vf_path())')
+    shown = subprocess.run([sys.executable, '-c', probe], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=120)
+    assert shown.returncode == 0, shown.stderr
+    module, gctn, vf = shown.stdout.split()
+    assert Path(module).is_relative_to(site)  # the installed copy, not the source tree
+    assert Path(gctn) == share / 'gctn.pt' and Path(vf) == share / 'vf.pt'
+
+
+def test_a_missing_model_names_the_file_and_how_to_get_it(tmp_path):
+    from tvf_planner.policies import load_policy
+    missing = tmp_path / 'gctn.pt'
+    with pytest.raises(FileNotFoundError) as error:
+        load_policy('gctn', gctn_path=missing)
+    message = str(error.value)
+    assert str(missing) in message
+    assert 'share/tvf_planner/models' in message and 'tvf-train --model gctn' in message

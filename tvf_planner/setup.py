@@ -6,6 +6,15 @@ from setuptools import find_packages, setup
 package_name = 'tvf_planner'
 
 
+def shipped_models():
+    """The trained checkpoints at the repository root (models/*.pt), installed into
+    share/tvf_planner/models, where tvf_planner.shipped_models finds them in an install that
+    is not the source tree (colcon build without --symlink-install, pip install)."""
+    here = os.path.dirname(os.path.realpath(__file__))
+    folder = os.path.relpath(os.path.join(here, '..', 'models'))
+    return sorted(glob(os.path.join(folder, '*.pt')))
+
+
 def share_tree(folder):
     """Install every file below `folder` into share/<package>/<folder>, keeping sub-folders."""
     entries = []
@@ -25,6 +34,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         *share_tree('config'),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
+        ('share/' + package_name + '/models', shipped_models()),
     ],
     install_requires=['numpy', 'pyyaml', 'torch', 'scikit-learn', 'tqdm',
                       'tvf_perception', 'tvf_sim_bridge', 'tvf_executor'],

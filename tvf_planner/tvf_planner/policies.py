@@ -31,6 +31,7 @@ from tvf_planner.models.gctn import GCTN
 from tvf_planner.normalization import observation_to_tensor, tensor_to_observation
 from tvf_planner.proposals import argmax_action, ProposedAction, rotation_bin_to_radians
 from tvf_planner.search import ActionValueModel, ForesightModel, search, SearchConfig
+from tvf_planner.shipped_models import missing_model_message
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.world import SimWorld
 
@@ -302,7 +303,7 @@ def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
     for kind in needs:
         if paths[kind] is None or not Path(paths[kind]).is_file():
             raise FileNotFoundError(f'policy {name!r} needs a {kind} checkpoint: '
-                                    f'{paths[kind]} does not exist (train one first)')
+                                    + missing_model_message(kind, paths[kind]))
     if workspace is None:
         workspace = world.workspace if world is not None else load_workspace()
     models = {kind: load_model(paths[kind], expected_model=kind, workspace=workspace)

@@ -46,3 +46,11 @@ def default_gctn_path() -> Path:
 
 def default_vf_path() -> Path:
     return models_dir() / VF_FILE
+
+
+def missing_model_message(kind: str, path) -> str:
+    """What to say when the `kind` ('gctn' or 'vf') checkpoint at `path` is missing."""
+    return (f'the {kind} checkpoint {path} does not exist. The shipped {kind}.pt is in the '
+            f'models/ folder of the repository and is installed into share/{_PACKAGE}/models by '
+            f'colcon build or pip install (rebuild, or set {MODELS_DIR_ENV} to that folder); '
+            f'or train one: tvf-train --model {kind} (models/README.md)')
