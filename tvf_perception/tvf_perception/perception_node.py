@@ -155,9 +155,11 @@ class PerceptionNode(Node):
             self.create_subscription(
                 Image, depth_topic.format(camera=name),
                 lambda message, name=name: self._on_image(name, _DEPTH, message), qos)
-            self.create_subscription(
+            info = self.create_subscription(
                 CameraInfo, self._info_topics[name],
                 lambda message, name=name: self._infos.__setitem__(name, message), qos)
+            # Messages name the resolved topic (namespace and remapping applied).
+            self._info_topics[name] = info.topic_name
         self._hand_parent: Optional[str] = wrist_parents[0] if wrist_parents else None
         if self._hand_parent is not None:
             self.create_subscription(PoseStamped, hand_pose_topic, self._on_hand_pose,
