@@ -346,6 +346,7 @@ class ExecutorNode(Node):
             succeeded, reason, stopped = outcome.succeeded, outcome.reason, outcome.stopped
         except Exception as error:  # a bug must not kill the node: report it and stay alive
             succeeded, reason = False, f'internal error: {error!r}'
+            run.stop(reason)  # and hold the arm
         if succeeded:
             self.get_logger().info('command succeeded')
         elif stopped:

@@ -42,10 +42,9 @@ SUCTION_GRASPED_TOPIC = 'suction/grasped'
 EXECUTOR_STATUS_TOPIC = 'tvf/executor/status'
 # std_srvs/Trigger: end the running command now, hold the arm where it is (suction as it is).
 EXECUTOR_STOP_SERVICE = 'tvf/executor/stop'
-# std_srvs/Trigger, operator decisions after an abort while idle: switch the suction off
-# (drops a held block where it is), or lower the held block to the table and release it.
+# std_srvs/Trigger, the operator's decision after a stop or an abort, while no command runs:
+# switch the suction off (a held block drops where it is).
 EXECUTOR_RELEASE_SERVICE = 'tvf/executor/release'
-EXECUTOR_PUT_DOWN_SERVICE = 'tvf/executor/put_down'
 HAND_POSE_TOPIC = 'tvf/executor/hand_pose'
 
 # Simulation only.
