@@ -8,7 +8,8 @@ relative)` must name a file that exists (and that setup.py installs); the parame
 and dict keys in a Node's `parameters` must set only parameters that the node declares.
 The declared parameters are read from the node itself: its class (the Node subclass of the
 console script's module) is instantiated in-process with the files' values, which also
-shows that the node accepts them. Every parameter file in config/params/ uses the `/**`
+shows that the node accepts them; started in the namespace /cell1, every topic and service
+of the node lies under it. Every parameter file in config/params/ uses the `/**`
 key only and is used by some launch file.
 """
 
@@ -159,6 +160,18 @@ def _node_class(package: str, executable: str):
     return classes[0]
 
 
+def _graph_names(node) -> Set[str]:
+    """Every topic and service name `node` publishes, subscribes, serves or calls."""
+    name, namespace = node.get_name(), node.get_namespace()
+    names = set()
+    for query in (node.get_publisher_names_and_types_by_node,
+                  node.get_subscriber_names_and_types_by_node,
+                  node.get_service_names_and_types_by_node,
+                  node.get_client_names_and_types_by_node):
+        names |= {topic for topic, _ in query(name, namespace)}
+    return names
+
+
 def _distinct_uses():
     seen, result = set(), []
     for use in ALL_USES:
@@ -183,9 +196,15 @@ def test_parameter_files_set_only_declared_parameters(use, tmp_path):
     rclpy.init(context=context)
     try:
         node_class = _node_class(use.package, use.executable)
-        node = node_class(context=context, parameter_overrides=overrides)
+        # In a namespace, as a launch file's `namespace:=/cell1` starts it.
+        node = node_class(context=context, parameter_overrides=overrides, namespace='/cell1')
         try:
             declared = set(node._parameters)
+            names = _graph_names(node)
+            assert len([name for name in names if name.startswith('/cell1/tvf/')]) >= 2, names
+            outside = [name for name in names if not name.startswith('/cell1/')
+                       and name not in ('/rosout', '/parameter_events')]
+            assert not outside, f'{use.executable} in /cell1 still uses {outside}'
             for name, value in values.items():
                 if name in declared and name not in required:
                     assert node.get_parameter(name).value == value, name
