@@ -484,6 +484,24 @@ class PickPlaceRun:
                                   f'(limit {limit:.2f} s) during {self._phase}')
         return reading
 
+    def _await_fresh_reading(self):
+        """Wait (up to joint_state_timeout_s) for joint states that arrived after the run
+        began: the node plans a command in a callback, during which a single-threaded
+        executor delivers none, so the reading at hand can be as old as the planning."""
+        began = self._robot.now_s()
+        deadline = began + self._config.joint_state_timeout_s
+        while True:
+            self._check_stopped()
+            reading = self._robot.latest_joint_reading()
+            if reading is not None and reading.received_s >= began:
+                return
+            if self._robot.now_s() > deadline:
+                self._fresh_reading()  # raises, with the reason
+                return
+            if self._robot.wait_s(self._config.poll_period_s):
+                self._check_stopped()
+                raise ExecutionFailed(f'executor shut down before {self._phase}')
+
     def _send(self, samples: JointTrajectorySamples):
         problems = check_limits(samples, self._limits)
         if problems:
@@ -579,6 +597,7 @@ class PickPlaceRun:
     def execute(self) -> RunOutcome:
         """Run every phase; never raises for robot trouble (a failed RunOutcome instead)."""
         try:
+            self._await_fresh_reading()
             for phase in self._plan.phases:
                 self._move(phase.name, phase.samples)
                 if phase.suction_after is True:

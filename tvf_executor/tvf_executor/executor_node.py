@@ -161,6 +161,7 @@ class ExecutorNode(Node):
         self._worker: Optional[threading.Thread] = None
         self._run: Optional[PickPlaceRun] = None
         self._closing = False
+        self._stop_count = 0  # stop requests so far (a command planned meanwhile is dropped)
         # One pybullet client per callback group that uses one: they never run concurrently.
         self.planning_kinematics = PandaKinematics(self.description)
         self._hand_kinematics = PandaKinematics(self.description)
@@ -301,10 +302,16 @@ class ExecutorNode(Node):
                  for p in message.poses],
                 message.header.frame_id, self.workspace, self.config.max_tilt_rad)
             reading = self._check_robot_connected()
+            stops_before = self._stop_count
             plan = plan_command(command, reading.positions, self.planning_kinematics,
                                 self.workspace, self.config)
-            # Checked again after planning: a controller that went away meanwhile.
-            self._check_robot_connected()
+            # Checked again after planning (about 0.5 s): a controller that went away, or a
+            # stop that came meanwhile (on a multi-threaded executor). The joint states are
+            # not: on a single-threaded executor none can arrive while this callback plans;
+            # the run itself waits for fresh ones before it moves.
+            self._check_trajectory_subscriber()
+            if self._stop_count != stops_before:
+                raise CommandRejected('a stop came while the command was being planned')
         except CommandRejected as error:
             self._reject(stamp, str(error))
             return
@@ -326,9 +333,7 @@ class ExecutorNode(Node):
     def _check_robot_connected(self) -> JointReading:
         """The latest joint reading; CommandRejected naming the topic when nothing listens to
         the trajectories or the joint states are missing or stale."""
-        if self._trajectory_publisher.get_subscription_count() == 0:
-            raise CommandRejected(f'nothing subscribes to {self.trajectory_topic}: is the '
-                                  'trajectory controller running, and is this its topic?')
+        self._check_trajectory_subscriber()
         reading = self.latest_joint_reading()
         if reading is None:
             raise CommandRejected(f'no joint states received on {self.joint_states_topic}')
@@ -338,6 +343,11 @@ class ExecutorNode(Node):
                                   f'old (limit {self.config.joint_state_timeout_s:.2f} s): '
                                   'the robot is not answering')
         return reading
+
+    def _check_trajectory_subscriber(self):
+        if self._trajectory_publisher.get_subscription_count() == 0:
+            raise CommandRejected(f'nothing subscribes to {self.trajectory_topic}: is the '
+                                  'trajectory controller running, and is this its topic?')
 
     def _execute(self, run: PickPlaceRun):
         stopped = False
@@ -363,6 +373,7 @@ class ExecutorNode(Node):
         running, what was done)."""
         with self._run_lock:
             run = self._run
+            self._stop_count += 1
         if run is None:
             return False, 'no command running: nothing to stop'
         done = run.stop(reason)
