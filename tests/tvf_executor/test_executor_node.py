@@ -21,6 +21,7 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
+from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 import yaml
 
@@ -30,9 +31,12 @@ from tvf_executor.executor_node import ExecutorNode
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.robot import load_robot_description
 from tvf_executor.trajectory import check_limits
-from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_RELEASE_SERVICE,
-                                           EXECUTOR_STATUS_TOPIC, EXECUTOR_STOP_SERVICE,
-                                           HAND_POSE_TOPIC, LATCHED_QOS, PICK_PLACE_TOPIC)
+from tvf_perception.image_messages import array_to_image
+from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_PUT_DOWN_SERVICE,
+                                           EXECUTOR_RELEASE_SERVICE, EXECUTOR_STATUS_TOPIC,
+                                           EXECUTOR_STOP_SERVICE, HAND_POSE_TOPIC,
+                                           HEIGHTMAP_HEIGHT_TOPIC, LATCHED_QOS,
+                                           PICK_PLACE_TOPIC)
 
 pytestmark = pytest.mark.ros
 
@@ -515,3 +519,47 @@ def test_a_signal_mid_transfer_sends_the_hold_and_exits_0(ros, signal_number):
              {v.key: v.value for v in status.values}['state'] == 'stopped']
     assert final and signal.Signals(signal_number).name in final[0].message, output
     assert robot.suction_on and robot.suction_calls() == [True]
+
+
+def test_put_down_after_a_stop_lowers_the_held_block_onto_a_free_spot(rig):
+    harness = rig(BackgroundRig)
+    harness.send(pick_place(1101, pick=(0.45, -0.1, 0.04), place=(0.55, 0.1, 0.04)))
+    harness.wait(lambda: len(harness.robot.trajectories()) == 4, 15.0, 'the transfer')
+    time.sleep(0.3)
+    response, _ = call_from_test_thread(harness, Trigger, EXECUTOR_STOP_SERVICE)
+    assert response.success
+    assert harness.wait_final(1101)[1]['state'] == 'stopped'
+    # Without a heightmap the put-down is refused, and nothing moves.
+    response, _ = call_from_test_thread(harness, Trigger, EXECUTOR_PUT_DOWN_SERVICE)
+    assert not response.success and 'no heightmap received on /tvf/heightmap/height' in \
+        response.message, response.message
+    # A table with a block right below the held one: the spot must avoid it.
+    with PandaKinematics(DESCRIPTION) as kinematics:
+        harness.wait(lambda: len(harness.robot.trajectories()) == 5, 2.0, 'the hold')
+        below = kinematics.fk(harness.robot.positions)[:2, 3]
+        workspace = harness.node.workspace
+        heights = np.zeros(workspace.shape, dtype=np.float32)
+        xs, ys = workspace.pixel_to_world(*np.indices(workspace.shape))
+        heights[(np.abs(xs - below[0]) < 0.02) & (np.abs(ys - below[1]) < 0.02)] = 0.04
+        maps = harness.ros.publisher(Image, HEIGHTMAP_HEIGHT_TOPIC, LATCHED_QOS)
+        maps.publish(array_to_image(heights, '32FC1', frame_id=workspace.frame_id))
+        harness.wait(lambda: harness.node._heightmap is not None, 5.0, 'the heightmap')
+        response, _ = call_from_test_thread(harness, Trigger, EXECUTOR_PUT_DOWN_SERVICE)
+        assert response.success and 'putting the block down at' in response.message, \
+            response.message
+        stamp = int(re.search(r'command (\d+)\.', response.message).group(1))
+        text, values, _ = harness.wait_final(stamp, 30.0)
+        assert values['state'] == 'succeeded', text
+        assert harness.phases(stamp) == ['put_down_lift', 'put_down_transfer', 'put_down',
+                                         'put_down_retreat', 'home']
+        kinds = [kind if kind == 'trajectory' else on for kind, on in harness.robot.events]
+        assert kinds == ['trajectory'] * 2 + [True] + ['trajectory'] * 6 + [False] + \
+            ['trajectory'] * 2
+        released = samples_from_trajectory(harness.robot.trajectories()[7],
+                                           DESCRIPTION.arm_joint_names).final_positions
+        spot = kinematics.fk(released)[:3, 3]
+        assert spot[2] == pytest.approx(0.045, abs=1e-3)
+        assert max(abs(spot[0] - below[0]), abs(spot[1] - below[1])) >= 0.05 - 1e-3
+        assert np.hypot(*(spot[:2] - below)) < 0.1  # the nearest free spot, not any
+    assert_trajectories_within_limits(harness.robot)
+    harness.wait(lambda: at_home(harness.robot), 5.0, 'the robot at home')

@@ -95,6 +95,8 @@ class ExecutorConfig:
     final_approach_distance_m: the last part of both descents (onto the block, onto the
         place), planned as its own line at final_approach_speed_m_s (0 = no separate part).
     final_approach_speed_m_s: the tip speed limit of that final approach.
+    put_down_tip_height_m: the tip height at which the put-down service releases a held
+        block: a block standing on the table, plus a small release clearance.
     sample_dt_s: trajectory sample period (every sample is sent).
     max_tilt_rad: the largest tilt of a command's orientation from a pure yaw.
     hold_time_s: time_from_start of the single point of a hold trajectory.
@@ -115,6 +117,7 @@ class ExecutorConfig:
     max_tip_speed_m_s: float = 0.25
     final_approach_distance_m: float = 0.03
     final_approach_speed_m_s: float = 0.05
+    put_down_tip_height_m: float = 0.045
     sample_dt_s: float = 0.01
     max_tilt_rad: float = 0.01
     hold_time_s: float = 0.2
@@ -125,7 +128,8 @@ class ExecutorConfig:
         for name in ('goal_tolerance_rad', 'motion_timeout_s', 'joint_state_timeout_s',
                      'suction_timeout_s', 'grasp_timeout_s', 'approach_height_m',
                      'sample_dt_s', 'max_tilt_rad', 'hold_time_s', 'poll_period_s',
-                     'max_tip_speed_m_s', 'final_approach_speed_m_s'):
+                     'max_tip_speed_m_s', 'final_approach_speed_m_s',
+                     'put_down_tip_height_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'executor {name} must be a positive number, got {value!r}')

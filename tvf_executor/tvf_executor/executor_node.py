@@ -7,9 +7,12 @@ joints in commands and joint states and, through `{robot_type}` in the default
 topic or the joint states are missing or stale.
 
 Services (std_srvs/Trigger): `stop_service` ends the running command at once with a hold at
-the measured joint positions (state `stopped`; the suction stays as it is); `release_service`
-switches the suction off while no command runs (the operator's decision after a stop or an
-abort with a held block). SIGINT and SIGTERM stop the running command the same way before
+the measured joint positions (state `stopped`; the suction stays as it is). While no command
+runs, the operator's decisions after a stop or an abort with a held block:
+`put_down_service` carries the block to the free table spot nearest the tip (in the latest
+heightmap on `heightmap_height_topic`), releases it there and goes home, as a command of its
+own (status `executing put_down...`); `release_service` switches the suction off where the
+arm is. SIGINT and SIGTERM stop the running command the same way before
 the node shuts down (main()).
 
 Subscribes the planner's geometry_msgs/PoseArray [pick, place] and the robot's joint states;
@@ -45,7 +48,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -55,11 +58,15 @@ from tvf_executor.execution import (command_from_poses, CommandRejected, Executo
                                     JointReading, PickPlaceRun, plan_command, Stamp,
                                     StatusBoard, SuctionReply)
 from tvf_executor.kinematics import PandaKinematics
+from tvf_executor.motion import MotionRejected, plan_put_down
+from tvf_executor.put_down import nearest_free_spot, NoFreeSpot
 from tvf_executor.robot import DEFAULT_ROBOT, load_robot_description, ROBOTS
 from tvf_executor.trajectory import JointTrajectorySamples
-from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_RELEASE_SERVICE,
-                                           EXECUTOR_STATUS_TOPIC, EXECUTOR_STOP_SERVICE,
-                                           HAND_POSE_TOPIC, JOINT_STATES_TOPIC,
+from tvf_perception.image_messages import image_to_array
+from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_PUT_DOWN_SERVICE,
+                                           EXECUTOR_RELEASE_SERVICE, EXECUTOR_STATUS_TOPIC,
+                                           EXECUTOR_STOP_SERVICE, HAND_POSE_TOPIC,
+                                           HEIGHTMAP_HEIGHT_TOPIC, JOINT_STATES_TOPIC,
                                            JOINT_TRAJECTORY_TOPIC, LATCHED_QOS,
                                            PICK_PLACE_TOPIC, SENSOR_QOS, SUCTION_GRASPED_TOPIC,
                                            SUCTION_SERVICE)
@@ -132,7 +139,9 @@ class ExecutorNode(Node):
             ('suction_grasped_topic', SUCTION_GRASPED_TOPIC),
             ('status_topic', EXECUTOR_STATUS_TOPIC), ('hand_pose_topic', HAND_POSE_TOPIC),
             ('stop_service', EXECUTOR_STOP_SERVICE),
-            ('release_service', EXECUTOR_RELEASE_SERVICE))}
+            ('release_service', EXECUTOR_RELEASE_SERVICE),
+            ('put_down_service', EXECUTOR_PUT_DOWN_SERVICE),
+            ('heightmap_height_topic', HEIGHTMAP_HEIGHT_TOPIC))}
         status_period_s = float(self.declare_parameter('status_period_s', 1.0).value)
         robot = str(self.declare_parameter('robot', DEFAULT_ROBOT).value)
         workspace_file = self.declare_parameter('workspace_file', '').value
@@ -189,6 +198,12 @@ class ExecutorNode(Node):
                             callback_group=callbacks)
         self.create_service(Trigger, topic['release_service'], self._on_release,
                             callback_group=callbacks)
+        self.create_service(Trigger, topic['put_down_service'], self._on_put_down,
+                            callback_group=callbacks)
+        self._heightmap = None  # (heights (H, W) in m, Stamp) of the latest map
+        self._heightmap_subscription = self.create_subscription(
+            Image, topic['heightmap_height_topic'], self._on_heightmap, LATCHED_QOS,
+            callback_group=callbacks)
         self.board = StatusBoard(lambda status: self._status_publisher.publish(
             status_message(status)))
         self.board.republish()
@@ -315,20 +330,25 @@ class ExecutorNode(Node):
         except CommandRejected as error:
             self._reject(stamp, str(error))
             return
+        if self._start_run(stamp, plan):
+            self.get_logger().info(f'executing command {stamp}: {command.action} '
+                                   f'({plan.duration:.2f} s of motion)')
+
+    def _start_run(self, stamp: Stamp, plan) -> bool:
+        """Run `plan` on the worker thread as the command `stamp`; False if shutting down."""
         run = PickPlaceRun(plan, self._link, self.description.joint_limits, self.description,
                            self.config, self.board.executing, log=self.get_logger().info,
                            kinematics=self.planning_kinematics)
         with self._run_lock:
             if self._closing:
                 self._reject(stamp, 'the executor is shutting down')
-                return
+                return False
             self.board.begin(stamp, plan.phases[0].name)
             self._run = run
-        self.get_logger().info(f'executing command {stamp}: {command.action} '
-                               f'({plan.duration:.2f} s of motion)')
         self._worker = threading.Thread(target=self._execute, args=(run,), daemon=True,
                                         name='tvf_executor_run')
         self._worker.start()
+        return True
 
     def _check_robot_connected(self) -> JointReading:
         """The latest joint reading; CommandRejected naming the topic when nothing listens to
@@ -385,6 +405,65 @@ class ExecutorNode(Node):
         response.success = True
         response.message = done if not running else f'stopped the running command: {done}'
         return response
+
+    def _on_heightmap(self, message: Image):
+        try:
+            heights, encoding = image_to_array(message)
+        except ValueError as error:
+            self.get_logger().error(f'ignoring heightmap: {error}', throttle_duration_sec=2.0)
+            return
+        if encoding != '32FC1':
+            self.get_logger().error(f'ignoring heightmap: encoding {encoding}, not 32FC1',
+                                    throttle_duration_sec=2.0)
+            return
+        self._heightmap = (heights, Stamp(message.header.stamp.sec,
+                                          message.header.stamp.nanosec))
+
+    def _on_put_down(self, request: Trigger.Request, response: Trigger.Response):
+        with self._command_lock:  # as a command: one at a time
+            response.success, response.message = self._put_down()
+        if response.success:
+            self.get_logger().warn(f'put down: {response.message}')
+        else:
+            self.get_logger().error(f'put down: {response.message}')
+        return response
+
+    def _put_down(self) -> Tuple[bool, str]:
+        current = self.board.status
+        if current.busy:
+            return False, (f'refused: command {current.command_stamp} is executing '
+                           f'({current.phase}); stop it first')
+        with self._grasp_condition:
+            grasp = self._grasp_reading
+        if grasp is not None and not grasp[0]:
+            return False, f'refused: {self.suction_grasped_topic} reports nothing held'
+        if self._heightmap is None:
+            return False, (f'refused: no heightmap received on '
+                           f'{self._heightmap_subscription.topic_name}')
+        heights, map_stamp = self._heightmap
+        try:
+            reading = self._check_robot_connected()
+            tip = self.planning_kinematics.fk(reading.positions)[:3, 3]
+            spot = nearest_free_spot(heights, self.workspace, tip[:2])
+            config = self.config
+            plan = plan_put_down(
+                reading.positions, spot, config.put_down_tip_height_m,
+                self.planning_kinematics, self.description.joint_limits, self.workspace,
+                approach_height_m=config.approach_height_m,
+                transfer_height_m=config.transfer_height_m,
+                q_home=self.description.home_joint_positions if config.return_home else None,
+                dt=config.sample_dt_s, safety_factor=config.safety_factor,
+                max_tip_speed_m_s=config.max_tip_speed_m_s,
+                final_approach_distance_m=config.final_approach_distance_m,
+                final_approach_speed_m_s=config.final_approach_speed_m_s)
+        except (CommandRejected, MotionRejected, NoFreeSpot) as error:
+            return False, f'refused: {error}'
+        stamp = self._now_stamp()
+        if not self._start_run(stamp, plan):
+            return False, 'refused: the executor is shutting down'
+        return True, (f'putting the block down at ({spot[0]:.3f}, {spot[1]:.3f}) m, the free '
+                      f'spot nearest the tip in the heightmap of {map_stamp}: command '
+                      f'{stamp}, {plan.duration:.1f} s of motion (status follows)')
 
     async def _on_release(self, request: Trigger.Request, response: Trigger.Response):
         # A coroutine: the suction call's answer arrives through this same executor, which a

@@ -98,6 +98,56 @@ def choose_tip_yaws(kinematics: PandaKinematics, pick_above: np.ndarray,
     return pick_yaw, pick_yaw + turn
 
 
+class _PhaseChain:
+    """Phases planned one after the other, each from where the previous one ends, under one
+    set of limits: straight tip lines, descents with a slow final approach, joint moves."""
+
+    def __init__(self, kinematics: PandaKinematics, limits: JointLimits, dt: float,
+                 safety_factor: float, line_max_deviation_m: float,
+                 max_tip_speed_m_s: Optional[float], final_approach_distance_m: float,
+                 final_approach_speed_m_s: Optional[float]):
+        self.kinematics, self.limits, self.dt = kinematics, limits, dt
+        self.safety_factor = safety_factor
+        self.line_max_deviation_m = line_max_deviation_m
+        self.max_tip_speed_m_s = max_tip_speed_m_s
+        self.final_approach_distance_m = final_approach_distance_m
+        self.final_approach_speed_m_s = final_approach_speed_m_s
+        self.phases = []
+
+    def segment(self, q_from, goal, yaw=None, deviation=None, speed=None):
+        return plan_cartesian_line(
+            self.kinematics, q_from, goal, self.limits, tip_yaw_goal=yaw, dt=self.dt,
+            safety_factor=self.safety_factor,
+            max_deviation_m=self.line_max_deviation_m if deviation is None else deviation,
+            max_tip_speed_m_s=self.max_tip_speed_m_s if speed is None else speed)
+
+    def line(self, name, goal, yaw=None, deviation=None, suction=None):
+        self.phases.append(MotionPhase(name, self.segment(
+            self.phases[-1].samples.final_positions, goal, yaw, deviation), suction))
+
+    def descent(self, name, goal, suction):
+        # Down to final_approach_distance_m above the goal, then slowly the rest.
+        q_from = self.phases[-1].samples.final_positions
+        if self.final_approach_distance_m <= 0:
+            self.phases.append(MotionPhase(name, self.segment(q_from, goal), suction))
+            return
+        slow = self.final_approach_speed_m_s
+        if self.max_tip_speed_m_s is not None:
+            slow = self.max_tip_speed_m_s if slow is None else \
+                min(slow, self.max_tip_speed_m_s)
+        above = goal + np.array([0.0, 0.0, self.final_approach_distance_m])
+        fast = self.segment(q_from, above)
+        self.phases.append(MotionPhase(name, JointTrajectorySamples.concatenate(
+            [fast, self.segment(fast.final_positions, goal, speed=slow)]), suction))
+
+    def joint_move(self, q_from, q_to):
+        return limit_tip_speed(
+            lambda scale: plan_joint_motion(q_from, q_to, self.limits, self.dt,
+                                            self.safety_factor, straight_line=True,
+                                            time_scale=scale),
+            self.kinematics, self.max_tip_speed_m_s)
+
+
 def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: float, q_start,
                     kinematics: PandaKinematics, limits: JointLimits, workspace: Workspace,
                     approach_height_m: float = 0.10, transfer_height_m: float = 0.0,
@@ -161,38 +211,11 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
                                                   q_start)
         else:
             pick_yaw, place_yaw = float(pick_tip_yaw), float(pick_tip_yaw) + turn
-        phases = []
-
-        def segment(q_from, goal, yaw=None, deviation=line_max_deviation_m,
-                    speed=max_tip_speed_m_s):
-            return plan_cartesian_line(
-                kinematics, q_from, goal, limits, tip_yaw_goal=yaw, dt=dt,
-                safety_factor=safety_factor, max_deviation_m=deviation,
-                max_tip_speed_m_s=speed)
-
-        def line(name, goal, yaw=None, deviation=line_max_deviation_m, suction=None):
-            phases.append(MotionPhase(name, segment(phases[-1].samples.final_positions, goal,
-                                                    yaw, deviation), suction))
-
-        def descent(name, goal, suction):
-            # Down to final_approach_distance_m above the goal, then slowly the rest.
-            q_from = phases[-1].samples.final_positions
-            if final_approach_distance_m <= 0:
-                phases.append(MotionPhase(name, segment(q_from, goal), suction))
-                return
-            slow = final_approach_speed_m_s
-            if max_tip_speed_m_s is not None:
-                slow = max_tip_speed_m_s if slow is None else min(slow, max_tip_speed_m_s)
-            above = goal + np.array([0.0, 0.0, final_approach_distance_m])
-            fast = segment(q_from, above)
-            phases.append(MotionPhase(name, JointTrajectorySamples.concatenate(
-                [fast, segment(fast.final_positions, goal, speed=slow)]), suction))
-
-        def joint_move(q_from, q_to):
-            return limit_tip_speed(
-                lambda scale: plan_joint_motion(q_from, q_to, limits, dt, safety_factor,
-                                                straight_line=True, time_scale=scale),
-                kinematics, max_tip_speed_m_s)
+        chain = _PhaseChain(kinematics, limits, dt, safety_factor, line_max_deviation_m,
+                            max_tip_speed_m_s, final_approach_distance_m,
+                            final_approach_speed_m_s)
+        phases = chain.phases
+        line, descent, joint_move = chain.line, chain.descent, chain.joint_move
 
         step = PHASE_APPROACH
         q_pick_above = kinematics.ik(pick_above, pick_yaw, q_start)
@@ -233,3 +256,69 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
         raise MotionRejected(f'the place ends at tip yaw {final_yaw:.4f} rad, not '
                              f'{place_yaw:.4f} rad')
     return MotionPlan(tuple(phases), pick_yaw, place_yaw)
+
+
+PHASE_PUT_DOWN_LIFT = 'put_down_lift'
+PHASE_PUT_DOWN_TRANSFER = 'put_down_transfer'
+PHASE_PUT_DOWN = 'put_down'
+PHASE_PUT_DOWN_RETREAT = 'put_down_retreat'
+
+
+def plan_put_down(q_start, spot_xy, place_height_m: float, kinematics: PandaKinematics,
+                  limits: JointLimits, workspace: Workspace, approach_height_m: float = 0.10,
+                  transfer_height_m: float = 0.0, q_home=None, dt: float = 0.01,
+                  safety_factor: float = 0.9, line_max_deviation_m: float = 0.005,
+                  transfer_max_deviation_m: float = 0.02,
+                  max_tip_speed_m_s: Optional[float] = None,
+                  final_approach_distance_m: float = 0.0,
+                  final_approach_speed_m_s: Optional[float] = None) -> MotionPlan:
+    """Put a held block down at `spot_xy`, from wherever the arm holds it (tool pointing
+    down): straight up to the travel height (at least `transfer_height_m` and the current
+    height), across to above the spot with the wrist yaw unchanged, down to
+    `place_height_m` (release), up by `approach_height_m`, then to `q_home` if given.
+    MotionRejected with the reason when it cannot be planned."""
+    x, y = (float(v) for v in spot_xy)
+    if not (np.isfinite([x, y]).all() and workspace.contains(x, y)):
+        raise MotionRejected(f'put-down spot ({x:.4f}, {y:.4f}) m lies outside the workspace')
+    if not (np.isfinite(place_height_m)
+            and workspace.z_min <= place_height_m <= workspace.z_max):
+        raise MotionRejected(f'put-down height {place_height_m} m lies outside the workspace')
+    q_start = np.asarray(q_start, dtype=np.float64)
+    start = kinematics.fk(q_start)
+    if start[2, 2] > -0.999:
+        raise MotionRejected('the tool does not point down: put the block down by hand')
+    yaw = tip_yaw_of(start)
+    travel_z = max(float(start[2, 3]), transfer_height_m, place_height_m + approach_height_m)
+    spot_travel = np.array([x, y, travel_z])
+    spot_touch = np.array([x, y, place_height_m])
+    spot_retreat = np.array([x, y, place_height_m + approach_height_m])
+    chain = _PhaseChain(kinematics, limits, dt, safety_factor, line_max_deviation_m,
+                        max_tip_speed_m_s, final_approach_distance_m, final_approach_speed_m_s)
+    step = PHASE_PUT_DOWN_LIFT
+    try:
+        lift_goal = np.array([start[0, 3], start[1, 3], travel_z])
+        chain.phases.append(MotionPhase(PHASE_PUT_DOWN_LIFT,
+                                        chain.segment(q_start, lift_goal)))
+        step = PHASE_PUT_DOWN_TRANSFER
+        chain.line(PHASE_PUT_DOWN_TRANSFER, spot_travel, yaw=yaw,
+                   deviation=transfer_max_deviation_m)
+        step = PHASE_PUT_DOWN
+        chain.descent(PHASE_PUT_DOWN, spot_touch, suction=False)
+        step = PHASE_PUT_DOWN_RETREAT
+        chain.line(PHASE_PUT_DOWN_RETREAT, spot_retreat)
+        if q_home is not None:
+            step = PHASE_HOME
+            chain.phases.append(MotionPhase(PHASE_HOME, chain.joint_move(
+                chain.phases[-1].samples.final_positions, q_home)))
+    except (UnreachableError, TrajectoryError) as error:
+        raise MotionRejected(f'put-down at ({x:.4f}, {y:.4f}) rejected while planning '
+                             f'{step}: {error}') from error
+    for phase in chain.phases:
+        problems = check_limits(phase.samples, limits, require_rest_at_ends=True)
+        if problems:
+            raise MotionRejected(f'phase {phase.name} breaks the limits: '
+                                 + '; '.join(problems[:5]))
+    end = kinematics.fk(chain.phases[2].samples.final_positions)[:3, 3]
+    if np.linalg.norm(end - spot_touch) > kinematics.position_tolerance_m:
+        raise MotionRejected('the put-down ends away from its spot')
+    return MotionPlan(tuple(chain.phases), yaw, yaw)

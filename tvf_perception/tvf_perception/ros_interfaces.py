@@ -42,8 +42,10 @@ SUCTION_GRASPED_TOPIC = 'suction/grasped'
 EXECUTOR_STATUS_TOPIC = 'tvf/executor/status'
 # std_srvs/Trigger: end the running command now, hold the arm where it is (suction as it is).
 EXECUTOR_STOP_SERVICE = 'tvf/executor/stop'
-# std_srvs/Trigger, the operator's decision after a stop or an abort, while no command runs:
-# switch the suction off (a held block drops where it is).
+# std_srvs/Trigger, the operator's decisions after a stop or an abort, while no command runs:
+# put a held block down on the nearest free table spot (then home), or switch the suction
+# off where the arm is (a held block drops there).
+EXECUTOR_PUT_DOWN_SERVICE = 'tvf/executor/put_down'
 EXECUTOR_RELEASE_SERVICE = 'tvf/executor/release'
 HAND_POSE_TOPIC = 'tvf/executor/hand_pose'
 

@@ -18,6 +18,9 @@
     hand_pose_topic: tvf/executor/hand_pose
     stop_service: tvf/executor/stop
     release_service: tvf/executor/release
+    put_down_service: tvf/executor/put_down
+    # The put-down service finds a free table spot in perception's latest heightmap.
+    heightmap_height_topic: tvf/heightmap/height
     status_period_s: 1.0
     # Empty: tvf_perception's config/workspace.yaml and config/robots/<robot>.yaml.
     workspace_file: ''
@@ -41,6 +44,8 @@
     max_tip_speed_m_s: 0.25
     final_approach_distance_m: 0.03
     final_approach_speed_m_s: 0.05
+    # Where put_down releases a held block: a 4 cm block on the table plus 5 mm.
+    put_down_tip_height_m: 0.045
     sample_dt_s: 0.01
     max_tilt_rad: 0.01
     hold_time_s: 0.2
