@@ -245,3 +245,15 @@ def test_render_views_gives_full_rgbd_images(world):
     for view in views:
         assert view.color.dtype == np.uint8 and view.depth_m.dtype == np.float32
         assert np.all(np.isfinite(view.depth_m)) and view.depth_m.min() > 0.3
+
+
+def test_the_simulated_arm_takes_the_chosen_robots_names_and_limits(world):
+    assert world.joint_names == tuple(f'fer_joint{j}' for j in range(1, 8))  # the default
+    with SimWorld(robot='fr3') as fr3:
+        assert fr3.joint_names == tuple(f'fr3_joint{j}' for j in range(1, 8))
+        assert fr3.robot.joint_limits.position_min[5] == pytest.approx(0.5445)
+        # The same pybullet Panda underneath, starting at the shared home pose (tip at
+        # about (0.21, 0, 0.32) m, as test_world's home check above).
+        np.testing.assert_allclose(fr3.joint_positions(), world.robot.home_joint_positions,
+                                   atol=1e-6)
+        np.testing.assert_allclose(fr3.suction_tip_point(), [0.2096, 0.0, 0.3236], atol=1e-3)
