@@ -15,9 +15,12 @@ STATE_EXECUTING = 'executing'
 STATE_SUCCEEDED = 'succeeded'
 STATE_REJECTED = 'rejected'
 STATE_FAILED = 'failed'
-STATES = (STATE_IDLE, STATE_EXECUTING, STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED)
+# Ended by the stop service (or a signal): the arm holds, a held block stays held.
+STATE_STOPPED = 'stopped'
+STATES = (STATE_IDLE, STATE_EXECUTING, STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED,
+          STATE_STOPPED)
 # A command is over in any of these.
-DONE_STATES = (STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED)
+DONE_STATES = (STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED, STATE_STOPPED)
 # The planner may send a new command in these states (after a newer observation).
 READY_STATES = (STATE_IDLE, *DONE_STATES)
 

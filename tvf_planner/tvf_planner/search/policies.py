@@ -30,6 +30,7 @@ from tvf_planner.models.checkpoint import load_model
 from tvf_planner.models.foresight import VisualForesight
 from tvf_planner.models.gctn import GCTN
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
+from tvf_planner.models.shipped import missing_model_message
 from tvf_planner.search.proposals import argmax_action, ProposedAction, rotation_bin_to_radians
 from tvf_planner.search.tree_search import ActionValueModel, ForesightModel, search, SearchConfig
 
@@ -271,7 +272,7 @@ def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
     for kind in needs:
         if paths[kind] is None or not Path(paths[kind]).is_file():
             raise FileNotFoundError(f'policy {name!r} needs a {kind} checkpoint: '
-                                    f'{paths[kind]} does not exist (train one first)')
+                                    + missing_model_message(kind, paths[kind]))
     if name == 'oracle':
         return make_policy(name)
     if workspace is None:

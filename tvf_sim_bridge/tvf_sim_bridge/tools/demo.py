@@ -44,7 +44,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from tvf_executor.execution import SIMULATED_ROBOT_WATCHDOGS
+from tvf_executor.parameter_files import sim_executor_parameters
 from tvf_executor.status import DONE_STATES
 from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
@@ -499,7 +499,7 @@ def _child_specs(args, max_steps: int) -> List[ChildSpec]:
                   # Between processes only reliable delivery gets megabyte images through.
                   {'calibration_file': str(cameras), 'reliable_images': True}),
         ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node',
-                  dict(SIMULATED_ROBOT_WATCHDOGS)),
+                  sim_executor_parameters()),
         ChildSpec('planner', 'planner_node', 'tvf_planner.nodes.planner_node', planner),
     ]
 
