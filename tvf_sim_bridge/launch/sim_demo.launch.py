@@ -1,6 +1,6 @@
 """The whole simulated cell: sim bridge, perception, executor and planner.
 
-    ros2 launch tvf_planner sim_demo.launch.py task:=stair-2 seed:=3 policy:=tvf-large
+    ros2 launch tvf_sim_bridge sim_demo.launch.py task:=stair-2 seed:=3 policy:=tvf-large
 
 Then, as tvf-demo does: call tvf/sim/show_goal, tvf/planner/capture_goal, tvf/sim/reset and
 tvf/planner/start (std_srvs/Trigger), under the namespace if one is given. Every node reads
