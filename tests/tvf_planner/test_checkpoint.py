@@ -7,7 +7,7 @@ import torch
 from tvf_planner.models import (ForesightConfig, GCTN, GCTNConfig, LatentDynamics,
                                 LatentDynamicsConfig, VisualForesight)
 from tvf_planner.models.checkpoint import (CheckpointError, load_model, read_checkpoint,
-                                           save_checkpoint)
+                                           save_checkpoint, weights_digest)
 
 pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
@@ -83,9 +83,14 @@ def test_wrong_model_kind_is_named(tmp_path):
 
 
 def _rewrite(path, **changes):
+    """Change the contents and re-sign them (a valid digest), to reach the checks behind the
+    digest's."""
     contents = torch.load(path, map_location='cpu', weights_only=True)
     for key, value in changes.items():
         contents[key] = value
+    if 'weights_sha256' not in changes:
+        contents['weights_sha256'] = weights_digest(str(contents['model']), contents['config'],
+                                                    contents['state_dict'])
     torch.save(contents, path)
 
 

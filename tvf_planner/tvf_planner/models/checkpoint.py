@@ -2,7 +2,7 @@
 torch.load(weights_only=True).
 
 A checkpoint is a dict of plain containers and tensors only (so the safe loader reads it):
-    format_version  int
+    format_version  int (2: with weights_sha256)
     model           'gctn' | 'vf' | 'latent' (a key of models.MODEL_CLASSES)
     config          the model config as a dict of str / int / float / bool / lists
     state_dict      the weights (CPU tensors)
@@ -10,13 +10,22 @@ A checkpoint is a dict of plain containers and tensors only (so the safe loader 
                     git commit, wall time, validation metrics, ... (plain values)
     optimizer       optimizer.state_dict() or None
     train_state     dict: steps_done and the sampler's numpy generator state (for resume)
+    weights_sha256  hex digest of the model kind, config and weights (`weights_digest`),
+                    verified at load: a flipped bit in a weight or the config is refused
+
+Reading refuses, as CheckpointError naming the file, anything else: bytes the safe loader
+cannot read, another structure, a digest that does not match, non-finite weights.
+`python -m tvf_planner.models.checkpoint FILE...` re-saves format-1 files with the digest
+(weights unchanged, bit for bit).
 """
 
+import argparse
 from dataclasses import dataclass, fields
+import hashlib
+import json
 from pathlib import Path
-import pickle
-from typing import Any, Dict, Optional, Union
-import zipfile
+import sys
+from typing import Any, Dict, Mapping, Optional, Sequence, Union
 
 import torch
 from torch import nn
@@ -26,9 +35,11 @@ from tvf_perception.workspace import Workspace
 from tvf_planner.models import MODEL_CLASSES
 from tvf_planner.models.config import ModelConfig
 
-CHECKPOINT_FORMAT_VERSION = 1
+CHECKPOINT_FORMAT_VERSION = 2
 _KEYS = ('format_version', 'model', 'config', 'state_dict', 'metadata', 'optimizer',
-         'train_state')
+         'train_state', 'weights_sha256')
+# Format 1 is format 2 without the digest; `upgrade_checkpoint` adds it.
+_UNDIGESTED_FORMAT_VERSION = 1
 _PLAIN_SCALARS = (str, int, float, bool, type(None))
 
 
@@ -88,10 +99,55 @@ def save_checkpoint(path: Union[str, Path], model: nn.Module, metadata: Dict[str
     }
     for name in ('config', 'metadata', 'optimizer', 'train_state'):
         _check_plain(contents[name], name)
+    contents['weights_sha256'] = weights_digest(kind, contents['config'],
+                                                contents['state_dict'])
     path = Path(path)
     with atomic_writer(path) as stream:
         torch.save(contents, stream)
     return path
+
+
+def weights_digest(kind: str, config: Mapping[str, Any],
+                   state_dict: Mapping[str, torch.Tensor]) -> str:
+    """sha256 over the model kind, the config (canonical JSON) and every tensor of the
+    state dict in name order (name, dtype, shape, raw bytes)."""
+    digest = hashlib.sha256()
+    digest.update(json.dumps([kind, config], sort_keys=True).encode())
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        digest.update(json.dumps([name, str(tensor.dtype), list(tensor.shape)]).encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _one_line(error: BaseException) -> str:
+    return ' '.join(str(error).split())[:200]
+
+
+def _load_contents(path: Path, map_location) -> Dict[str, Any]:
+    try:
+        contents = torch.load(path, map_location=map_location, weights_only=True)
+    except MemoryError as error:
+        raise CheckpointError(f'{path}: corrupt checkpoint (it asks for more memory than '
+                              f'there is)') from error
+    except Exception as error:  # the unpickler raises any type on hostile bytes
+        raise CheckpointError(f'{path}: corrupt or truncated checkpoint '
+                              f'({type(error).__name__}: {_one_line(error)})') from error
+    if not isinstance(contents, dict):
+        raise CheckpointError(f'{path}: not a TVF model checkpoint (holds a '
+                              f'{type(contents).__name__}, expected a dict)')
+    return contents
+
+
+def _check_state_dict(path: Path, state_dict) -> None:
+    if not isinstance(state_dict, dict) or not all(
+            type(name) is str and isinstance(value, torch.Tensor)
+            for name, value in state_dict.items()):
+        raise CheckpointError(f'{path}: state_dict must map names to tensors')
+    for name, value in state_dict.items():
+        if (value.is_floating_point() or value.is_complex()) and \
+                not bool(torch.isfinite(value).all()):
+            raise CheckpointError(f'{path}: weight {name} holds non-finite values')
 
 
 def read_checkpoint(path: Union[str, Path], expected_model: Optional[str] = None,
@@ -100,30 +156,42 @@ def read_checkpoint(path: Union[str, Path], expected_model: Optional[str] = None
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f'{path}: no such checkpoint file')
-    try:
-        contents = torch.load(path, map_location=map_location, weights_only=True)
-    except (RuntimeError, OSError, EOFError, ValueError, KeyError, AttributeError, TypeError,
-            pickle.UnpicklingError, zipfile.BadZipFile) as error:
-        raise CheckpointError(f'{path}: corrupt or truncated checkpoint ({error})') from error
-    if not isinstance(contents, dict) or any(key not in contents for key in _KEYS):
-        found = sorted(contents) if isinstance(contents, dict) else type(contents).__name__
+    contents = _load_contents(path, map_location)
+    if 'format_version' not in contents or 'state_dict' not in contents:
         raise CheckpointError(f'{path}: not a TVF model checkpoint (expected keys '
-                              f'{list(_KEYS)}, found {found})')
-    if contents['format_version'] != CHECKPOINT_FORMAT_VERSION:
-        raise CheckpointError(f'{path}: checkpoint format {contents["format_version"]!r}, '
-                              f'this code reads {CHECKPOINT_FORMAT_VERSION}')
+                              f'{list(_KEYS)}, found {sorted(map(str, contents))[:10]})')
+    version = contents['format_version']
+    if version == _UNDIGESTED_FORMAT_VERSION:
+        raise CheckpointError(f'{path}: checkpoint format 1 carries no weights digest; '
+                              f'add it with `python -m tvf_planner.models.checkpoint {path}`')
+    if type(version) is not int or version != CHECKPOINT_FORMAT_VERSION:
+        raise CheckpointError(f'{path}: checkpoint format {str(version)[:40]!r}, this code '
+                              f'reads {CHECKPOINT_FORMAT_VERSION}')
+    missing = [key for key in _KEYS if key not in contents]
+    if missing:
+        raise CheckpointError(f'{path}: not a TVF model checkpoint (missing keys {missing})')
     kind = contents['model']
-    if kind not in MODEL_CLASSES:
-        raise CheckpointError(f'{path}: unknown model kind {kind!r}, expected one of '
-                              f'{sorted(MODEL_CLASSES)}')
+    if type(kind) is not str or kind not in MODEL_CLASSES:
+        raise CheckpointError(f'{path}: unknown model kind {str(kind)[:40]!r}, expected one '
+                              f'of {sorted(MODEL_CLASSES)}')
     if expected_model is not None and kind != expected_model:
         raise CheckpointError(f'{path}: holds a {kind!r} model, expected {expected_model!r}')
+    for name, types in (('config', (dict,)), ('metadata', (dict,)),
+                        ('optimizer', (dict, type(None))), ('train_state', (dict, type(None))),
+                        ('weights_sha256', (str,))):
+        if not isinstance(contents[name], types):
+            raise CheckpointError(f'{path}: {name} must be a '
+                                  f'{" or ".join(t.__name__ for t in types)}, got '
+                                  f'{type(contents[name]).__name__}')
+    _check_state_dict(path, contents['state_dict'])
+    digest = weights_digest(kind, contents['config'], contents['state_dict'])
+    if digest != contents['weights_sha256']:
+        raise CheckpointError(f'{path}: weights digest mismatch (the file was changed or '
+                              f'damaged after it was written)')
     try:
         config = MODEL_CLASSES[kind].config_class.from_dict(contents['config'])
-    except (TypeError, ValueError) as error:
-        raise CheckpointError(f'{path}: bad {kind} config: {error}') from error
-    if not isinstance(contents['state_dict'], dict) or not isinstance(contents['metadata'], dict):
-        raise CheckpointError(f'{path}: state_dict and metadata must be dicts')
+    except (TypeError, ValueError, KeyError) as error:
+        raise CheckpointError(f'{path}: bad {kind} config: {_one_line(error)}') from error
     return Checkpoint(path=str(path), model=kind, config=config,
                       state_dict=contents['state_dict'], metadata=contents['metadata'],
                       optimizer=contents['optimizer'],
@@ -171,3 +239,45 @@ def load_model(path: Union[str, Path], expected_model: Optional[str] = None,
     checkpoint = read_checkpoint(path, expected_model, map_location)
     model = build_model(checkpoint, workspace, expected_config)
     return model.to(map_location)
+
+
+def upgrade_checkpoint(path: Union[str, Path]) -> bool:
+    """Re-save a format-1 checkpoint as format 2 (adds the digest; every tensor and value
+    kept as it is). Returns False when the file already is format 2."""
+    path = Path(path)
+    contents = _load_contents(path, 'cpu')
+    if contents.get('format_version') == CHECKPOINT_FORMAT_VERSION:
+        read_checkpoint(path)
+        return False
+    if contents.get('format_version') != _UNDIGESTED_FORMAT_VERSION or \
+            'weights_sha256' in contents or \
+            any(key not in contents for key in _KEYS if key != 'weights_sha256'):
+        raise CheckpointError(f'{path}: not a format-1 TVF checkpoint')
+    _check_state_dict(path, contents['state_dict'])
+    upgraded = dict(contents, format_version=CHECKPOINT_FORMAT_VERSION)
+    upgraded['weights_sha256'] = weights_digest(contents['model'], contents['config'],
+                                                contents['state_dict'])
+    with atomic_writer(path) as stream:
+        torch.save(upgraded, stream)
+    read_checkpoint(path)
+    return True
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='python -m tvf_planner.models.checkpoint',
+        description='Add the weights digest to format-1 checkpoints (weights unchanged).')
+    parser.add_argument('paths', nargs='+', type=Path)
+    args = parser.parse_args(argv)
+    for path in args.paths:
+        try:
+            changed = upgrade_checkpoint(path)
+        except CheckpointError as error:
+            print(f'error: {error}', file=sys.stderr)
+            return 2
+        print(f'{path}: {"digest added" if changed else "already has its digest"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -27,16 +27,16 @@ from collections import deque
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
-import re
-import time
 from typing import Deque, List, Optional, Tuple, Union
 
 import numpy as np
 
 from tvf_executor.status import DONE_STATES, ExecutorReport, NS_PER_S, STATE_SUCCEEDED
+from tvf_perception import atomic_io
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
-from tvf_planner.learning.dataset import Episode, episode_path, episode_seed, EpisodeStep, SPLITS
+from tvf_planner.learning.dataset import (check_task_name, Episode, episode_path, episode_seed,
+                                          EpisodeStep, SPLITS)
 from tvf_planner.runtime.planning_loop import HeightConfig, tip_heights, TipHeights
 
 SOURCE = 'teleop'
@@ -44,8 +44,7 @@ SOURCE = 'teleop'
 _RECENT_OBSERVATIONS = 8
 # tvf_perception.atomic_io writes `<folder>/.<name>.<random>.tmp` and renames it over
 # `<folder>/<name>`; a writer killed in between leaves this behind.
-EPISODE_TEMP_PATTERN = '.episode_*.npz.*.tmp'
-_TASK_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.-]*$')
+EPISODE_FILE_PATTERN = 'episode_*.npz'
 
 
 class TeleopRejected(ValueError):
@@ -68,9 +67,7 @@ class TeleopConfig:
     heights: HeightConfig = field(default_factory=HeightConfig)
 
     def __post_init__(self):
-        if not isinstance(self.task, str) or not _TASK_NAME.match(self.task):
-            raise ValueError(f'task must be a folder name of letters, digits, "_", "-" and '
-                             f'".", starting with a letter or digit, got {self.task!r}')
+        check_task_name(self.task)
         if self.split not in SPLITS:
             raise ValueError(f'split must be one of {SPLITS}, got {self.split!r}')
         for name in ('max_image_age_s', 'command_ack_timeout_s'):
@@ -129,17 +126,7 @@ def remove_stale_temp_files(folder: Union[str, Path], min_age_s: float,
     """Delete the temporary episode files a killed writer left in `folder` (those last
     modified at least `min_age_s` ago: a younger one may belong to a writer at work);
     returns the files removed."""
-    folder = Path(folder)
-    now_s = time.time() if now_s is None else now_s
-    removed = []
-    for path in sorted(folder.glob(EPISODE_TEMP_PATTERN)) if folder.is_dir() else []:
-        try:
-            if now_s - path.stat().st_mtime >= min_age_s:
-                path.unlink()
-                removed.append(path)
-        except FileNotFoundError:
-            continue  # its writer finished or removed it meanwhile
-    return removed
+    return atomic_io.remove_stale_temp_files(folder, min_age_s, now_s, EPISODE_FILE_PATTERN)
 
 
 def image_click_pixel(x: float, y: float, workspace: Workspace) -> Tuple[int, int]:
