@@ -1,6 +1,45 @@
-"""Locate the files a package installs under share/<package>/config."""
+"""Locate the files a package installs under share/<package>/config, and read YAML strictly."""
 
 from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a mapping key given twice (plain safe_load keeps the
+    last value silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                repeated = key in seen
+            except TypeError:  # an unhashable key; the base class reports it
+                break
+            if repeated:
+                mark = key_node.start_mark
+                raise yaml.constructor.ConstructorError(
+                    None, None, f'duplicate key {str(key)[:40]!r} (line {mark.line + 1}, '
+                    f'column {mark.column + 1})')
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def load_yaml_strict(text: str) -> Any:
+    """yaml.safe_load, refusing duplicate keys. ValueError on any YAML problem, saying the
+    problem and where (line, column) but never quoting the text: the file may be any file a
+    caller pointed at."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.MarkedYAMLError as error:
+        mark = error.problem_mark or error.context_mark
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = error.problem or error.context or 'invalid YAML'
+        raise ValueError(f'not valid YAML{where}: {problem}') from error
+    except yaml.YAMLError as error:
+        raise ValueError(f'not valid YAML ({type(error).__name__})') from error
 
 
 def _candidates(package: str, relative: str):

@@ -15,12 +15,11 @@ import zlib
 import numpy as np
 
 from tvf_perception.workspace import BLOCK_SIZE_M, Pose2D, Workspace
-from tvf_sim_bridge.tasks import stand_tiles_in_world, TaskSpec, TILE_SIZE_M
+# The scatter margins belong to the task definition (the loader checks that a task's blocks
+# fit); they are re-exported here, where scenes are drawn.
+from tvf_sim_bridge.tasks import (SCENE_CLEARANCE_M, SCENE_MARGIN_M, stand_tiles_in_world,
+                                  TaskSpec, TILE_SIZE_M)
 
-# Defaults of the scene sampler: footprints at least this far inside the workspace bounds,
-# and at least this far from one another.
-SCENE_MARGIN_M = 0.05
-SCENE_CLEARANCE_M = 0.01
 # Rejection sampling gives up after this many draws per object (a full workspace).
 MAX_DRAWS_PER_OBJECT = 2000
 

@@ -30,10 +30,9 @@ import re
 from typing import Dict, FrozenSet, Optional, Sequence, Tuple, Union
 
 import numpy as np
-import yaml
 
-from tvf_perception.config_files import package_config_dir, package_config_path
-from tvf_perception.workspace import BLOCK_SIZE_M, Pose2D, wrap_angle
+from tvf_perception.config_files import load_yaml_strict, package_config_dir, package_config_path
+from tvf_perception.workspace import BLOCK_SIZE_M, load_workspace, Pose2D, Workspace, wrap_angle
 
 BLOCK_MASS_KG = 0.01
 BLOCK_FRICTION = 1.0
@@ -50,6 +49,15 @@ STAND_TILES: Dict[str, Tuple[Tuple[float, float], ...]] = {
 }
 
 SPLITS = ('train', 'unseen')
+
+# Where a scene scatters the blocks (tvf_sim_bridge.scene): footprints at least this far
+# inside the workspace bounds, and at least this far from one another.
+SCENE_MARGIN_M = 0.05
+SCENE_CLEARANCE_M = 0.01
+# At most this share of the scatter area is covered by blocks grown by the clearance. On the
+# 0.4 m x 0.4 m scatter area of the shipped workspace that is 19 blocks; rejection sampling
+# placed 24 blocks (and a stand) in 20 of 20 scenes and 28 in only 3 of 20.
+MAX_SCATTER_FILL = 0.3
 
 _REQUIRED_FIELDS = ('name', 'split', 'stand', 'targets')
 _OPTIONAL_FIELDS = ('alternative_orders',)
@@ -262,24 +270,58 @@ def _parse_order(entry, number: int, where: str) -> Tuple[int, ...]:
     return tuple(entry)
 
 
-def load_task_spec(path: Union[str, Path]) -> TaskSpec:
-    """Read and check one task spec file; ValueError names the file and the problem."""
+def max_scatter_blocks(workspace: Workspace, margin_m: float = SCENE_MARGIN_M,
+                       clearance_m: float = SCENE_CLEARANCE_M) -> int:
+    """How many blocks a scene may scatter over `workspace` (MAX_SCATTER_FILL of the area
+    `margin_m` inside the bounds, per block its footprint grown by `clearance_m`)."""
+    area = (max(0.0, workspace.x_max - workspace.x_min - 2 * margin_m)
+            * max(0.0, workspace.y_max - workspace.y_min - 2 * margin_m))
+    return int(MAX_SCATTER_FILL * area / (BLOCK_SIZE_M + clearance_m) ** 2)
+
+
+def check_fits_workspace(spec: TaskSpec, workspace: Workspace) -> None:
+    """ValueError unless the built structure stays below the workspace's height and its
+    blocks fit the scatter area (max_scatter_blocks)."""
+    where = spec.source or spec.name
+    top_layer = max(target.layer for target in spec.targets)
+    top_m = TILE_SIZE_M[2] + (top_layer + 1) * BLOCK_SIZE_M
+    height_m = workspace.z_max - workspace.z_min
+    if top_m > height_m + _EPS_M:
+        raise ValueError(f'{where}: the structure reaches {top_m:.3f} m (layer {top_layer}), '
+                         f'above the workspace height {height_m:.3f} m (at most '
+                         f'{int((height_m - TILE_SIZE_M[2] + _EPS_M) / BLOCK_SIZE_M)} layers)')
+    limit = max_scatter_blocks(workspace)
+    if spec.num_blocks > limit:
+        raise ValueError(f'{where}: {spec.num_blocks} blocks do not fit the scatter area of '
+                         f'the workspace: at most {limit}')
+
+
+def load_task_spec(path: Union[str, Path], workspace: Optional[Workspace] = None) -> TaskSpec:
+    """Read and check one task spec file (also against `workspace`, default the shipped
+    one: check_fits_workspace); ValueError names the file and the problem. Duplicate keys
+    are refused. Until the file has the shape of a task spec (a mapping with every
+    required field), messages quote nothing of it: the path may be any file."""
     path = Path(path)
     where = str(path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
+        data = load_yaml_strict(path.read_text())
+    except (OSError, UnicodeDecodeError) as error:
+        reason = error.strerror if isinstance(error, OSError) and error.strerror else \
+            type(error).__name__
+        raise ValueError(f'{where}: cannot read task spec: {reason}') from error
+    except ValueError as error:
         raise ValueError(f'{where}: cannot read task spec: {error}') from error
     if not isinstance(data, dict):
         raise ValueError(f'{where}: a task spec must be a mapping of fields, got '
                          f'{type(data).__name__}')
     unknown = sorted(str(key) for key in data if key not in _REQUIRED_FIELDS + _OPTIONAL_FIELDS)
-    if unknown:
-        raise ValueError(f'{where}: unknown fields {unknown}; allowed: '
-                         f'{list(_REQUIRED_FIELDS + _OPTIONAL_FIELDS)}')
     missing = [key for key in _REQUIRED_FIELDS if key not in data]
     if missing:
-        raise ValueError(f'{where}: missing fields {missing}')
+        raise ValueError(f'{where}: missing fields {missing}'
+                         + (f' and {len(unknown)} unknown fields' if unknown else ''))
+    if unknown:
+        raise ValueError(f'{where}: unknown fields {[name[:40] for name in unknown[:5]]}; '
+                         f'allowed: {list(_REQUIRED_FIELDS + _OPTIONAL_FIELDS)}')
     if data['name'] != path.stem:
         raise ValueError(f'{where}: name {data["name"]!r} does not match the file name '
                          f'{path.stem!r}')
@@ -292,13 +334,15 @@ def load_task_spec(path: Union[str, Path]) -> TaskSpec:
     if not isinstance(orders, list):
         raise ValueError(f'{where}: alternative_orders must be a list of index lists, '
                          f'got {orders!r}')
-    return TaskSpec(
+    spec = TaskSpec(
         name=data['name'],
         split=data['split'],
         stand=data['stand'],
         targets=tuple(_parse_target(entry, i, where) for i, entry in enumerate(targets)),
         alternative_orders=tuple(_parse_order(entry, i, where) for i, entry in enumerate(orders)),
         source=where)
+    check_fits_workspace(spec, workspace if workspace is not None else load_workspace())
+    return spec
 
 
 def _tasks_dir() -> Path:
@@ -320,9 +364,16 @@ def load_task(name_or_path: str) -> TaskSpec:
     text = str(name_or_path)
     if text.endswith(('.yaml', '.yml')) or '/' in text or Path(text).is_file():
         return load_task_spec(text)
+    return load_packaged_task(text)
+
+
+def load_packaged_task(name: str) -> TaskSpec:
+    """A packaged task by name only (config/tasks/<name>.yaml); anything else, a path
+    included, is refused without opening a file."""
+    text = str(name)
     known = task_names()
     if text not in known:
-        raise ValueError(f'unknown task {text!r}; known tasks: {known}')
+        raise ValueError(f'unknown task {text[:60]!r}; known tasks: {known}')
     try:
         path = package_config_path('tvf_sim_bridge', f'tasks/{text}.yaml')
     except OSError as error:  # also the ament index's error when AMENT_PREFIX_PATH is unset

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from tvf_perception.atomic_io import check_output_file
 from tvf_perception.workspace import (load_workspace, PickPlace, Pose2D, Workspace, XY_TOLERANCE_M,
                                       yaw_error, YAW_TOLERANCE_RAD)
 from tvf_planner.learning.dataset import DatasetError
@@ -95,6 +96,9 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument('--resume', type=Path, default=None,
                         help='continue this checkpoint (its config, weights, optimizer, steps)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--skip-bad-episodes', action='store_true',
+                        help='leave out (with a warning) episode files that fail validation, '
+                             'instead of stopping before training')
     args = parser.parse_args(argv)
     defaults = DEFAULTS[args.model]
     for name in ('steps', 'batch_size', 'lr', 'val_every'):
@@ -256,8 +260,27 @@ def load_data(args: argparse.Namespace, workspace: Workspace) -> TrainingData:
     val_paths: List[Path] = []
     if args.val_episodes > 0 and (args.data / 'test').is_dir():
         val_paths = first_episodes_per_task(args.data, 'test', args.val_episodes, tasks)
-    return TrainingData(train_paths, load_episode_arrays(train_paths, workspace), val_paths,
-                        load_episode_arrays(val_paths, workspace), tasks)
+    train_paths, train_episodes = _read_all(train_paths, workspace, args.skip_bad_episodes)
+    if not train_episodes:
+        raise ValueError(f'{args.data}/train: every episode file failed validation')
+    val_paths, val_episodes = _read_all(val_paths, workspace, args.skip_bad_episodes)
+    return TrainingData(train_paths, train_episodes, val_paths, val_episodes, tasks)
+
+
+def _read_all(paths: Sequence[Path], workspace: Workspace, skip_bad: bool):
+    """Every episode validated before training starts: the first bad file stops the run
+    (DatasetError naming it), or with `skip_bad` is left out with a warning."""
+    if not skip_bad:
+        return list(paths), load_episode_arrays(paths, workspace)
+    kept_paths, kept = [], []
+    for path in paths:
+        try:
+            kept.extend(load_episode_arrays([path], workspace))
+        except DatasetError as error:
+            print(f'tvf-train: warning: skipping {error}', file=sys.stderr)
+            continue
+        kept_paths.append(path)
+    return kept_paths, kept
 
 
 @dataclass
@@ -284,14 +307,28 @@ def start_run(args: argparse.Namespace, workspace: Workspace, device: torch.devi
     checkpoint = read_checkpoint(args.resume, expected_model=args.model)
     model = build_model(checkpoint, workspace).to(device).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
-    if checkpoint.optimizer is not None:
-        optimizer.load_state_dict(checkpoint.optimizer)
-    if 'rng' in checkpoint.train_state:
-        rng.bit_generator.state = checkpoint.train_state['rng']
-    return RunState(model, optimizer, rng,
-                    steps_done=int(checkpoint.train_state.get('steps_done', 0)),
-                    wall_before_s=float(checkpoint.metadata.get('wall_time_s', 0.0)),
-                    history=list(checkpoint.metadata.get('validation_history', [])))
+    train_state, metadata = checkpoint.train_state, checkpoint.metadata
+    try:
+        if checkpoint.optimizer is not None:
+            optimizer.load_state_dict(checkpoint.optimizer)
+        if 'rng' in train_state:
+            rng.bit_generator.state = train_state['rng']
+        steps_done = train_state.get('steps_done', 0)
+        wall_before_s = metadata.get('wall_time_s', 0.0)
+        history = metadata.get('validation_history', [])
+        if type(steps_done) is not int or steps_done < 0:
+            raise ValueError(f'train_state steps_done must be an integer >= 0, got '
+                             f'{str(steps_done)[:40]!r}')
+        if type(wall_before_s) not in (int, float) or not math.isfinite(wall_before_s):
+            raise ValueError(f'metadata wall_time_s must be a finite number, got '
+                             f'{str(wall_before_s)[:40]!r}')
+        if not isinstance(history, list):
+            raise ValueError('metadata validation_history must be a list')
+    except (TypeError, ValueError, KeyError) as error:
+        raise CheckpointError(f'{args.resume}: cannot resume from it: '
+                              f'{" ".join(str(error).split())[:200]}') from error
+    return RunState(model, optimizer, rng, steps_done=steps_done,
+                    wall_before_s=float(wall_before_s), history=list(history))
 
 
 def run_metadata(args: argparse.Namespace, data: TrainingData, workspace: Workspace,
@@ -336,6 +373,11 @@ def train(args: argparse.Namespace, step_validity: Optional[StepValidity] = None
     torch.set_flush_denormal(True)
     device = resolve_device(args.device)
     workspace = load_workspace()
+    check_output_file(args.output, '--output')
+    if not args.data.is_dir():
+        raise ValueError(f'--data {args.data} is not a folder')
+    if args.resume is not None:
+        read_checkpoint(args.resume, expected_model=args.model)
     data = load_data(args, workspace)
     state = start_run(args, workspace, device)
     state.model.train()
@@ -381,8 +423,8 @@ def main(argv: Optional[Sequence[str]] = None,
     args = parse_args(argv)
     try:
         path = train(args, step_validity)
-    except (CheckpointError, DatasetError, ValueError) as error:
-        print(f'tvf-train: {error}', file=sys.stderr)
+    except (CheckpointError, DatasetError, ValueError, OSError) as error:
+        print(f'tvf-train: {" ".join(str(error).split())}', file=sys.stderr)
         return 2
     print(f'wrote {path}')
     return 0

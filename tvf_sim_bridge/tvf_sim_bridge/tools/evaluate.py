@@ -33,7 +33,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_perception.atomic_io import (atomic_write_bytes, atomic_write_json, check_output_dir,
+                                      check_output_file, remove_stale_temp_files)
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Workspace
 from tvf_planner.learning.dataset import episode_seed
@@ -428,6 +429,11 @@ def _check_arguments(args) -> None:
         fixed = f' ({args.policy} is K, depth = {TVF_VARIANTS[args.policy]})' \
             if args.policy in TVF_VARIANTS else ''
         raise ValueError(f'--k and --depth go only with --policy tvf{fixed}')
+    check_output_dir(args.output, '--output')
+    for name in ('results.json', 'results.md'):
+        check_output_file(args.output / name, '--output')
+    if args.pictures:
+        check_output_dir(args.output / 'pictures', '--output pictures')
 
 
 def main(argv=None) -> int:
@@ -438,12 +444,14 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
+    for path in remove_stale_temp_files(args.output, recursive=True):
+        print(f'removed {path}, left by a run that was killed', file=sys.stderr)
     with SimWorld(with_robot=args.execution == 'arm') as world:
         try:
             policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf,
                                      k=args.k, depth=args.depth)
         except (FileNotFoundError, ValueError) as error:
-            print(f'error: {error}', file=sys.stderr)
+            print(f'error: {" ".join(str(error).split())}', file=sys.stderr)
             return 2
         pictures = args.output / 'pictures' if args.pictures else None
         with tqdm(total=args.episodes * len(specs), unit='episode', desc=args.policy,

@@ -1,8 +1,10 @@
 """tvf-generate-demos: scripted-oracle demonstrations in the simulated world.
 
 One episode file per accepted demo (tvf_planner.learning.dataset format). A rerun resumes: episodes
-already on disk are kept, seeds rejected before are skipped (they are listed in
-`<output>/<split>/<task>/rejected.json`), so nothing is generated twice.
+already on disk are kept when they pass read_episode's checks (a bad one is generated again),
+seeds rejected before are skipped (they are listed in `<output>/<split>/<task>/rejected.json`;
+an unreadable list is set aside with a warning and its seeds are tried again), so nothing is
+generated twice. Temporary files that a killed run left under <output> are removed first.
 """
 
 import argparse
@@ -14,7 +16,8 @@ from typing import Dict, List, Sequence
 
 from tqdm import tqdm
 
-from tvf_perception.atomic_io import atomic_write_json
+from tvf_perception.atomic_io import (atomic_write_json, check_output_dir, check_output_file,
+                                      remove_stale_temp_files)
 from tvf_planner.learning.dataset import (DatasetError, Episode, episode_path, episode_seed,
                                           EpisodeStep, read_episode, SPLITS, write_episode)
 from tvf_sim_bridge.oracle_rollout import RANDOM_ACTIONS_PER_TRAINING_DEMO, run_oracle_episode
@@ -47,13 +50,29 @@ def _rejected_path(output: Path, split: str, task: str) -> Path:
     return output / split / task / 'rejected.json'
 
 
-def _load_rejected(path: Path) -> Dict[str, str]:
-    if not path.is_file():
+def _load_rejected(path: Path, warn=None) -> Dict[str, str]:
+    """The seeds rejected before ({seed: reason}). An unreadable or malformed list is
+    renamed to `rejected.json.bad` with a warning and counts as empty: its seeds are tried
+    again (the oracle rejects them again; nothing is lost but time)."""
+    if not path.exists():
         return {}
     try:
-        return {str(k): str(v) for k, v in json.loads(path.read_text()).items()}
-    except (OSError, ValueError, AttributeError) as error:
-        raise ValueError(f'{path}: unreadable list of rejected seeds ({error})') from error
+        data = json.loads(path.read_text())
+        if type(data) is not dict or not all(
+                key.isdigit() and type(value) is str for key, value in data.items()):
+            raise ValueError('expected a JSON object of seed: reason strings')
+        return dict(data)
+    except (OSError, ValueError, UnicodeDecodeError) as error:
+        problem = ' '.join(str(error).split())[:120]
+        aside = path.with_name(path.name + '.bad')
+        try:
+            path.replace(aside)
+        except OSError as rename_error:
+            raise ValueError(f'{path}: unreadable list of rejected seeds ({problem}), and it '
+                             f'cannot be set aside ({rename_error.strerror})') from error
+        (warn or print)(f'warning: {path}: unreadable list of rejected seeds ({problem}); '
+                        f'moved to {aside.name}, its seeds will be tried again')
+        return {}
 
 
 def generate_task_demos(world: SimWorld, spec: TaskSpec, episodes: int, split: str,
@@ -61,7 +80,7 @@ def generate_task_demos(world: SimWorld, spec: TaskSpec, episodes: int, split: s
     """Make sure `episodes` accepted demos of `spec` exist; returns counts for the summary."""
     random_actions = RANDOM_ACTIONS_PER_TRAINING_DEMO if split == 'train' else 0
     rejected_file = _rejected_path(output, split, spec.name)
-    rejected = _load_rejected(rejected_file)
+    rejected = _load_rejected(rejected_file, progress.write)
     counts = {'accepted': 0, 'existing': 0, 'rejected_now': 0, 'rejected_before': 0}
     index = 0
     consecutive_rejections = 0
@@ -128,9 +147,13 @@ def main(argv=None) -> int:
         return 2
     try:
         specs = resolve_tasks(args.tasks)
+        check_output_dir(args.output, '--output')
+        check_output_file(args.output / args.split / 'summary.json', '--output summary')
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
+    for path in remove_stale_temp_files(args.output, recursive=True):
+        print(f'removed {path}, left by a run that was killed', file=sys.stderr)
     started = time.monotonic()
     summary = {'split': args.split, 'base_seed': args.seed, 'episodes_per_task': args.episodes,
                'tasks': {}}
