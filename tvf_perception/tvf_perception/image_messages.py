@@ -1,6 +1,6 @@
 """sensor_msgs/Image <-> numpy (cv_bridge is not on PyPI). No rclpy: message types only."""
 
-from typing import Dict, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 from sensor_msgs.msg import Image
@@ -17,9 +17,16 @@ _ENCODINGS = {
     '16UC1': (np.uint16, 1),
 }
 
+# A map stamped further than this ahead of the receiver's clock is refused (clock skew
+# between synchronised machines stays far below).
+MAX_FUTURE_STAMP_S = 1.0
+# Heights may lie below 0 (the table) or above the workspace height by float rounding only.
+HEIGHT_SLACK_M = 1e-4
+
 
 class ImageEncodingError(ValueError):
-    """An Image message whose encoding, size or data does not add up."""
+    """An Image message whose encoding, size or data does not add up, or (HeightmapPairs) a
+    heightmap whose stamp or heights cannot be right."""
 
 
 def image_to_array(message: Image) -> Tuple[np.ndarray, str]:
@@ -29,6 +36,12 @@ def image_to_array(message: Image) -> Tuple[np.ndarray, str]:
                                  f'expected one of {sorted(_ENCODINGS)}')
     dtype, channels = _ENCODINGS[message.encoding]
     item = np.dtype(dtype).itemsize
+    if message.is_bigendian and item > 1:
+        # Every publisher of this graph (RealSense driver, sim bridge, perception) writes
+        # little-endian data; a set flag is a mislabelled image, whose bytes read the other
+        # way round would give phantom depths.
+        raise ImageEncodingError(f'{message.encoding} image flagged is_bigendian='
+                                 f'{message.is_bigendian}: only little-endian data is accepted')
     row_bytes = message.width * channels * item
     if message.width == 0 or message.height == 0 or message.step < row_bytes:
         raise ImageEncodingError(f'bad image geometry {message.width} x {message.height}, '
@@ -38,8 +51,7 @@ def image_to_array(message: Image) -> Tuple[np.ndarray, str]:
         raise ImageEncodingError(f'image data has {data.size} bytes, expected '
                                  f'{message.step * message.height}')
     rows = data.reshape(message.height, message.step)[:, :row_bytes]
-    big_endian_data = bool(message.is_bigendian)
-    array = rows.copy().view(np.dtype(dtype).newbyteorder('>' if big_endian_data else '<'))
+    array = rows.copy().view(np.dtype(dtype).newbyteorder('<'))
     array = array.astype(dtype).reshape(message.height, message.width, channels)
     return (array[:, :, 0] if channels == 1 else array), message.encoding
 
@@ -89,16 +101,25 @@ class HeightmapPairs:
 
     `add(kind, message)` checks one image against the grid shape and returns
     (stamp_ns, Observation) once both images of a stamp have arrived, else None; a bad image
-    raises ImageEncodingError and changes nothing. Each kind keeps at most `depth` images
-    waiting for their partner. `latest_color_stamp_ns` is the newest colour map seen (what a
-    pixel click on the displayed map refers to).
+    raises ImageEncodingError and changes nothing. Refused too: heights that are negative or
+    non-finite or (with `max_height_m`) above the workspace, and, with `now_ns` (the
+    receiver's clock), stamps more than `max_future_s` ahead of it, which would otherwise
+    outrank every correctly stamped map after them. Each kind keeps at most `depth` images
+    waiting for their partner. `latest_color_stamp_ns` is the newest colour map accepted
+    (what a pixel click on the displayed map refers to).
     """
 
     ENCODINGS = {'color': 'rgb8', 'height': '32FC1'}
 
-    def __init__(self, grid_shape: Tuple[int, int], depth: int = 4):
+    def __init__(self, grid_shape: Tuple[int, int], depth: int = 4,
+                 now_ns: Optional[Callable[[], int]] = None,
+                 max_height_m: Optional[float] = None,
+                 max_future_s: float = MAX_FUTURE_STAMP_S):
         self._grid_shape = tuple(grid_shape)
         self._depth = depth
+        self._now_ns = now_ns
+        self._max_height_m = max_height_m
+        self._max_future_ns = int(max_future_s * 1e9)
         self._pending: Dict[str, Dict[int, np.ndarray]] = {'color': {}, 'height': {}}
         self.latest_color_stamp_ns: Optional[int] = None
 
@@ -111,6 +132,14 @@ class HeightmapPairs:
             raise ImageEncodingError(f'heightmap {kind} is {array.shape[:2]}, the '
                                      f'workspace grid {self._grid_shape}')
         stamp = stamp_to_ns(message.header.stamp)
+        if self._now_ns is not None:
+            ahead_ns = stamp - int(self._now_ns())
+            if ahead_ns > self._max_future_ns:
+                raise ImageEncodingError(f'heightmap {kind} stamped {ahead_ns / 1e9:.2f} s in '
+                                         f'the future (at most {self._max_future_ns / 1e9:g} '
+                                         f's): is the sender clock wrong?')
+        if kind == 'height':
+            self._check_heights(array)
         if kind == 'color':
             self.latest_color_stamp_ns = max(stamp, self.latest_color_stamp_ns or 0)
         mine = self._pending[kind]
@@ -127,3 +156,16 @@ class HeightmapPairs:
         except ValueError as error:
             raise ImageEncodingError(f'heightmap pair of stamp {stamp}: {error}') from error
         return stamp, observation
+
+    def _check_heights(self, height_m: np.ndarray) -> None:
+        finite = np.isfinite(height_m)
+        if not finite.all():
+            raise ImageEncodingError(f'heightmap height holds {int((~finite).sum())} '
+                                     f'non-finite values')
+        low, high = float(height_m.min()), float(height_m.max())
+        if low < -HEIGHT_SLACK_M:
+            raise ImageEncodingError(f'heightmap height holds negative heights (down to '
+                                     f'{low:.3f} m): heights are metres above the table')
+        if self._max_height_m is not None and high > self._max_height_m + HEIGHT_SLACK_M:
+            raise ImageEncodingError(f'heightmap height reaches {high:.3f} m, above the '
+                                     f'workspace height {self._max_height_m:.3f} m')

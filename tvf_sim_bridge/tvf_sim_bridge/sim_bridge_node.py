@@ -32,8 +32,11 @@ frame_id = the camera's frame_id). Rendering three cameras takes about 0.15 s, d
 physics waits and then catches up.
 
 Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
-and `seed`: set them first, e.g. with rclpy's AsyncParameterClient):
-- `reset_service`: a new scene, world.reset(load_task(task), scene_rng(task, seed)), arm
+and `seed`: set them first, e.g. with rclpy's AsyncParameterClient). `task` takes only the
+name of a packaged task (config/tasks/<name>.yaml); a spec file elsewhere goes in the
+separate parameter `task_file` (a path; when set it replaces `task`, '' = unset). A refused
+value keeps the current task, and the refusal never quotes the file:
+- `reset_service`: a new scene, world.reset(the task, scene_rng(its name, seed)), arm
   at home, suction off;
 - `show_goal_service`: the goal of (task, seed) laid out by the oracle, kinematically (the
   arm stays home), so the cameras see the built structure; success = the oracle built it;
@@ -82,7 +85,7 @@ from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sim_cameras import load_sim_cameras
-from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.tasks import load_packaged_task, load_task_spec, TaskSpec
 from tvf_sim_bridge.trajectory_follower import JointTrajectoryCommand, TrajectoryFollower
 from tvf_sim_bridge.world import (SETTLE_ANGULAR_SPEED_RAD_S, SETTLE_LINEAR_SPEED_M_S, SimWorld,
                                   TIME_STEP_S)
@@ -156,6 +159,7 @@ class SimBridgeNode(Node):
         read_only = ParameterDescriptor(read_only=True)
         declare = self.declare_parameter
         self._task = str(declare('task', 'tower').value)
+        self._task_file = str(declare('task_file', '').value)
         self._seed = int(declare('seed', 0).value)
         calibration_file = declare('calibration_file', '', read_only).value
         joint_states_topic = declare('joint_states_topic', ros_interfaces.JOINT_STATES_TOPIC,
@@ -195,6 +199,7 @@ class SimBridgeNode(Node):
         if not (math.isfinite(self._max_catch_up_s) and self._max_catch_up_s > 0):
             raise ValueError(f'parameter max_catch_up_s must be > 0, got {self._max_catch_up_s}')
         problem = self._check_parameter('task', self._task) or \
+            self._check_parameter('task_file', self._task_file) or \
             self._check_parameter('seed', self._seed) or \
             self._check_parameter('depth_encoding', self._depth_encoding)
         if problem:
@@ -253,7 +258,7 @@ class SimBridgeNode(Node):
         self._publish_grasped()
         self._publish_oracle_action()
         self.get_logger().info(
-            f'sim bridge up: task {self._task!r} seed {self._seed}, '
+            f'sim bridge up: task {self.world.spec.name!r} seed {self._seed}, '
             f'{len(self.world.cameras)} cameras at {camera_rate_hz} Hz, joint states at '
             f'{joint_state_rate_hz} Hz on {joint_states_topic}, trajectories on '
             f'{trajectory_topic}')
@@ -264,9 +269,17 @@ class SimBridgeNode(Node):
         """Why `value` is not acceptable for parameter `name` ('' when it is)."""
         if name == 'task':
             try:
-                load_task(str(value))
+                load_packaged_task(str(value))
             except ValueError as error:
-                return f'parameter task: {error}'
+                return f'parameter task: {error} (a spec file goes in parameter task_file)'
+        elif name == 'task_file':
+            if not isinstance(value, str):
+                return f'parameter task_file must be a path string, got {type(value).__name__}'
+            try:
+                if value:
+                    load_task_spec(value)
+            except ValueError as error:
+                return f'parameter task_file: {error}'
         elif name == 'seed':
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 return f'parameter seed must be an integer >= 0, got {value!r}'
@@ -289,6 +302,8 @@ class SimBridgeNode(Node):
         for parameter in parameters:
             if parameter.name == 'task':
                 self._task = str(parameter.value)
+            elif parameter.name == 'task_file':
+                self._task_file = str(parameter.value)
             elif parameter.name == 'seed':
                 self._seed = int(parameter.value)
             elif parameter.name == 'depth_encoding':
@@ -439,8 +454,14 @@ class SimBridgeNode(Node):
             depth_pub.publish(array_to_image(depth, encoding, stamp, camera.frame_id))
 
     # --- simulation services ------------------------------------------------------------
+    def _spec(self) -> TaskSpec:
+        """The task to lay out: the spec in `task_file` when set, else packaged `task`."""
+        return load_task_spec(self._task_file) if self._task_file else \
+            load_packaged_task(self._task)
+
     def _new_scene(self) -> None:
-        self.world.reset(load_task(self._task), scene_rng(self._task, self._seed))
+        spec = self._spec()
+        self.world.reset(spec, scene_rng(spec.name, self._seed))
         self._after_world_change()
 
     def _after_world_change(self) -> None:
@@ -464,14 +485,14 @@ class SimBridgeNode(Node):
         self._publish_grasped()
         self._publish_oracle_action()
         response.success = True
-        response.message = (f'task {self._task!r} seed {self._seed}: '
+        response.message = (f'task {self.world.spec.name!r} seed {self._seed}: '
                             f'{len(self.world.block_ids)} blocks')
         return response
 
     def _on_show_goal(self, request: Trigger.Request, response: Trigger.Response):
         try:
-            spec = load_task(self._task)
-            rollout = run_oracle_episode(self.world, spec, scene_rng(self._task, self._seed),
+            spec = self._spec()
+            rollout = run_oracle_episode(self.world, spec, scene_rng(spec.name, self._seed),
                                          observe=False)
         except ValueError as error:
             self._error(f'show_goal failed: {error}')
@@ -482,7 +503,7 @@ class SimBridgeNode(Node):
         self._publish_oracle_action()
         response.success = bool(rollout.score.success) and not rollout.failure
         response.message = rollout.failure or (
-            f'goal of task {self._task!r} seed {self._seed}: progress '
+            f'goal of task {spec.name!r} seed {self._seed}: progress '
             f'{rollout.score.progress:.2f}')
         return response
 

@@ -279,21 +279,21 @@ def max_scatter_blocks(workspace: Workspace, margin_m: float = SCENE_MARGIN_M,
     return int(MAX_SCATTER_FILL * area / (BLOCK_SIZE_M + clearance_m) ** 2)
 
 
-def check_fits_workspace(spec: TaskSpec, workspace: Workspace) -> None:
+def check_fits_workspace(targets: Sequence[BlockTarget], workspace: Workspace,
+                         where: str) -> None:
     """ValueError unless the built structure stays below the workspace's height and its
     blocks fit the scatter area (max_scatter_blocks)."""
-    where = spec.source or spec.name
-    top_layer = max(target.layer for target in spec.targets)
+    limit = max_scatter_blocks(workspace)
+    if len(targets) > limit:
+        raise ValueError(f'{where}: {len(targets)} blocks do not fit the scatter area of the '
+                         f'workspace: at most {limit}')
+    top_layer = max(target.layer for target in targets)
     top_m = TILE_SIZE_M[2] + (top_layer + 1) * BLOCK_SIZE_M
     height_m = workspace.z_max - workspace.z_min
     if top_m > height_m + _EPS_M:
         raise ValueError(f'{where}: the structure reaches {top_m:.3f} m (layer {top_layer}), '
                          f'above the workspace height {height_m:.3f} m (at most '
                          f'{int((height_m - TILE_SIZE_M[2] + _EPS_M) / BLOCK_SIZE_M)} layers)')
-    limit = max_scatter_blocks(workspace)
-    if spec.num_blocks > limit:
-        raise ValueError(f'{where}: {spec.num_blocks} blocks do not fit the scatter area of '
-                         f'the workspace: at most {limit}')
 
 
 def load_task_spec(path: Union[str, Path], workspace: Optional[Workspace] = None) -> TaskSpec:
@@ -334,15 +334,15 @@ def load_task_spec(path: Union[str, Path], workspace: Optional[Workspace] = None
     if not isinstance(orders, list):
         raise ValueError(f'{where}: alternative_orders must be a list of index lists, '
                          f'got {orders!r}')
-    spec = TaskSpec(
+    parsed = tuple(_parse_target(entry, i, where) for i, entry in enumerate(targets))
+    check_fits_workspace(parsed, workspace if workspace is not None else load_workspace(), where)
+    return TaskSpec(
         name=data['name'],
         split=data['split'],
         stand=data['stand'],
-        targets=tuple(_parse_target(entry, i, where) for i, entry in enumerate(targets)),
+        targets=parsed,
         alternative_orders=tuple(_parse_order(entry, i, where) for i, entry in enumerate(orders)),
         source=where)
-    check_fits_workspace(spec, workspace if workspace is not None else load_workspace())
-    return spec
 
 
 def _tasks_dir() -> Path:

@@ -374,8 +374,6 @@ def train(args: argparse.Namespace, step_validity: Optional[StepValidity] = None
     device = resolve_device(args.device)
     workspace = load_workspace()
     check_output_file(args.output, '--output')
-    if not args.data.is_dir():
-        raise ValueError(f'--data {args.data} is not a folder')
     if args.resume is not None:
         read_checkpoint(args.resume, expected_model=args.model)
     data = load_data(args, workspace)

@@ -140,7 +140,10 @@ class PlannerNode(Node):
                 raise ValueError(str(error)) from error
         self._topics = topics
         self._lock = threading.Lock()
-        self._maps = HeightmapPairs(self.workspace.shape, _PAIRING_DEPTH)
+        self._maps = HeightmapPairs(
+            self.workspace.shape, _PAIRING_DEPTH,
+            now_ns=lambda: self.get_clock().now().nanoseconds,
+            max_height_m=self.workspace.z_max - self.workspace.z_min)
         self._oracle_condition = threading.Condition()
         self._oracle: Optional[PoseArray] = None
         self._oracle_received_ns = 0

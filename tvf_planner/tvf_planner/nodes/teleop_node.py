@@ -111,7 +111,10 @@ class TeleopNode(Node):
         self.session = TeleopSession(self.workspace, config, seed)
         self.session.set_place_yaw(math.radians(float(place_yaw_deg)))
         self._topics = topics
-        self._maps = HeightmapPairs(self.workspace.shape, _PAIRING_DEPTH)
+        self._maps = HeightmapPairs(
+            self.workspace.shape, _PAIRING_DEPTH,
+            now_ns=lambda: self.get_clock().now().nanoseconds,
+            max_height_m=self.workspace.z_max - self.workspace.z_min)
         self._status = ''
 
         latched = ros_interfaces.LATCHED_QOS
