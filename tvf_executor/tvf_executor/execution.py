@@ -157,7 +157,9 @@ def command_from_poses(positions, quats_xyzw, frame_id: str, workspace: Workspac
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat))):
             raise CommandRejected(f'{label} pose has non-finite values: position '
                                   f'{position.tolist()}, orientation {quat.tolist()}')
-        if np.linalg.norm(quat) < 1e-6:
+        with np.errstate(over='ignore'):  # a huge quaternion's norm overflows to inf
+            norm = np.linalg.norm(quat)
+        if not (1e-6 <= norm < 1e150):
             raise CommandRejected(f'{label} orientation {quat.tolist()} is not a rotation')
         tilt, yaw = _tilt_and_yaw(quat)
         if tilt > max_tilt_rad:

@@ -53,9 +53,13 @@ def message_arrays(message: PoseArray) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def action_of(message: PoseArray) -> Tuple[PickPlace, float, float]:
-    """(action, pick tip z, place tip z) of a [pick, place] array; ValueError otherwise."""
+    """(action, pick tip z, place tip z) of a [pick, place] array; ValueError otherwise
+    (not 2 poses, or a non-finite number in either)."""
     if len(message.poses) != 2:
         raise ValueError(f'a pick-and-place needs exactly 2 poses, got {len(message.poses)}')
+    positions, quats = message_arrays(message)
+    if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(quats))):
+        raise ValueError('a pick-and-place pose holds non-finite values')
     pick, place = message.poses
     return (PickPlace(Pose2D(pick.position.x, pick.position.y, yaw_of(pick.orientation)),
                       Pose2D(place.position.x, place.position.y, yaw_of(place.orientation))),

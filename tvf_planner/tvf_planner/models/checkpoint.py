@@ -45,7 +45,8 @@ _PLAIN_SCALARS = (str, int, float, bool, type(None))
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, corrupt, truncated, of another model kind, or whose
-    config does not fit its weights, the workspace grid or the expected config."""
+    config does not fit its weights, the workspace grid or the expected config. The message
+    is one line, starting with the file's path."""
 
 
 @dataclass(frozen=True)
@@ -221,11 +222,30 @@ def build_model(checkpoint: Checkpoint, workspace: Optional[Workspace] = None,
             listed = ', '.join(f'{name} {got!r} (expected {want!r})'
                                for name, (got, want) in differences.items())
             raise CheckpointError(f'{path}: {kind} config differs: {listed}')
+    # Built first without memory (meta tensors), so that a config asking for a huge model
+    # is refused by its shapes instead of being allocated.
+    try:
+        with torch.device('meta'):
+            skeleton = MODEL_CLASSES[kind](config)
+    except Exception as error:  # a config that passed its checks but builds no model
+        raise CheckpointError(f'{path}: cannot build a {kind} model from its config '
+                              f'({type(error).__name__}: {_one_line(error)})') from error
+    expected = {name: tuple(value.shape) for name, value in skeleton.state_dict().items()}
+    stored = {name: tuple(value.shape) for name, value in checkpoint.state_dict.items()}
+    if expected != stored:
+        differences = sorted(name for name in set(expected) | set(stored)
+                             if expected.get(name) != stored.get(name))
+        listed = ', '.join(f'{name} {stored.get(name)} (config: {expected.get(name)})'
+                           for name in differences[:3])
+        raise CheckpointError(f'{path}: weights do not match its {kind} config: {listed}'
+                              + (f' and {len(differences) - 3} more'
+                                 if len(differences) > 3 else ''))
     model = MODEL_CLASSES[kind](config)
     try:
         model.load_state_dict(checkpoint.state_dict, strict=True)
     except (RuntimeError, KeyError, TypeError) as error:
-        raise CheckpointError(f'{path}: weights do not match its {kind} config ({error})') \
+        raise CheckpointError(f'{path}: weights do not match its {kind} config '
+                              f'({_one_line(error)})') \
             from error
     return model.eval()
 
