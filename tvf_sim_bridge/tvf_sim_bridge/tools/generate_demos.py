@@ -70,8 +70,12 @@ def _load_rejected(path: Path, warn=None) -> Dict[str, str]:
         except OSError as rename_error:
             raise ValueError(f'{path}: unreadable list of rejected seeds ({problem}), and it '
                              f'cannot be set aside ({rename_error.strerror})') from error
-        (warn or print)(f'warning: {path}: unreadable list of rejected seeds ({problem}); '
-                        f'moved to {aside.name}, its seeds will be tried again')
+        message = (f'warning: {path}: unreadable list of rejected seeds ({problem}); moved '
+                   f'to {aside.name}, its seeds will be tried again')
+        if warn is None:
+            print(message, file=sys.stderr)
+        else:
+            warn(message)
         return {}
 
 
@@ -80,7 +84,8 @@ def generate_task_demos(world: SimWorld, spec: TaskSpec, episodes: int, split: s
     """Make sure `episodes` accepted demos of `spec` exist; returns counts for the summary."""
     random_actions = RANDOM_ACTIONS_PER_TRAINING_DEMO if split == 'train' else 0
     rejected_file = _rejected_path(output, split, spec.name)
-    rejected = _load_rejected(rejected_file, progress.write)
+    rejected = _load_rejected(rejected_file,
+                              lambda text: progress.write(text, file=sys.stderr))
     counts = {'accepted': 0, 'existing': 0, 'rejected_now': 0, 'rejected_before': 0}
     index = 0
     consecutive_rejections = 0
@@ -161,8 +166,12 @@ def main(argv=None) -> int:
                                    desc='demos', file=sys.stderr) as progress:
         for spec in specs:
             progress.set_postfix_str(spec.name)
-            summary['tasks'][spec.name] = generate_task_demos(
-                world, spec, args.episodes, args.split, args.seed, args.output, progress)
+            try:
+                summary['tasks'][spec.name] = generate_task_demos(
+                    world, spec, args.episodes, args.split, args.seed, args.output, progress)
+            except ValueError as error:
+                print(f'error: {error}', file=sys.stderr)
+                return 2
     summary['wall_time_s'] = round(time.monotonic() - started, 2)
     summary['rejected_total'] = sum(t['rejected_now'] + t['rejected_before']
                                     for t in summary['tasks'].values())

@@ -185,7 +185,9 @@ def test_a_non_finite_weight_is_refused_at_load(small_gctn, tmp_path):
     source, _ = small_gctn
     contents = torch.load(source, weights_only=True)
     name = sorted(contents['state_dict'])[3]
-    contents['state_dict'][name].view(-1)[0] = float('nan')
+    weight = contents['state_dict'][name].contiguous()
+    weight.view(-1)[0] = float('nan')
+    contents['state_dict'][name] = weight
     # Signed again, so the finiteness check itself is what refuses it.
     contents['weights_sha256'] = weights_digest('gctn', contents['config'],
                                                 contents['state_dict'])
