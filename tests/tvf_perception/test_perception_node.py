@@ -174,12 +174,17 @@ def _mono_colour(infos, images):
     images['front', 'color'] = array_to_image(grey, 'mono8', images['front', 'color'].header.stamp)
 
 
+def _little_endian_flagged_big(infos, images):
+    images['front', 'depth'].is_bigendian = 1
+
+
 @pytest.mark.parametrize('corrupt, error', [
     (_wrong_size, "camera 'left': colour image is 320 x 240, the calibration 640 x 480"),
     (_no_camera_info, "camera 'right': no camera_info received on /right/color/camera_info"),
     (_all_nan_depth, "camera 'front': the depth image has no valid pixel"),
     (_other_intrinsics, "camera 'left': camera_info K"),
     (_mono_colour, "camera 'front': colour images must be rgb8 or bgr8"),
+    (_little_endian_flagged_big, '32FC1 image flagged is_bigendian=1'),
 ])
 def test_a_bad_set_is_refused_with_an_error_and_no_map(ros, views, capfd, corrupt, error):
     node = _perception(ros, camera_info_grace_s=0.0)

@@ -1,15 +1,18 @@
-"""planner_node against bad heightmaps (issue 14): a map stamped an hour ahead and a map of
-negative heights are refused with a throttled error; neither becomes the observation, later
-correct maps are taken, and nothing is sent."""
+"""The planner and teleop nodes against bad inputs (issue 14): a map stamped an hour ahead
+and a map of negative heights are refused with a throttled error, neither becomes the
+observation, later correct maps are taken, nothing is sent; a teleop task that cannot name a
+folder is refused at start-up."""
 
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
 from rclpy.time import Time
 
 from tests.ros_fixtures import RosHarness
 from tests.tvf_planner.test_planner_node import blocks_map, GOAL, Graph, NS, START
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image
+from tvf_planner.nodes.teleop_node import TeleopNode
 
 pytestmark = pytest.mark.ros
 
@@ -51,3 +54,12 @@ def test_future_stamps_and_negative_heights_never_become_the_observation(ros, wo
     later = graph.publish_map(blocks_map(workspace, START))
     assert later > good
     assert len(graph.commands) == 0
+
+
+@pytest.mark.parametrize('task', ['t' * 300, 'a/b', '../up', ''])
+def test_teleop_refuses_a_task_that_cannot_name_a_folder_at_start_up(ros, tmp_path, task):
+    with pytest.raises(ValueError, match='task') as error:
+        TeleopNode(context=ros.context, parameter_overrides=[
+            Parameter('output_dir', value=str(tmp_path)), Parameter('task', value=task)])
+    assert '\n' not in str(error.value) and len(str(error.value)) < 200
+    assert list(tmp_path.iterdir()) == []
