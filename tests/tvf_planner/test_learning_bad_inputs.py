@@ -4,6 +4,7 @@ and sends nothing."""
 
 import io
 import json
+import os
 import subprocess
 import sys
 
@@ -149,6 +150,15 @@ def test_tvf_train_stops_before_training_naming_the_bad_file(data_dir, tmp_path,
     assert _train(data_dir, output, '--skip-bad-episodes') == 0
     assert f'warning: skipping {bad}' in capsys.readouterr().err
     assert str(bad.relative_to(data_dir)) not in read_checkpoint(output).metadata['episodes']
+
+
+def test_tvf_train_removes_the_temp_file_of_a_killed_run(data_dir, tmp_path, capsys):
+    leftover = tmp_path / '.gctn.pt.0a1b2c3d4e5f.tmp'
+    leftover.write_bytes(b'half a checkpoint')
+    os.utime(leftover, (1_000_000, 1_000_000))
+    assert _train(data_dir, tmp_path / 'gctn.pt') == 0
+    assert not leftover.exists() and f'removed {leftover}' in capsys.readouterr().err
+    assert read_checkpoint(tmp_path / 'gctn.pt').model == 'gctn'
 
 
 def test_tvf_train_checks_its_output_before_loading_anything(data_dir, tmp_path, capsys):

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tvf_perception.atomic_io import check_output_file
+from tvf_perception.atomic_io import check_output_file, remove_stale_temp_files
 from tvf_perception.workspace import (load_workspace, PickPlace, Pose2D, Workspace, XY_TOLERANCE_M,
                                       yaw_error, YAW_TOLERANCE_RAD)
 from tvf_planner.learning.dataset import DatasetError
@@ -374,6 +374,8 @@ def train(args: argparse.Namespace, step_validity: Optional[StepValidity] = None
     device = resolve_device(args.device)
     workspace = load_workspace()
     check_output_file(args.output, '--output')
+    for path in remove_stale_temp_files(args.output.parent, target_name=args.output.name):
+        print(f'tvf-train: removed {path}, left by a run that was killed', file=sys.stderr)
     if args.resume is not None:
         read_checkpoint(args.resume, expected_model=args.model)
     data = load_data(args, workspace)
