@@ -10,8 +10,8 @@ import torch
 
 from tests.fuzz.conftest import hostile_value, mutate_bytes, single_line_naming
 from tvf_planner.models import ForesightConfig, VisualForesight
-from tvf_planner.models.checkpoint import (CheckpointError, load_model, save_checkpoint,
-                                           weights_digest)
+from tvf_planner.models.checkpoint import (CheckpointError, contents_digest, load_model,
+                                           save_checkpoint)
 
 
 def _mutated_contents(contents, rng):
@@ -65,15 +65,9 @@ def test_load_model_fuzz(tmp_path, run_cases):
             path.write_bytes(mutate_bytes(data, rng))
         else:
             contents = _mutated_contents(original, rng)
-            if rng.random() < 0.5 and isinstance(contents.get('state_dict'), dict) and \
-                    all(isinstance(v, torch.Tensor) for v in contents['state_dict'].values()) \
-                    and isinstance(contents.get('config'), dict):
-                try:
-                    contents['weights_sha256'] = weights_digest(
-                        str(contents.get('model')), contents['config'], contents['state_dict'])
-                    resigned = True
-                except (TypeError, ValueError):
-                    pass  # a config JSON cannot encode: leave the old digest
+            if rng.random() < 0.5:
+                contents['contents_sha256'] = contents_digest(contents)
+                resigned = True
             buffer = io.BytesIO()
             torch.save(contents, buffer)
             path.write_bytes(buffer.getvalue())

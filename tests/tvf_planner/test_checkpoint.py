@@ -6,8 +6,8 @@ import torch
 
 from tvf_planner.models import (ForesightConfig, GCTN, GCTNConfig, LatentDynamics,
                                 LatentDynamicsConfig, VisualForesight)
-from tvf_planner.models.checkpoint import (CheckpointError, load_model, read_checkpoint,
-                                           save_checkpoint, weights_digest)
+from tvf_planner.models.checkpoint import (CheckpointError, contents_digest, load_model,
+                                           read_checkpoint, save_checkpoint)
 
 pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
@@ -88,9 +88,8 @@ def _rewrite(path, **changes):
     contents = torch.load(path, map_location='cpu', weights_only=True)
     for key, value in changes.items():
         contents[key] = value
-    if 'weights_sha256' not in changes:
-        contents['weights_sha256'] = weights_digest(str(contents['model']), contents['config'],
-                                                    contents['state_dict'])
+    if 'contents_sha256' not in changes:
+        contents['contents_sha256'] = contents_digest(contents)
     torch.save(contents, path)
 
 

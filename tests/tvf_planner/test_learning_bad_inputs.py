@@ -16,8 +16,8 @@ from tests.tvf_planner.conftest import make_episode
 from tvf_planner.learning import train
 from tvf_planner.learning.dataset import DatasetError, read_episode, write_episode
 from tvf_planner.models import GCTN, GCTNConfig
-from tvf_planner.models.checkpoint import (CheckpointError, load_model, read_checkpoint,
-                                           save_checkpoint, weights_digest)
+from tvf_planner.models.checkpoint import (CheckpointError, contents_digest, load_model,
+                                           read_checkpoint, save_checkpoint)
 from tvf_planner.models.shipped import models_dir
 
 pytestmark = pytest.mark.usefixtures('one_torch_thread')
@@ -199,8 +199,7 @@ def test_a_non_finite_weight_is_refused_at_load(small_gctn, tmp_path):
     weight.view(-1)[0] = float('nan')
     contents['state_dict'][name] = weight
     # Signed again, so the finiteness check itself is what refuses it.
-    contents['weights_sha256'] = weights_digest('gctn', contents['config'],
-                                                contents['state_dict'])
+    contents['contents_sha256'] = contents_digest(contents)
     path = tmp_path / 'nan.pt'
     torch.save(contents, path)
     with pytest.raises(CheckpointError, match=f'weight {name} holds non-finite') as error:
@@ -208,16 +207,19 @@ def test_a_non_finite_weight_is_refused_at_load(small_gctn, tmp_path):
     one_line_naming(error.value, path)
 
 
-def test_every_bit_flip_in_the_weights_is_caught(small_gctn, tmp_path):
-    """30 copies with one bit flipped inside the tensor data records of the zip: every one
-    is refused (the digest), none loads with changed weights."""
-    source, model = small_gctn
+def test_bit_flipped_copies_of_the_shipped_gctn_are_caught(tmp_path):
+    """30 copies of models/gctn.pt with one bit flipped in its tensor records: each is
+    refused (by the digest) or, where the flip hit a byte the loader ignores, loads with
+    weights bit-identical to the original; none loads changed weights."""
+    source = models_dir() / 'gctn.pt'
     data = source.read_bytes()
-    # Tensor records are stored uncompressed after the pickle: flip bits in the last 80%.
+    original = load_model(source, expected_model='gctn').state_dict()
+    # The pickle and the zip directory are small; tensor records fill the rest of the file.
     rng = np.random.default_rng(5)
+    refused = 0
     for trial in range(30):
         flipped = bytearray(data)
-        offset = int(rng.integers(len(data) // 5, len(data) - 200))
+        offset = int(rng.integers(len(data) // 20, len(data) - 2000))
         flipped[offset] ^= 1 << int(rng.integers(0, 8))
         path = tmp_path / f'flip{trial}.pt'
         path.write_bytes(bytes(flipped))
@@ -225,9 +227,12 @@ def test_every_bit_flip_in_the_weights_is_caught(small_gctn, tmp_path):
             loaded = load_model(path)
         except CheckpointError as error:
             one_line_naming(error, path)
+            refused += 1
             continue
         for name, value in loaded.state_dict().items():
-            assert torch.equal(value, model.state_dict()[name]), f'flip {offset} changed {name}'
+            assert torch.equal(value, original[name]), f'flip at {offset} changed {name}'
+        path.unlink()
+    assert refused >= 25
 
 
 def test_train_state_of_the_wrong_type_names_the_file(small_gctn, tmp_path):

@@ -2,7 +2,7 @@
 torch.load(weights_only=True).
 
 A checkpoint is a dict of plain containers and tensors only (so the safe loader reads it):
-    format_version  int (2: with weights_sha256)
+    format_version  int (2: with contents_sha256)
     model           'gctn' | 'vf' | 'latent' (a key of models.MODEL_CLASSES)
     config          the model config as a dict of str / int / float / bool / lists
     state_dict      the weights (CPU tensors)
@@ -10,8 +10,9 @@ A checkpoint is a dict of plain containers and tensors only (so the safe loader 
                     git commit, wall time, validation metrics, ... (plain values)
     optimizer       optimizer.state_dict() or None
     train_state     dict: steps_done and the sampler's numpy generator state (for resume)
-    weights_sha256  hex digest of the model kind, config and weights (`weights_digest`),
-                    verified at load: a flipped bit in a weight or the config is refused
+    contents_sha256 hex digest of everything above (`contents_digest`), verified at load: a
+                    flipped bit in a weight, the config, the optimizer state or the
+                    metadata is refused
 
 Reading refuses, as CheckpointError naming the file, anything else: bytes the safe loader
 cannot read, another structure, a digest that does not match, non-finite weights.
@@ -22,7 +23,6 @@ cannot read, another structure, a digest that does not match, non-finite weights
 import argparse
 from dataclasses import dataclass, fields
 import hashlib
-import json
 from pathlib import Path
 import sys
 from typing import Any, Dict, Mapping, Optional, Sequence, Union
@@ -36,8 +36,9 @@ from tvf_planner.models import MODEL_CLASSES
 from tvf_planner.models.config import ModelConfig
 
 CHECKPOINT_FORMAT_VERSION = 2
+_DIGEST_KEY = 'contents_sha256'
 _KEYS = ('format_version', 'model', 'config', 'state_dict', 'metadata', 'optimizer',
-         'train_state', 'weights_sha256')
+         'train_state', _DIGEST_KEY)
 # Format 1 is format 2 without the digest; `upgrade_checkpoint` adds it.
 _UNDIGESTED_FORMAT_VERSION = 1
 _PLAIN_SCALARS = (str, int, float, bool, type(None))
@@ -100,24 +101,37 @@ def save_checkpoint(path: Union[str, Path], model: nn.Module, metadata: Dict[str
     }
     for name in ('config', 'metadata', 'optimizer', 'train_state'):
         _check_plain(contents[name], name)
-    contents['weights_sha256'] = weights_digest(kind, contents['config'],
-                                                contents['state_dict'])
+    contents[_DIGEST_KEY] = contents_digest(contents)
     path = Path(path)
     with atomic_writer(path) as stream:
         torch.save(contents, stream)
     return path
 
 
-def weights_digest(kind: str, config: Mapping[str, Any],
-                   state_dict: Mapping[str, torch.Tensor]) -> str:
-    """sha256 over the model kind, the config (canonical JSON) and every tensor of the
-    state dict in name order (name, dtype, shape, raw bytes)."""
+def contents_digest(contents: Mapping[str, Any]) -> str:
+    """sha256 over every entry of a checkpoint but the digest itself: keys in sorted order,
+    each value walked depth-first (dict keys sorted; tensors as dtype, shape and raw bytes;
+    plain values by type and repr, which round-trips floats exactly)."""
     digest = hashlib.sha256()
-    digest.update(json.dumps([kind, config], sort_keys=True).encode())
-    for name in sorted(state_dict):
-        tensor = state_dict[name].detach().cpu().contiguous()
-        digest.update(json.dumps([name, str(tensor.dtype), list(tensor.shape)]).encode())
-        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+
+    def walk(value: Any) -> None:
+        if isinstance(value, torch.Tensor):
+            tensor = value.detach().cpu().contiguous()
+            digest.update(f'T{tensor.dtype}{list(tensor.shape)}:'.encode())
+            digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(value, dict):
+            digest.update(f'D{len(value)}:'.encode())
+            for key in sorted(value, key=lambda k: (type(k).__name__, repr(k))):
+                digest.update(f'{type(key).__name__}:{key!r}='.encode())
+                walk(value[key])
+        elif isinstance(value, (list, tuple)):
+            digest.update(f'L{len(value)}:'.encode())
+            for item in value:
+                walk(item)
+        else:
+            digest.update(f'{type(value).__name__}:{value!r};'.encode())
+
+    walk({key: value for key, value in contents.items() if key != _DIGEST_KEY})
     return digest.hexdigest()
 
 
@@ -163,7 +177,7 @@ def read_checkpoint(path: Union[str, Path], expected_model: Optional[str] = None
                               f'{list(_KEYS)}, found {sorted(map(str, contents))[:10]})')
     version = contents['format_version']
     if version == _UNDIGESTED_FORMAT_VERSION:
-        raise CheckpointError(f'{path}: checkpoint format 1 carries no weights digest; '
+        raise CheckpointError(f'{path}: checkpoint format 1 carries no contents digest; '
                               f'add it with `python -m tvf_planner.models.checkpoint {path}`')
     if type(version) is not int or version != CHECKPOINT_FORMAT_VERSION:
         raise CheckpointError(f'{path}: checkpoint format {str(version)[:40]!r}, this code '
@@ -179,15 +193,14 @@ def read_checkpoint(path: Union[str, Path], expected_model: Optional[str] = None
         raise CheckpointError(f'{path}: holds a {kind!r} model, expected {expected_model!r}')
     for name, types in (('config', (dict,)), ('metadata', (dict,)),
                         ('optimizer', (dict, type(None))), ('train_state', (dict, type(None))),
-                        ('weights_sha256', (str,))):
+                        (_DIGEST_KEY, (str,))):
         if not isinstance(contents[name], types):
             raise CheckpointError(f'{path}: {name} must be a '
                                   f'{" or ".join(t.__name__ for t in types)}, got '
                                   f'{type(contents[name]).__name__}')
     _check_state_dict(path, contents['state_dict'])
-    digest = weights_digest(kind, contents['config'], contents['state_dict'])
-    if digest != contents['weights_sha256']:
-        raise CheckpointError(f'{path}: weights digest mismatch (the file was changed or '
+    if contents_digest(contents) != contents[_DIGEST_KEY]:
+        raise CheckpointError(f'{path}: contents digest mismatch (the file was changed or '
                               f'damaged after it was written)')
     try:
         config = MODEL_CLASSES[kind].config_class.from_dict(contents['config'])
@@ -270,13 +283,12 @@ def upgrade_checkpoint(path: Union[str, Path]) -> bool:
         read_checkpoint(path)
         return False
     if contents.get('format_version') != _UNDIGESTED_FORMAT_VERSION or \
-            'weights_sha256' in contents or \
-            any(key not in contents for key in _KEYS if key != 'weights_sha256'):
+            _DIGEST_KEY in contents or \
+            any(key not in contents for key in _KEYS if key != _DIGEST_KEY):
         raise CheckpointError(f'{path}: not a format-1 TVF checkpoint')
     _check_state_dict(path, contents['state_dict'])
     upgraded = dict(contents, format_version=CHECKPOINT_FORMAT_VERSION)
-    upgraded['weights_sha256'] = weights_digest(contents['model'], contents['config'],
-                                                contents['state_dict'])
+    upgraded[_DIGEST_KEY] = contents_digest(upgraded)
     with atomic_writer(path) as stream:
         torch.save(upgraded, stream)
     read_checkpoint(path)
@@ -286,7 +298,7 @@ def upgrade_checkpoint(path: Union[str, Path]) -> bool:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(
         prog='python -m tvf_planner.models.checkpoint',
-        description='Add the weights digest to format-1 checkpoints (weights unchanged).')
+        description='Add the contents digest to format-1 checkpoints (contents unchanged).')
     parser.add_argument('paths', nargs='+', type=Path)
     args = parser.parse_args(argv)
     for path in args.paths:
