@@ -283,7 +283,8 @@ def test_services_answer_while_planning_and_stop_drops_the_plan(ros, workspace,
     assert ros.spin_until(lambda: slow.calls == 1)
     began = time.monotonic()
     response = graph.call(ros_interfaces.STOP_SERVICE)
-    assert response.success and response.message == 'stopped'
+    assert response.success and response.message.startswith('stopped; ')
+    assert 'executor stop service' in response.message and 'not available' in response.message
     assert time.monotonic() - began < 2.0
     slow.release.set()
     ros.spin_for(0.5)
@@ -296,3 +297,19 @@ def test_services_answer_while_planning_and_stop_drops_the_plan(ros, workspace,
     command = graph.wait_command(1)
     assert ros.spin_until(lambda: len(imagined) == 1)
     assert imagined.latest.header.stamp == command.header.stamp
+
+
+def test_stop_asks_the_executor_to_stop_even_when_idle(ros, workspace, gctn_checkpoint):
+    graph = Graph(ros, workspace, policy='gctn', gctn_checkpoint=str(gctn_checkpoint))
+    requests = []
+
+    def on_stop(request, response):
+        requests.append(request)
+        response.success, response.message = True, 'stopped: held at the measured joints'
+        return response
+    ros.probe.create_service(Trigger, ros_interfaces.EXECUTOR_STOP_SERVICE, on_stop)
+    assert ros.spin_until(lambda: graph.node._executor_stop._client.service_is_ready())
+    response = graph.call(ros_interfaces.STOP_SERVICE)
+    assert response.success and response.message.startswith('was not running; ')
+    assert 'executor stop requested' in response.message
+    assert ros.spin_until(lambda: len(requests) == 1)

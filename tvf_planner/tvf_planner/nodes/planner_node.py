@@ -11,7 +11,8 @@ the command it refers to, key values state / command_stamp / completion_time). W
 Services (std_srvs/Trigger): `capture_goal_service` stores the latest observation as the
 goal (refused without one, or when it is older than `max_observation_age_s`) and publishes
 it on the goal topics (latched); `start_service` starts a run (refused without a goal);
-`stop_service` ends it (a command already sent still runs to its end on the executor).
+`stop_service` ends it and asks the executor to stop the command it runs (the arm holds; a
+held block stays held).
 
 When to plan, the goal test and the tip heights are the ROS-free planning_loop's. Planning
 runs on a worker thread, so the services stay responsive while TVF-Large thinks. The
@@ -42,6 +43,7 @@ from std_srvs.srv import Trigger
 
 from tvf_executor.status import ExecutorReport, STATE_SUCCEEDED
 from tvf_executor.status_messages import executor_report
+from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
 from tvf_perception.node_main import declare_dataclass_parameters, run_node
@@ -112,7 +114,8 @@ class PlannerNode(Node):
             ('status_topic', ros_interfaces.PLANNER_STATUS_TOPIC),
             ('capture_goal_service', ros_interfaces.CAPTURE_GOAL_SERVICE),
             ('start_service', ros_interfaces.START_SERVICE),
-            ('stop_service', ros_interfaces.STOP_SERVICE))}
+            ('stop_service', ros_interfaces.STOP_SERVICE),
+            ('executor_stop_service', ros_interfaces.EXECUTOR_STOP_SERVICE))}
 
         if self.policy_name not in POLICY_NAMES:
             raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
@@ -173,6 +176,7 @@ class PlannerNode(Node):
         self.create_service(Trigger, topics['capture_goal_service'], self._on_capture_goal)
         self.create_service(Trigger, topics['start_service'], self._on_start)
         self.create_service(Trigger, topics['stop_service'], self._on_stop)
+        self._executor_stop = ExecutorStopClient(self, topics['executor_stop_service'])
         self.create_timer(decide_period_s, self._on_decide)
         self._set_status(STATUS_WAITING)
         self.get_logger().info(
@@ -282,8 +286,10 @@ class PlannerNode(Node):
             was_running = self.loop.stop()
             if was_running:
                 self._set_status(STATUS_STOPPED)
+        # Whatever the loop's state, a command may still be moving the arm.
+        stopping = self._executor_stop.request('planner stop', self.get_logger().info)
         response.success = True
-        response.message = 'stopped' if was_running else 'was not running'
+        response.message = ('stopped' if was_running else 'was not running') + f'; {stopping}'
         return response
 
     # --- the loop -----------------------------------------------------------------------

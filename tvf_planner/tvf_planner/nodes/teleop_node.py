@@ -11,10 +11,10 @@ that command succeeded.
 
 Services: `finish_service` (std_srvs/Trigger) writes the episode atomically to
 `<output_dir>/<split>/<task>/episode_<seed>.npz` (message: the path) and starts the next one
-with the next free seed; `abort_service` drops it (nothing written); `undo_service` forgets
-the pending pick; `mark_random_service` (std_srvs/SetBool) marks the next step as a
-deliberate random action. std_msgs/String on `status_topic` (latched) says what the node
-waits for; a refused click or request is logged and published there as
+with the next free seed; `abort_service` drops it (nothing written) and stops the executor's
+motion; `undo_service` forgets the pending pick; `mark_random_service` (std_srvs/SetBool)
+marks the next step as a deliberate random action. std_msgs/String on `status_topic`
+(latched) says what the node waits for; a refused click or request is logged and published there as
 'rejected: <why> -- <what it waits for>'. At start-up, temporary episode files that a killed
 writer left in the task folder are removed.
 """
@@ -32,6 +32,7 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
 from tvf_executor.status_messages import executor_report
+from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import HeightmapPairs
 from tvf_perception.node_main import declare_dataclass_parameters, run_node
@@ -80,6 +81,7 @@ class TeleopNode(Node):
             ('status_topic', ros_interfaces.TELEOP_STATUS_TOPIC),
             ('finish_service', ros_interfaces.TELEOP_FINISH_SERVICE),
             ('abort_service', ros_interfaces.TELEOP_ABORT_SERVICE),
+            ('executor_stop_service', ros_interfaces.EXECUTOR_STOP_SERVICE),
             ('undo_service', ros_interfaces.TELEOP_UNDO_SERVICE),
             ('mark_random_service', ros_interfaces.TELEOP_MARK_RANDOM_SERVICE))}
         if not topics['pixel_click_topic']:
@@ -133,6 +135,7 @@ class TeleopNode(Node):
         self.create_subscription(Float64, topics['place_yaw_topic'], self._on_place_yaw, 10)
         self.create_service(Trigger, topics['finish_service'], self._on_finish)
         self.create_service(Trigger, topics['abort_service'], self._on_abort)
+        self._executor_stop = ExecutorStopClient(self, topics['executor_stop_service'])
         self.create_service(Trigger, topics['undo_service'], self._on_undo)
         self.create_service(SetBool, topics['mark_random_service'], self._on_mark_random)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -294,7 +297,9 @@ class TeleopNode(Node):
         return response
 
     def _on_abort(self, request: Trigger.Request, response: Trigger.Response):
-        response.success, response.message = True, self.session.abort() + '; nothing written'
+        stopping = self._executor_stop.request('teleop abort', self.get_logger().info)
+        response.success = True
+        response.message = f'{self.session.abort()}; nothing written; {stopping}'
         self.get_logger().info(response.message)
         self._publish_status()
         return response
