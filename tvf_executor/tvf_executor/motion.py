@@ -148,29 +148,11 @@ class _PhaseChain:
             self.kinematics, self.max_tip_speed_m_s)
 
 
-def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: float, q_start,
-                    kinematics: PandaKinematics, limits: JointLimits, workspace: Workspace,
-                    approach_height_m: float = 0.10, transfer_height_m: float = 0.0,
-                    q_home=None,
-                    pick_tip_yaw: Optional[float] = None, dt: float = 0.01,
-                    safety_factor: float = 0.9, line_max_deviation_m: float = 0.005,
-                    transfer_max_deviation_m: float = 0.02,
-                    max_tip_speed_m_s: Optional[float] = None,
-                    final_approach_distance_m: float = 0.0,
-                    final_approach_speed_m_s: Optional[float] = None) -> MotionPlan:
-    """Plan one pick-and-place from q_start (7,), or raise MotionRejected with the reason.
-
-    The tip goes to `approach_height_m` above the pick, straight down to `pick_height_m`
-    (suction on), straight up to the travel height max(pick, place) + approach (at least
-    `transfer_height_m`, so that the held block clears what stands between), across to
-    above the place while the wrist turns by place.yaw - pick.yaw, straight down to
-    `place_height_m` (release) and straight up by `approach_height_m`; then to `q_home` if
-    given. `pick_tip_yaw` fixes the wrist yaw at the pick (default: chosen, see module doc).
-    Every phase is rest-to-rest and passes check_limits. With `max_tip_speed_m_s` no phase
-    moves the tip faster; the last `final_approach_distance_m` of both descents (onto the
-    block and onto the place) are a separate, rest-to-rest line at no more than
-    `final_approach_speed_m_s` (0: no separate final approach).
-    """
+def _check_pick_place_inputs(action: PickPlace, pick_height_m: float, place_height_m: float,
+                             workspace: Workspace, approach_height_m: float,
+                             transfer_height_m: float, final_approach_distance_m: float) -> float:
+    """MotionRejected unless both poses and heights lie in the workspace and the heights are
+    sane; returns the travel height of the transfer."""
     pick, place = action.pick, action.place
     for label, pose in (('pick', pick), ('place', place)):
         if not all(np.isfinite([pose.x, pose.y, pose.yaw])):
@@ -196,6 +178,60 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
     ceiling = workspace.z_max + approach_height_m
     if travel_z > ceiling:
         raise MotionRejected(f'travel height {travel_z} m is above {ceiling} m')
+    return travel_z
+
+
+def _verify_pick_place(phases, kinematics: PandaKinematics, limits: JointLimits, pick_touch,
+                       place_touch, place_travel, place_yaw: float) -> None:
+    """MotionRejected unless every phase keeps the limits and ends where it must: on the
+    block, above and on the place, at the place's wrist yaw."""
+    targets = {PHASE_DESCEND_TO_PICK: pick_touch, PHASE_DESCEND_TO_PLACE: place_touch,
+               PHASE_TRANSFER: place_travel}
+    for phase in phases:
+        problems = check_limits(phase.samples, limits, require_rest_at_ends=True)
+        if problems:
+            raise MotionRejected(f'phase {phase.name} breaks the limits: '
+                                 + '; '.join(problems[:5]))
+        if phase.name in targets:
+            end = kinematics.fk(phase.samples.final_positions)
+            miss = float(np.linalg.norm(end[:3, 3] - targets[phase.name]))
+            if miss > kinematics.position_tolerance_m:
+                raise MotionRejected(f'phase {phase.name} ends {miss * 1e3:.2f} mm from its '
+                                     'target')
+    final_yaw = tip_yaw_of(kinematics.fk(
+        next(p for p in phases if p.name == PHASE_DESCEND_TO_PLACE).samples.final_positions))
+    if abs(wrap_angle(final_yaw - place_yaw)) > kinematics.orientation_tolerance_rad:
+        raise MotionRejected(f'the place ends at tip yaw {final_yaw:.4f} rad, not '
+                             f'{place_yaw:.4f} rad')
+
+
+def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: float, q_start,
+                    kinematics: PandaKinematics, limits: JointLimits, workspace: Workspace,
+                    approach_height_m: float = 0.10, transfer_height_m: float = 0.0,
+                    q_home=None,
+                    pick_tip_yaw: Optional[float] = None, dt: float = 0.01,
+                    safety_factor: float = 0.9, line_max_deviation_m: float = 0.005,
+                    transfer_max_deviation_m: float = 0.02,
+                    max_tip_speed_m_s: Optional[float] = None,
+                    final_approach_distance_m: float = 0.0,
+                    final_approach_speed_m_s: Optional[float] = None) -> MotionPlan:
+    """Plan one pick-and-place from q_start (7,), or raise MotionRejected with the reason.
+
+    The tip goes to `approach_height_m` above the pick, straight down to `pick_height_m`
+    (suction on), straight up to the travel height max(pick, place) + approach (at least
+    `transfer_height_m`, so that the held block clears what stands between), across to
+    above the place while the wrist turns by place.yaw - pick.yaw, straight down to
+    `place_height_m` (release) and straight up by `approach_height_m`; then to `q_home` if
+    given. `pick_tip_yaw` fixes the wrist yaw at the pick (default: chosen, see module doc).
+    Every phase is rest-to-rest and passes check_limits. With `max_tip_speed_m_s` no phase
+    moves the tip faster; the last `final_approach_distance_m` of both descents (onto the
+    block and onto the place) are a separate, rest-to-rest line at no more than
+    `final_approach_speed_m_s` (0: no separate final approach).
+    """
+    pick, place = action.pick, action.place
+    travel_z = _check_pick_place_inputs(action, pick_height_m, place_height_m, workspace,
+                                        approach_height_m, transfer_height_m,
+                                        final_approach_distance_m)
     q_start = np.asarray(q_start, dtype=np.float64)
     pick_above = np.array([pick.x, pick.y, pick_height_m + approach_height_m])
     pick_touch = np.array([pick.x, pick.y, pick_height_m])
@@ -237,24 +273,8 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
     except (UnreachableError, TrajectoryError) as error:
         raise MotionRejected(f'pick-and-place {action} rejected while planning {step}: '
                              f'{error}') from error
-    targets = {PHASE_DESCEND_TO_PICK: pick_touch, PHASE_DESCEND_TO_PLACE: place_touch,
-               PHASE_TRANSFER: place_travel}
-    for phase in phases:
-        problems = check_limits(phase.samples, limits, require_rest_at_ends=True)
-        if problems:
-            raise MotionRejected(f'phase {phase.name} breaks the limits: '
-                                 + '; '.join(problems[:5]))
-        if phase.name in targets:
-            end = kinematics.fk(phase.samples.final_positions)
-            miss = float(np.linalg.norm(end[:3, 3] - targets[phase.name]))
-            if miss > kinematics.position_tolerance_m:
-                raise MotionRejected(f'phase {phase.name} ends {miss * 1e3:.2f} mm from its '
-                                     'target')
-    final_yaw = tip_yaw_of(kinematics.fk(
-        next(p for p in phases if p.name == PHASE_DESCEND_TO_PLACE).samples.final_positions))
-    if abs(wrap_angle(final_yaw - place_yaw)) > kinematics.orientation_tolerance_rad:
-        raise MotionRejected(f'the place ends at tip yaw {final_yaw:.4f} rad, not '
-                             f'{place_yaw:.4f} rad')
+    _verify_pick_place(phases, kinematics, limits, pick_touch, place_touch, place_travel,
+                       place_yaw)
     return MotionPlan(tuple(phases), pick_yaw, place_yaw)
 
 
