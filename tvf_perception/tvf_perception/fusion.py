@@ -15,6 +15,28 @@ ray. Depth that is NaN, infinite, or outside the camera's open depth range (near
 
 The back-projection rays of a camera, restricted to the pixels that can see the workspace
 box at all, are cached per (intrinsics, pose, workspace), so fixed cameras pay for them once.
+
+Robust fusion (`fuse_views(..., robust=RobustFusionConfig())`, what the perception node and
+the simulator use) is built for a real RGB-D camera, whose depth is noisy, has holes and
+flying pixels, and comes through a calibration that is a few millimetres and a fraction of a
+degree off:
+- table model per camera: each camera's table plane is fitted to its own points near z = 0
+  (tvf_perception.table_plane) and the camera's points are re-levelled onto it (a rotation
+  about the optical centre and a vertical shift), so heights are measured from the table
+  that camera sees. A camera in which no table is found (covered lens, no valid depth,
+  depth at one value, a pose far off) is skipped and reported by name in `cameras`.
+- robust per-cell height per camera: the mean of the points within a band of the cell's
+  highest point, instead of that single point; its colour is their mean colour. The band is
+  `top_band_m`, widened to `noise_band_factor` times the camera's depth noise (the RMS
+  residual of its table plane), so that a noisy table averages out while an exact camera
+  keeps a stand tile's edge.
+- agreement between cameras: where two or more cameras saw a cell, a camera whose height
+  is above every other camera's by more than `agreement_m` is outvoted (a flying pixel, a
+  block seen through a wrong calibration); the fused height is the point-count weighted
+  mean of the cameras within the band of the highest confirmed height, and the colour
+  their mean colour.
+- isolated-cell clean-up: after the background filter, a foreground cell with fewer than
+  `min_neighbors` foreground cells among its 8 neighbours becomes background.
 """
 
 from dataclasses import dataclass
@@ -29,6 +51,7 @@ import yaml
 from tvf_perception.camera import CameraModel
 from tvf_perception.config_files import package_config_path
 from tvf_perception.observation import Observation
+from tvf_perception.table_plane import fit_table_plane, TablePlane, TablePlaneConfig
 from tvf_perception.workspace import Workspace
 
 # A rigid pose whose rotation is further than this from orthonormal is a broken calibration.
@@ -94,11 +117,67 @@ class BackgroundFilter:
 
 
 @dataclass(frozen=True)
+class RobustFusionConfig:
+    """The robust fusion's parameters (module docstring).
+
+    table: how each camera's table plane is found (TablePlaneConfig). top_band_m: a cell's
+    height in one camera is the mean of its points within this of the cell's highest point,
+    or within `noise_band_factor` times the camera's table residual if that is wider.
+    agreement_m: a camera higher than every other by more than this is outvoted. min_neighbors: a
+    foreground cell needs this many foreground cells among its 8 neighbours (0 = no
+    clean-up).
+    """
+
+    table: TablePlaneConfig = TablePlaneConfig()
+    top_band_m: float = 0.002
+    noise_band_factor: float = 3.0
+    agreement_m: float = 0.01
+    min_neighbors: int = 2
+
+    def __post_init__(self):
+        if not isinstance(self.table, TablePlaneConfig):
+            raise ValueError(f'RobustFusionConfig.table must be a TablePlaneConfig, got '
+                             f'{type(self.table).__name__}')
+        for name, high in (('top_band_m', 0.1), ('agreement_m', 0.1),
+                           ('noise_band_factor', 10.0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+                    or not 0.0 <= float(value) <= high:
+                raise ValueError(f'RobustFusionConfig.{name} must be a number in [0, {high:g}], '
+                                 f'got {value!r}')
+            object.__setattr__(self, name, float(value))
+        neighbors = self.min_neighbors
+        if isinstance(neighbors, bool) or not isinstance(neighbors, numbers.Integral) \
+                or not 0 <= neighbors <= 8:
+            raise ValueError(f'RobustFusionConfig.min_neighbors must be an integer in 0..8, got '
+                             f'{self.min_neighbors!r}')
+
+
+@dataclass(frozen=True)
+class CameraFusionReport:
+    """What the fusion made of one camera: whether it was used, the table plane it saw (its
+    tilt and height against the calibration; None without robust fusion or without a
+    table) and, when skipped, why."""
+
+    camera: str
+    used: bool
+    plane: Optional[TablePlane] = None
+    message: str = ''
+
+
+@dataclass(frozen=True)
 class FusedHeightmap:
-    """The fused observation and which cells at least one camera saw a point in."""
+    """The fused observation, which cells at least one camera saw a point in, and one report
+    per camera (in the order of the views)."""
 
     observation: Observation
     valid: np.ndarray
+    cameras: Tuple[CameraFusionReport, ...] = ()
+
+    @property
+    def skipped(self) -> Tuple[CameraFusionReport, ...]:
+        """Reports of the cameras that were left out."""
+        return tuple(report for report in self.cameras if not report.used)
 
     def __post_init__(self):
         if not isinstance(self.observation, Observation):
@@ -262,11 +341,13 @@ def _highest_points(view: CameraView, pose: np.ndarray,
 
 
 def fuse_views(views: Sequence[CameraView], workspace: Workspace,
-               background: Optional[BackgroundFilter] = None) -> FusedHeightmap:
+               background: Optional[BackgroundFilter] = None,
+               robust: Optional[RobustFusionConfig] = None) -> FusedHeightmap:
     """Fuse RGB-D views into the workspace's top-down colour and height map.
 
     Cells no camera saw get height 0, colour 0 and valid False. With `background`, cells it
-    classifies as background get colour 0 and height 0 and stay valid.
+    classifies as background get colour 0 and height 0 and stay valid. With `robust`, the
+    robust fusion of the module docstring; without, each cell keeps the highest point.
     """
     if not isinstance(workspace, Workspace):
         raise ValueError(f'workspace must be a Workspace, got {type(workspace).__name__}')
@@ -279,7 +360,12 @@ def fuse_views(views: Sequence[CameraView], workspace: Workspace,
     if background is not None and not isinstance(background, BackgroundFilter):
         raise ValueError(f'background must be a BackgroundFilter or None, got '
                          f'{type(background).__name__}')
+    if robust is not None and not isinstance(robust, RobustFusionConfig):
+        raise ValueError(f'robust must be a RobustFusionConfig or None, got '
+                         f'{type(robust).__name__}')
     poses = [_pose_in_base(view.camera, workspace) for view in views]  # all checked first
+    if robust is not None:
+        return _fuse_robust(views, poses, workspace, background, robust)
 
     cells = workspace.rows * workspace.cols
     height = np.full(cells, -1.0)
@@ -305,7 +391,130 @@ def fuse_views(views: Sequence[CameraView], workspace: Workspace,
                               height_m=height.reshape(workspace.shape))
     if background is not None:
         observation = apply_background_filter(observation, background)
-    return FusedHeightmap(observation=observation, valid=valid.reshape(workspace.shape))
+    return FusedHeightmap(observation=observation, valid=valid.reshape(workspace.shape),
+                          cameras=tuple(CameraFusionReport(view.camera.name, True)
+                                        for view in views))
+
+
+def _robust_view(view: CameraView, pose: np.ndarray, workspace: Workspace,
+                 config: RobustFusionConfig):
+    """One camera's robust cell heights (NaN where unseen), mean colours and point counts,
+    all over the cells, its band (m) and its report; heights are None when it is skipped."""
+    camera = view.camera
+    geometry = _view_geometry(camera.intrinsics, tuple(pose.ravel().tolist()), workspace)
+    near, far = (float(limit) for limit in camera.depth_range_m)
+    if len(geometry.pixels) == 0:
+        return None, None, None, 0.0, CameraFusionReport(camera.name, False, None,
+                                                         'sees none of the workspace')
+    depth = view.depth_m.reshape(-1)[geometry.pixels]  # (N,) float32
+    with np.errstate(invalid='ignore'):
+        in_range = (depth > near) & (depth < far)
+    valid_index = np.flatnonzero(in_range)
+    if len(valid_index) == 0:
+        return None, None, None, 0.0, CameraFusionReport(
+            camera.name, False, None, f'no valid depth over the workspace (all NaN, 0 or '
+            f'outside {near:g}..{far:g} m)')
+    origin, directions = geometry.origin, geometry.directions
+    sample = valid_index[::-(-len(valid_index) // config.table.sample_points)]
+    sample_points = origin[:, None] + directions[:, sample] * depth[sample]  # (3, S)
+    plane = fit_table_plane(sample_points, workspace.center, config.table)
+    if plane is None:
+        return None, None, None, 0.0, CameraFusionReport(
+            camera.name, False, None, f'no table plane within {config.table.max_tilt_deg:g} '
+            f'deg and {config.table.max_offset_m * 100:g} cm of the calibration (lens covered, '
+            f'depth at one value, or the camera moved)')
+    leveling = plane.leveling_transform(origin)
+    origin = leveling[:3, :3] @ origin + leveling[:3, 3]
+    directions = leveling[:3, :3] @ directions  # (3, N)
+    with np.errstate(invalid='ignore', over='ignore'):
+        x = origin[0] + directions[0] * depth
+        y = origin[1] + directions[1] * depth
+        z = origin[2] + directions[2] * depth
+        row, col = workspace.world_to_pixel(x, y)
+        keep = np.flatnonzero(in_range & (z >= workspace.z_min - BELOW_FLOOR_TOLERANCE_M)
+                              & (z <= workspace.z_max) & workspace.pixel_in_grid(row, col))
+    cells = workspace.rows * workspace.cols
+    cell = row[keep] * workspace.cols + col[keep]
+    height = np.maximum(z[keep] - workspace.z_min, 0.0)
+    highest = np.full(cells, -np.inf)
+    np.maximum.at(highest, cell, height)
+    band = max(config.top_band_m, config.noise_band_factor * plane.residual_m)
+    top = np.flatnonzero(height >= highest[cell] - band)
+    top_cell = cell[top]
+    count = np.bincount(top_cell, minlength=cells)
+    seen = count > 0
+    mean_height = np.full(cells, np.nan)
+    mean_height[seen] = np.bincount(top_cell, weights=height[top], minlength=cells)[seen] \
+        / count[seen]
+    colors = view.color.reshape(-1, 3)[geometry.pixels[keep[top]]]  # (M, 3)
+    mean_color = np.zeros((cells, 3))
+    for channel in range(3):
+        mean_color[seen, channel] = np.bincount(
+            top_cell, weights=colors[:, channel], minlength=cells)[seen] / count[seen]
+    return mean_height, mean_color, count, band, CameraFusionReport(camera.name, True, plane)
+
+
+def _fuse_robust(views, poses, workspace: Workspace, background: Optional[BackgroundFilter],
+                 config: RobustFusionConfig) -> FusedHeightmap:
+    heights, colors, counts, bands, reports = [], [], [], [], []
+    for view, pose in zip(views, poses):
+        height, color, count, band, report = _robust_view(view, pose, workspace, config)
+        reports.append(report)
+        if height is not None:
+            heights.append(height)
+            colors.append(color)
+            counts.append(count)
+            bands.append(band)
+    if not heights:
+        observation = Observation(
+            color=np.zeros((workspace.rows, workspace.cols, 3), dtype=np.uint8),
+            height_m=np.zeros(workspace.shape, dtype=np.float32))
+        return FusedHeightmap(observation=observation,
+                              valid=np.zeros(workspace.shape, dtype=bool),
+                              cameras=tuple(reports))
+    stacked = np.stack(heights)  # (V, cells), NaN where a camera saw nothing
+    seen = ~np.isnan(stacked)
+    seen_count = seen.sum(axis=0)
+    valid = seen_count > 0
+    filled = np.where(seen, stacked, -np.inf)
+    ordered = -np.sort(-filled, axis=0)  # (V, cells), descending
+    top = ordered[0]
+    if len(heights) > 1:
+        # The highest camera alone is outvoted when another camera saw the cell.
+        with np.errstate(invalid='ignore'):
+            outvoted = (seen_count > 1) & (ordered[0] - ordered[1] > config.agreement_m)
+        top = np.where(outvoted, ordered[1], ordered[0])
+    with np.errstate(invalid='ignore'):
+        member = seen & (filled <= top) & (filled >= top - max(bands))  # (V, cells)
+    weight = member * np.stack(counts)  # (V, cells)
+    total = np.maximum(weight.sum(axis=0), 1)
+    fused = np.where(member, stacked, 0.0)
+    fused = (weight * fused).sum(axis=0) / total
+    color_sum = np.einsum('vc,vck->ck', weight.astype(np.float64), np.stack(colors))
+    color = np.floor(color_sum / total[:, None] + 0.5)
+    color = np.where(valid[:, None], np.clip(color, 0, 255), 0).astype(np.uint8)
+    height = np.where(valid, fused, 0.0).astype(np.float32)
+    observation = Observation(color=color.reshape(workspace.rows, workspace.cols, 3),
+                              height_m=height.reshape(workspace.shape))
+    if background is not None:
+        observation = apply_background_filter(observation, background)
+        if config.min_neighbors > 0:
+            observation = _remove_isolated_cells(observation, config.min_neighbors)
+    return FusedHeightmap(observation=observation, valid=valid.reshape(workspace.shape),
+                          cameras=tuple(reports))
+
+
+def _remove_isolated_cells(observation: Observation, min_neighbors: int) -> Observation:
+    """Foreground (height > 0) cells with fewer than `min_neighbors` foreground 8-neighbours
+    become background."""
+    foreground = observation.height_m > 0
+    padded = np.pad(foreground, 1).astype(np.int8)
+    rows, cols = foreground.shape
+    neighbors = sum(padded[1 + dr:1 + dr + rows, 1 + dc:1 + dc + cols]
+                    for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0))
+    keep = foreground & (neighbors >= min_neighbors)
+    return Observation(color=observation.color * keep[..., None],
+                       height_m=observation.height_m * keep)
 
 
 def apply_background_filter(observation: Observation, background: BackgroundFilter) -> Observation:

@@ -9,7 +9,10 @@ Two ways to act on the world:
 - the robot-facing calls (`set_joint_targets`, `step`, `suction_on`, `suction_off`) drive
   the arm and the suction tip physically, for the ROS bridge and the executor.
 Perception is the real pipeline: `observe()` renders the calibrated sim cameras and fuses
-them with the same `fuse_views` and background filter the real cell uses.
+them with the same `fuse_views` and background filter the real cell uses. With a
+`sensor_model` (tvf_sim_bridge.sensor_model; off by default) each camera renders from its
+mounted pose (calibration plus its calibration error) and its images get a real camera's
+noise, holes and quantisation, while perception still sees the calibration file's camera.
 """
 
 from dataclasses import dataclass
@@ -29,6 +32,7 @@ from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspac
 from tvf_sim_bridge.metrics import PlacementScore, score_placement
 from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.scene import sample_scene
+from tvf_sim_bridge.sensor_model import SensorModel, SensorModelConfig
 from tvf_sim_bridge.sim_cameras import (check_renderable, load_sim_cameras, render_rgbd,
                                         workspace_window)
 from tvf_sim_bridge.suction import SuctionGripper
@@ -91,7 +95,8 @@ class SimWorld:
     or call `close()`."""
 
     def __init__(self, workspace: Workspace = None, cameras: Sequence[CameraModel] = None,
-                 with_robot: bool = True, background: BackgroundFilter = None):
+                 with_robot: bool = True, background: BackgroundFilter = None,
+                 sensor_model: Optional[SensorModelConfig] = None):
         self.workspace = workspace if workspace is not None else load_workspace()
         self.cameras: List[CameraModel] = list(cameras) if cameras is not None \
             else load_sim_cameras()
@@ -100,6 +105,13 @@ class SimWorld:
         for camera in self.cameras:
             check_renderable(camera)
         self.background = background if background is not None else load_background_filter()
+        if sensor_model is not None and not isinstance(sensor_model, SensorModelConfig):
+            raise ValueError(f'sensor_model must be a SensorModelConfig or None, got '
+                             f'{type(sensor_model).__name__}')
+        self.sensor: Optional[SensorModel] = None
+        if sensor_model is not None:
+            self.sensor = SensorModel(sensor_model)
+            self.sensor.check_cameras([camera.name for camera in self.cameras])
         self.robot: Optional[RobotDescription] = None
         self.client_id = p.connect(p.DIRECT)
         self.spec: Optional[TaskSpec] = None
@@ -317,6 +329,9 @@ class SimWorld:
             self._sync_robot_visuals()
         views = []
         for camera, parent in zip(self.cameras, self._camera_parents):
+            # The sensor model's mounting error moves the pose the camera renders from;
+            # the view still carries the calibration's camera, as on a real cell.
+            mounted = camera if self.sensor is None else self.sensor.render_camera(camera)
             if parent is not None:
                 state = p.getLinkState(self._robot_id, parent, computeForwardKinematics=True,
                                        physicsClientId=self.client_id)
@@ -325,8 +340,11 @@ class SimWorld:
                     p.getMatrixFromQuaternion(state[5]), (3, 3))
                 parent_in_base[:3, 3] = state[4]
                 camera = camera.with_parent_pose(parent_in_base, self.workspace.frame_id)
-            window = workspace_window(camera, self.workspace) if workspace_only else None
-            color, depth_m = render_rgbd(self.client_id, camera, window)
+                mounted = mounted.with_parent_pose(parent_in_base, self.workspace.frame_id)
+            window = workspace_window(mounted, self.workspace) if workspace_only else None
+            color, depth_m = render_rgbd(self.client_id, mounted, window)
+            if self.sensor is not None:
+                color, depth_m = self.sensor.apply(color, depth_m, camera.depth_range_m)
             views.append(CameraView(camera=camera, color=color, depth_m=depth_m))
         return views
 
