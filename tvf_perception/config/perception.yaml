@@ -8,3 +8,28 @@
 background_filter:
   min_height_m: 0.0025
   min_value: 0.0
+
+# Robust fusion for a real RGB-D camera (tvf_perception.fusion.RobustFusionConfig; read by
+# load_robust_fusion). enabled false = the exact max-height fusion of the paper's
+# simulation. Each camera's table plane is fitted to its points within search_band_m of
+# z = 0 (inlier bands tightened in turn) and the camera re-levelled onto it; a camera with
+# no plane within max_tilt_deg / max_offset_m of the calibration is skipped and reported.
+# A cell's height per camera is the mean of its points within top_band_m (or
+# noise_band_factor x that camera's table residual) of its highest point; a camera higher
+# than all the others by more than agreement_m is outvoted; foreground cells need
+# min_neighbors foreground neighbours.
+robust_fusion:
+  enabled: true
+  top_band_m: 0.002
+  noise_band_factor: 3.0
+  agreement_m: 0.01
+  min_neighbors: 2
+  table:
+    search_band_m: 0.04
+    inlier_bands_m: [0.015, 0.006, 0.003]
+    noise_factor: 3.0
+    sample_points: 8000
+    min_points: 200
+    min_inlier_fraction: 0.3
+    max_tilt_deg: 6.0
+    max_offset_m: 0.04

@@ -549,3 +549,35 @@ def load_background_filter(path: Optional[Union[str, Path]] = None) -> Backgroun
         return BackgroundFilter(**section)
     except ValueError as error:
         raise ValueError(f'{path}: {error}') from error
+
+
+def load_robust_fusion(path: Optional[Union[str, Path]] = None) -> Optional[RobustFusionConfig]:
+    """The robust fusion of a perception config (default: tvf_perception's
+    config/perception.yaml); None where its robust_fusion section says enabled: false."""
+    path = Path(path) if path is not None else package_config_path(
+        'tvf_perception', 'perception.yaml')
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ValueError(f'{path}: cannot read perception config: {error}') from error
+    section = data.get('robust_fusion') if isinstance(data, dict) else None
+    if section is None:
+        return None
+    if not isinstance(section, dict) or not isinstance(section.get('enabled'), bool):
+        raise ValueError(f'{path}: robust_fusion needs enabled: true or false')
+    values = dict(section)
+    if not values.pop('enabled'):
+        return None
+    known = set(RobustFusionConfig.__dataclass_fields__)
+    table_known = set(TablePlaneConfig.__dataclass_fields__)
+    table = values.pop('table', {}) or {}
+    unknown = sorted(set(values) - known) + sorted(
+        f'table.{name}' for name in set(table) - table_known)
+    if unknown or not isinstance(table, dict):
+        raise ValueError(f'{path}: robust_fusion has unknown fields {unknown}')
+    try:
+        if 'inlier_bands_m' in table:
+            table['inlier_bands_m'] = tuple(table['inlier_bands_m'])
+        return RobustFusionConfig(table=TablePlaneConfig(**table), **values)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f'{path}: robust_fusion: {error}') from error

@@ -43,6 +43,8 @@ from tvf_planner.policies import (load_policy, NoActionError, Policy, POLICY_NAM
                                   TVF_VARIANTS)
 from tvf_sim_bridge.arm_execution import SimulatedArmExecutor
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
+from tvf_sim_bridge.sensor_model import (add_sensor_model_arguments,
+                                         sensor_model_from_arguments)
 from tvf_sim_bridge.tasks import SPLITS, TaskSpec
 from tvf_sim_bridge.world import SimWorld
 
@@ -413,6 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run: 'carry' moves the block rigidly, 'arm' runs "
                              "the executor's motions on the simulated Panda")
+    add_sensor_model_arguments(parser)
     return parser
 
 
@@ -434,10 +437,11 @@ def main(argv=None) -> int:
     try:
         _check_arguments(args)
         specs = resolve_tasks(args.tasks)
+        sensor_model = sensor_model_from_arguments(args)
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
-    with SimWorld(with_robot=args.execution == 'arm') as world:
+    with SimWorld(with_robot=args.execution == 'arm', sensor_model=sensor_model) as world:
         try:
             policy = load_policy(args.policy, gctn_path=args.gctn, vf_path=args.vf,
                                  world=world, k=args.k, depth=args.depth)

@@ -18,6 +18,8 @@ from tvf_perception.atomic_io import atomic_write_json
 from tvf_planner.dataset import (DatasetError, Episode, episode_path, episode_seed, EpisodeStep,
                                  read_episode, scene_rng, SPLITS, write_episode)
 from tvf_sim_bridge.oracle_rollout import RANDOM_ACTIONS_PER_TRAINING_DEMO, run_oracle_episode
+from tvf_sim_bridge.sensor_model import (add_sensor_model_arguments,
+                                         sensor_model_from_arguments)
 from tvf_sim_bridge.tasks import load_task, task_names, TaskSpec
 from tvf_sim_bridge.world import SimWorld
 
@@ -117,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='train demos carry two random actions; test demos none')
     parser.add_argument('--seed', type=int, default=0, help='base seed (>= 0)')
     parser.add_argument('--output', type=Path, required=True, help='dataset root folder')
+    add_sensor_model_arguments(parser)
     return parser
 
 
@@ -127,14 +130,16 @@ def main(argv=None) -> int:
         return 2
     try:
         specs = resolve_tasks(args.tasks)
+        sensor_model = sensor_model_from_arguments(args)
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
     started = time.monotonic()
     summary = {'split': args.split, 'base_seed': args.seed, 'episodes_per_task': args.episodes,
                'tasks': {}}
-    with SimWorld() as world, tqdm(total=args.episodes * len(specs), unit='demo',
-                                   desc='demos', file=sys.stderr) as progress:
+    with SimWorld(sensor_model=sensor_model) as world, tqdm(
+            total=args.episodes * len(specs), unit='demo', desc='demos',
+            file=sys.stderr) as progress:
         for spec in specs:
             progress.set_postfix_str(spec.name)
             summary['tasks'][spec.name] = generate_task_demos(

@@ -17,6 +17,7 @@ draws every random number, in the order the views are rendered. Profiles live in
 config/sensor_model.yaml (`load_sensor_model_config(profile)`).
 """
 
+import argparse
 from dataclasses import dataclass, field, replace
 import math
 import numbers
@@ -349,3 +350,17 @@ def load_sensor_model_config(profile: str, path: Optional[Union[str, Path]] = No
                          f'{sorted(profiles)} or off')
     return sensor_model_config_from_dict(profiles[profile] or {}, f'sensor model {profile!r}',
                                          seed)
+
+
+def add_sensor_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """--sensor-model PROFILE and --sensor-seed N, for the CLIs that make a SimWorld."""
+    parser.add_argument('--sensor-model', default='off',
+                        help='sensor model profile of tvf_sim_bridge/config/sensor_model.yaml '
+                             '(off: exact images)')
+    parser.add_argument('--sensor-seed', type=int, default=None,
+                        help="seed of the sensor model (default: the profile's)")
+
+
+def sensor_model_from_arguments(args: argparse.Namespace) -> Optional[SensorModelConfig]:
+    """The SensorModelConfig that --sensor-model / --sensor-seed ask for (None: off)."""
+    return load_sensor_model_config(args.sensor_model, seed=args.sensor_seed)

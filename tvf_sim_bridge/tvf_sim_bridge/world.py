@@ -18,7 +18,7 @@ noise, holes and quantisation, while perception still sees the calibration file'
 from dataclasses import dataclass
 import math
 import os
-from typing import List, Optional, Sequence
+from typing import List, Optional, Sequence, Union
 
 import numpy as np
 import pybullet as p
@@ -27,7 +27,8 @@ import pybullet_data
 from tvf_executor.robot import load_robot_description, RobotDescription
 from tvf_perception.camera import CameraModel
 from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
-                                   load_background_filter)
+                                   load_background_filter, load_robust_fusion,
+                                   RobustFusionConfig)
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_sim_bridge.metrics import PlacementScore, score_placement
 from tvf_sim_bridge.oracle import moved_pose
@@ -96,7 +97,10 @@ class SimWorld:
 
     def __init__(self, workspace: Workspace = None, cameras: Sequence[CameraModel] = None,
                  with_robot: bool = True, background: BackgroundFilter = None,
-                 sensor_model: Optional[SensorModelConfig] = None):
+                 sensor_model: Optional[SensorModelConfig] = None,
+                 robust: Union[RobustFusionConfig, None, str] = 'config'):
+        """`robust`: the fusion's RobustFusionConfig, None for the exact max-height fusion,
+        or 'config' (default) for what tvf_perception's perception.yaml says."""
         self.workspace = workspace if workspace is not None else load_workspace()
         self.cameras: List[CameraModel] = list(cameras) if cameras is not None \
             else load_sim_cameras()
@@ -105,6 +109,12 @@ class SimWorld:
         for camera in self.cameras:
             check_renderable(camera)
         self.background = background if background is not None else load_background_filter()
+        if isinstance(robust, str) and robust == 'config':
+            robust = load_robust_fusion()
+        if robust is not None and not isinstance(robust, RobustFusionConfig):
+            raise ValueError(f"robust must be a RobustFusionConfig, None or 'config', got "
+                             f'{robust!r}')
+        self.robust: Optional[RobustFusionConfig] = robust
         if sensor_model is not None and not isinstance(sensor_model, SensorModelConfig):
             raise ValueError(f'sensor_model must be a SensorModelConfig or None, got '
                              f'{type(sensor_model).__name__}')
@@ -352,7 +362,7 @@ class SimWorld:
         """The fused top-down observation, through the same fusion and background filter as
         the real cell (rendering only the pixels that see the workspace)."""
         return fuse_views(self.render_views(workspace_only=True), self.workspace,
-                          self.background)
+                          self.background, self.robust)
 
     # --- data-generation primitive ----------------------------------------------------
     def _top_hits(self, points_xy: np.ndarray) -> List[tuple]:
