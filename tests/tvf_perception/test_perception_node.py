@@ -3,6 +3,7 @@ bad sets refused; and the sim bridge feeding it in one executor."""
 
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 import pytest
@@ -15,7 +16,8 @@ import yaml
 from tests.ros_fixtures import RosHarness
 from tvf_perception import ros_interfaces
 from tvf_perception.config_files import package_config_path
-from tvf_perception.fusion import CameraView, fuse_views, load_background_filter
+from tvf_perception.fusion import (CameraView, fuse_views, load_background_filter,
+                                   load_robust_fusion)
 from tvf_perception.image_messages import array_to_image, depth_to_metres, image_to_array
 from tvf_perception.perception_node import PerceptionNode
 from tvf_perception.workspace import load_workspace
@@ -129,7 +131,8 @@ def test_the_heightmap_is_the_fusion_of_the_synchronised_views(ros, views):
         images.update(_images([view], _stamp(index * 3_000_000)))
     feed.send_images(images)
     assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
-    expected = fuse_views(views, load_workspace(), load_background_filter())
+    expected = fuse_views(views, load_workspace(), load_background_filter(),
+                          load_robust_fusion())
     assert expected.observation.height_m.max() > 0.07  # two layers of blocks
     _assert_map_equals(color_log, height_log, expected, STAMP_NS)  # the oldest stamp
     assert node.published_count == 1 and node.rejected_count == 0
@@ -145,7 +148,8 @@ def test_bgr8_colour_and_16uc1_millimetre_depth_subscribed_reliably(ros, views):
     quantised = [CameraView(camera=view.camera, color=view.color,
                             depth_m=depth_to_metres(depth_to_millimetres(view.depth_m), '16UC1'))
                  for view in views]
-    expected = fuse_views(quantised, load_workspace(), load_background_filter())
+    expected = fuse_views(quantised, load_workspace(), load_background_filter(),
+                          load_robust_fusion())
     _assert_map_equals(color_log, height_log, expected, STAMP_NS)
 
 
@@ -177,7 +181,6 @@ def _mono_colour(infos, images):
 @pytest.mark.parametrize('corrupt, error', [
     (_wrong_size, "camera 'left': colour image is 320 x 240, the calibration 640 x 480"),
     (_no_camera_info, "camera 'right': no camera_info received on /right/color/camera_info"),
-    (_all_nan_depth, "camera 'front': the depth image has no valid pixel"),
     (_other_intrinsics, "camera 'left': camera_info K"),
     (_mono_colour, "camera 'front': colour images must be rgb8 or bgr8"),
 ])
@@ -265,7 +268,8 @@ def test_a_wrist_camera_takes_the_hand_pose_nearest_its_stamp(ros, views, tmp_pa
     ros.spin_for(0.1)
     feed.send_images(_images([wrist_view], _stamp(1_000_000_000)))
     assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
-    expected = fuse_views([front], load_workspace(), load_background_filter())
+    expected = fuse_views([front], load_workspace(), load_background_filter(),
+                          load_robust_fusion())
     _assert_map_equals(color_log, height_log, expected, STAMP_NS + 1_000_000_000)
 
 
@@ -296,3 +300,91 @@ def test_the_sim_bridge_feeds_perception_in_one_executor(ros):
             assert height[row, col] == pytest.approx(high, abs=0.003)
     assert clean >= len(poses) - 1
     assert node.rejected_count == 0
+
+
+def test_a_camera_without_valid_depth_is_left_out_and_named(ros, views, capfd):
+    node = _perception(ros, camera_info_grace_s=0.0, self_check_on_start=False)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    color_log, height_log = _heightmap_logs(ros)
+    infos, images = _infos(views, _stamp()), _images(views, _stamp())
+    _all_nan_depth(infos, images)
+    feed.send_infos(node, infos)
+    feed.send_images(images)
+    assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
+    blind = [CameraView(views[0].camera, views[0].color,
+                        np.full_like(views[0].depth_m, np.nan))] + list(views[1:])
+    expected = fuse_views(blind, load_workspace(), load_background_filter(),
+                          load_robust_fusion())
+    assert [report.camera for report in expected.skipped] == ['front']
+    _assert_map_equals(color_log, height_log, expected, STAMP_NS)
+    assert expected.observation.height_m.max() > 0.07  # the blocks are still there
+    assert "camera 'front' left out of the map: no valid depth" in capfd.readouterr().err
+
+
+def _calibration_with_left_moved(tmp_path, rotation_deg=0.0, lift_m=0.0):
+    """A copy of the sim calibration whose left camera is tilted about its optical x axis
+    (horizontal for these cameras) and lifted, as if the calibration were that far off."""
+    from tvf_perception.camera import load_calibration, matrix_to_quat_xyzw
+    from tvf_sim_bridge.sensor_model import rotation_from_vector
+    data = yaml.safe_load(Path(SIM_CALIBRATION).read_text())
+    left = {camera.name: camera for camera in load_calibration(SIM_CALIBRATION)}['left']
+    pose = left.optical_in_parent.copy()
+    pose[:3, :3] = pose[:3, :3] @ rotation_from_vector([np.radians(rotation_deg), 0.0, 0.0])
+    pose[2, 3] += lift_m
+    for entry in data['cameras']:
+        if entry['camera_name'] == 'left':
+            entry['pose_in_parent'] = {'position': pose[:3, 3].tolist(),
+                                       'quat_xyzw': matrix_to_quat_xyzw(pose[:3, :3]).tolist()}
+    path = tmp_path / 'cameras.yaml'
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize('rotation_deg, lift_m', [(1.0, 0.0), (0.0, 0.01)])
+def test_self_check_names_the_camera_and_refinement_relevels_it(ros, views, tmp_path,
+                                                                rotation_deg, lift_m):
+    calibration = _calibration_with_left_moved(tmp_path, rotation_deg, lift_m)
+    node = _perception(ros, calibration=calibration, camera_info_grace_s=0.0)
+    diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    feed.send_infos(node, _infos(views, _stamp()))
+    feed.send_images(_images(views, _stamp()))
+    # The start-up check runs on the first set.
+    assert ros.spin_until(lambda: len(diagnostics) > 0, timeout_s=5.0)
+    levels = {status.hardware_id: status.level for status in diagnostics.latest.status}
+    assert levels == {'front': DiagnosticStatus.OK, 'left': DiagnosticStatus.WARN,
+                      'right': DiagnosticStatus.OK}
+    response = ros.call(Trigger, ros_interfaces.CALIBRATION_CHECK_SERVICE, Trigger.Request())
+    assert not response.success and "camera 'left': calibration off" in response.message
+
+    response = ros.call(Trigger, ros_interfaces.CALIBRATION_REFINE_SERVICE, Trigger.Request())
+    assert response.success, response.message
+    assert "refined ['left']" in response.message
+    backups = list(tmp_path.glob('cameras.yaml.*.bak'))
+    assert len(backups) == 1 and backups[0].read_text() != calibration.read_text()
+    # The refined file is back within millimetres and hundredths of a degree of the truth.
+    from tvf_perception.camera import load_calibration
+    refined = {camera.name: camera for camera in load_calibration(calibration)}['left']
+    truth = {camera.name: camera for camera in load_calibration(SIM_CALIBRATION)}['left']
+    tilt = np.degrees(np.arccos(np.clip(
+        refined.optical_in_parent[:3, 2] @ truth.optical_in_parent[:3, 2], -1, 1)))
+    assert tilt < 0.05
+    assert abs(refined.optical_in_parent[2, 3] - truth.optical_in_parent[2, 3]) < 0.002
+
+    feed.send_infos(node, _infos(views, _stamp(1_000_000_000)))
+    feed.send_images(_images(views, _stamp(1_000_000_000)))
+    assert ros.spin_until(lambda: node.published_count >= 2, timeout_s=5.0)
+    response = ros.call(Trigger, ros_interfaces.CALIBRATION_CHECK_SERVICE, Trigger.Request())
+    assert response.success, response.message
+
+
+def test_self_check_is_quiet_on_the_exact_calibration(ros, views):
+    node = _perception(ros, camera_info_grace_s=0.0)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    feed.send_infos(node, _infos(views, _stamp()))
+    feed.send_images(_images(views, _stamp()))
+    assert ros.spin_until(lambda: node.published_count >= 1, timeout_s=5.0)
+    response = ros.call(Trigger, ros_interfaces.CALIBRATION_CHECK_SERVICE, Trigger.Request())
+    assert response.success, response.message
+    response = ros.call(Trigger, ros_interfaces.CALIBRATION_REFINE_SERVICE, Trigger.Request())
+    assert response.success and 'nothing refined' in response.message

@@ -52,6 +52,27 @@ def quat_xyzw_to_matrix(quat_xyzw) -> np.ndarray:
     ])
 
 
+def matrix_to_quat_xyzw(rotation) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a 3 x 3 rotation matrix (Shepperd's method)."""
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = float(np.trace(m))
+    if trace > max(m[0, 0], m[1, 1], m[2, 2]):
+        w = 0.5 * np.sqrt(1.0 + trace)
+        quat = np.array([(m[2, 1] - m[1, 2]), (m[0, 2] - m[2, 0]), (m[1, 0] - m[0, 1]),
+                         4.0 * w * w]) / (4.0 * w)
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        r = np.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k, k], 0.0))
+        quat = np.zeros(4)
+        quat[i] = 0.5 * r
+        quat[j] = (m[j, i] + m[i, j]) / (2.0 * r)
+        quat[k] = (m[k, i] + m[i, k]) / (2.0 * r)
+        quat[3] = (m[k, j] - m[j, k]) / (2.0 * r)
+    quat /= np.linalg.norm(quat)
+    return -quat if quat[3] < 0 else quat
+
+
 def pose_matrix(position, quat_xyzw) -> np.ndarray:
     """4 x 4 homogeneous transform from a position and an (x, y, z, w) quaternion."""
     transform = np.eye(4)

@@ -340,6 +340,23 @@ def _highest_points(view: CameraView, pose: np.ndarray,
     return best_height, best_pixel
 
 
+def view_points_in_base(view: CameraView, workspace: Workspace,
+                        max_points: Optional[int] = None) -> np.ndarray:
+    """(3, N) base-frame points of a view's valid depth pixels that can see the workspace box
+    (at most `max_points`, evenly strided), as the calibration places them."""
+    if not isinstance(view, CameraView):
+        raise ValueError(f'view must be a CameraView, got {type(view).__name__}')
+    pose = _pose_in_base(view.camera, workspace)
+    geometry = _view_geometry(view.camera.intrinsics, tuple(pose.ravel().tolist()), workspace)
+    near, far = (float(limit) for limit in view.camera.depth_range_m)
+    depth = view.depth_m.reshape(-1)[geometry.pixels]
+    with np.errstate(invalid='ignore'):
+        index = np.flatnonzero((depth > near) & (depth < far))
+    if max_points is not None and len(index) > max_points:
+        index = index[::-(-len(index) // max_points)]
+    return geometry.origin[:, None] + geometry.directions[:, index] * depth[index]
+
+
 def fuse_views(views: Sequence[CameraView], workspace: Workspace,
                background: Optional[BackgroundFilter] = None,
                robust: Optional[RobustFusionConfig] = None) -> FusedHeightmap:
@@ -415,9 +432,8 @@ def _robust_view(view: CameraView, pose: np.ndarray, workspace: Workspace,
             camera.name, False, None, f'no valid depth over the workspace (all NaN, 0 or '
             f'outside {near:g}..{far:g} m)')
     origin, directions = geometry.origin, geometry.directions
-    sample = valid_index[::-(-len(valid_index) // config.table.sample_points)]
-    sample_points = origin[:, None] + directions[:, sample] * depth[sample]  # (3, S)
-    plane = fit_table_plane(sample_points, workspace.center, config.table)
+    plane = fit_table_plane(view_points_in_base(view, workspace, config.table.sample_points),
+                            workspace.center, config.table)
     if plane is None:
         return None, None, None, 0.0, CameraFusionReport(
             camera.name, False, None, f'no table plane within {config.table.max_tilt_deg:g} '

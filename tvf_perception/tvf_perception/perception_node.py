@@ -35,14 +35,27 @@ For `camera_info_grace_s` after start, a set that lacks a camera_info is skipped
 error like the others.
 
 Output: the fused map (tvf_perception.fusion.fuse_views with the background filter of the
-parameters min_height_m and min_value) on `heightmap_color_topic` (rgb8) and
-`heightmap_height_topic` (32FC1, metres above the table), both latched, with ONE stamp,
-the oldest stamp of the set (every image of the map was taken at or after it), and
-frame_id = the workspace frame.
+parameters min_height_m and min_value, and with `robust_fusion` the robust fusion of
+config/perception.yaml) on `heightmap_color_topic` (rgb8) and `heightmap_height_topic`
+(32FC1, metres above the table), both latched, with ONE stamp, the oldest stamp of the set
+(every image of the map was taken at or after it), and frame_id = the workspace frame.
+With the robust fusion, a camera that sees no table (no valid depth, a covered lens, depth
+at one value) is left out of the map with a throttled warning naming it; the others still
+fuse. A set in which no camera is usable is refused.
+
+Calibration self-check (tvf_perception.calibration_check): on the first fused set after
+start (`self_check_on_start`) and on a std_srvs/Trigger call of `check_service`, each
+camera's table plane is compared with its calibration: tilt, height offset and residual
+per camera go to the log (a warning past `self_check_max_tilt_deg` /
+`self_check_max_height_offset_m`, naming the camera) and to diagnostic_msgs/DiagnosticArray
+on `diagnostics_topic`. A Trigger call of `refine_service` re-levels every camera that
+warns to its table, writes the calibration file with the refined poses atomically (the old
+one kept beside it as `<file>.<UTC time>.bak`) and fuses with them from then on.
 """
 
 from typing import Dict, List, Optional
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
@@ -53,12 +66,16 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
+from std_srvs.srv import Trigger
 
 from tvf_perception import ros_interfaces
+from tvf_perception.calibration_check import (check_views, ERROR, OK, refine_camera,
+                                              SelfCheckConfig, write_refined_calibration)
 from tvf_perception.camera import CameraModel, load_calibration, pose_matrix
 from tvf_perception.frame_sync import FrameSync, StampedHistory, SyncedSet
 from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
-                                   load_background_filter)
+                                   load_background_filter, load_robust_fusion,
+                                   RobustFusionConfig)
 from tvf_perception.image_messages import (array_to_image, color_to_rgb, depth_to_metres,
                                            image_to_array, ImageEncodingError)
 from tvf_perception.workspace import load_workspace
@@ -92,6 +109,8 @@ class PerceptionNode(Node):
         super().__init__('perception', **kwargs)
         read_only = ParameterDescriptor(read_only=True)
         default_filter = load_background_filter()
+        default_robust = load_robust_fusion()
+        default_check = SelfCheckConfig()
 
         def declare(name, default):
             return self.declare_parameter(name, default, read_only).value
@@ -111,19 +130,37 @@ class PerceptionNode(Node):
         min_value = float(declare('min_value', default_filter.min_value))
         color_out = declare('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC)
         height_out = declare('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC)
+        robust_fusion = declare('robust_fusion', default_robust is not None)
+        self_check_on_start = declare('self_check_on_start', True)
+        max_tilt_deg = float(declare('self_check_max_tilt_deg', default_check.max_tilt_deg))
+        max_offset_m = float(declare('self_check_max_height_offset_m',
+                                     default_check.max_height_offset_m))
+        check_service = declare('check_service', ros_interfaces.CALIBRATION_CHECK_SERVICE)
+        refine_service = declare('refine_service', ros_interfaces.CALIBRATION_REFINE_SERVICE)
+        diagnostics_topic = declare('diagnostics_topic', ros_interfaces.DIAGNOSTICS_TOPIC)
 
         if not calibration_file:
             raise ValueError('parameter calibration_file is required: the camera calibration '
                              'YAML of this cell (tvf_sim_bridge/config/sim_cameras.yaml in '
                              'simulation)')
-        if not isinstance(reliable_images, bool):
-            raise ValueError(f'parameter reliable_images must be a bool, got {reliable_images!r}')
+        for name, value in (('reliable_images', reliable_images),
+                            ('robust_fusion', robust_fusion),
+                            ('self_check_on_start', self_check_on_start)):
+            if not isinstance(value, bool):
+                raise ValueError(f'parameter {name} must be a bool, got {value!r}')
         for name, value in (('sync_tolerance_s', sync_tolerance_s),
                             ('hand_pose_tolerance_s', hand_pose_tolerance_s),
                             ('camera_info_grace_s', info_grace_s)):
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f'parameter {name} must be a finite number >= 0, got {value}')
+        self.calibration_file = calibration_file
         self.cameras: List[CameraModel] = load_calibration(calibration_file)
+        self.robust = (default_robust or RobustFusionConfig()) if robust_fusion else None
+        self.self_check_config = SelfCheckConfig(max_tilt_deg=max_tilt_deg,
+                                                 max_height_offset_m=max_offset_m)
+        self._check_pending = self_check_on_start
+        self._last_views: Optional[List[CameraView]] = None
+        self.last_checks = []
         self.workspace = load_workspace(workspace_file or None)
         self.background = BackgroundFilter(min_height_m=min_height_m, min_value=min_value)
         base = self.workspace.frame_id
@@ -146,6 +183,9 @@ class PerceptionNode(Node):
 
         self._color_pub = self.create_publisher(Image, color_out, ros_interfaces.LATCHED_QOS)
         self._height_pub = self.create_publisher(Image, height_out, ros_interfaces.LATCHED_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, diagnostics_topic, 10)
+        self.create_service(Trigger, check_service, self._on_check)
+        self.create_service(Trigger, refine_service, self._on_refine)
         qos = RELIABLE_SENSOR_QOS if reliable_images else ros_interfaces.SENSOR_QOS
         for camera in self.cameras:
             name = camera.name
@@ -210,6 +250,12 @@ class PerceptionNode(Node):
         except (FrameSetError, ImageEncodingError) as error:
             self._reject(f'heightmap skipped: {error}')
             return
+        for report in fused.skipped:
+            self.get_logger().warning(f'camera {report.camera!r} left out of the map: '
+                                      f'{report.message}', throttle_duration_sec=_THROTTLE_S)
+        if self._check_pending:
+            self._check_pending = False
+            self.run_self_check()
         stamp = Time(nanoseconds=synced.stamp_ns).to_msg()
         frame = self.workspace.frame_id
         observation = fused.observation
@@ -221,9 +267,90 @@ class PerceptionNode(Node):
         """The heightmap of a synchronised set; FrameSetError when it must not be fused."""
         views = [self._view(camera, synced) for camera in self.cameras]
         try:
-            return fuse_views(views, self.workspace, self.background)
+            fused = fuse_views(views, self.workspace, self.background, self.robust)
         except ValueError as error:
             raise FrameSetError(str(error)) from error
+        if len(fused.skipped) == len(views):
+            raise FrameSetError('no camera is usable: ' + '; '.join(
+                f'camera {report.camera!r}: {report.message}' for report in fused.skipped))
+        self._last_views = views
+        return fused
+
+    # --- calibration self-check ---------------------------------------------------------
+    def run_self_check(self) -> list:
+        """Check every camera of the latest fused set against the table; log and publish
+        diagnostics. Returns the CameraChecks (empty before the first set)."""
+        if self._last_views is None:
+            return []
+        checks = check_views(self._last_views, self.workspace, self.self_check_config)
+        self.last_checks = checks
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        for check in checks:
+            status = DiagnosticStatus()
+            status.name = f'perception: camera {check.camera} calibration'
+            status.hardware_id = check.camera
+            status.level = {OK: DiagnosticStatus.OK, ERROR: DiagnosticStatus.ERROR}.get(
+                check.level, DiagnosticStatus.WARN)
+            status.message = check.message
+            status.values = [KeyValue(key=key, value='' if value is None else f'{value:.6g}')
+                             for key, value in (('tilt_deg', check.tilt_deg),
+                                                ('height_offset_m', check.height_offset_m),
+                                                ('residual_m', check.residual_m))]
+            array.status.append(status)
+            # One call site per severity: rclpy's logger refuses to change it at one site.
+            text = f'calibration self-check: {check.message}'
+            if check.level == OK:
+                self.get_logger().info(text)
+            elif check.level == ERROR:
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
+        self._diagnostics_pub.publish(array)
+        return checks
+
+    def _on_check(self, request, response):
+        checks = self.run_self_check()
+        response.success = bool(checks) and all(check.ok for check in checks)
+        response.message = '; '.join(check.message for check in checks) if checks \
+            else 'no fused camera set yet: nothing to check'
+        return response
+
+    def _on_refine(self, request, response):
+        checks = self.run_self_check()
+        if not checks:
+            response.success, response.message = False, 'no fused camera set yet'
+            return response
+        by_name = {camera.name: camera for camera in self.cameras}
+        refined, problems = {}, []
+        for check in checks:
+            if check.level == OK:
+                continue
+            try:
+                refined[check.camera] = refine_camera(by_name[check.camera], check,
+                                                      self.workspace.frame_id)
+            except ValueError as error:
+                problems.append(str(error))
+        if not refined:
+            response.success = not problems
+            response.message = '; '.join(problems) or 'every camera is within the thresholds: ' \
+                'nothing refined'
+            return response
+        try:
+            backup = write_refined_calibration(self.calibration_file, refined)
+        except (OSError, ValueError) as error:
+            response.success = False
+            response.message = f'refined calibration not written: {error}'
+            self.get_logger().error(response.message)
+            return response
+        self.cameras = [refined.get(camera.name, camera) for camera in self.cameras]
+        self._last_views = None  # the next set is fused (and checked) with the new poses
+        self._check_pending = True
+        response.success = not problems
+        response.message = (f'refined {sorted(refined)} in {self.calibration_file} (old file '
+                            f'kept as {backup.name})' + ''.join(f'; {p}' for p in problems))
+        self.get_logger().warning(f'calibration self-check: {response.message}')
+        return response
 
     def _check_info(self, camera: CameraModel) -> None:
         info = self._infos.get(camera.name)
@@ -259,7 +386,9 @@ class PerceptionNode(Node):
         near, far = camera.depth_range_m
         with np.errstate(invalid='ignore'):
             valid = np.count_nonzero((depth_m > near) & (depth_m < far))
-        if valid == 0:
+        if valid == 0 and self.robust is None:
+            # The robust fusion leaves such a camera out and reports it; the exact one
+            # would fuse a map with that camera's cells missing.
             raise FrameSetError(f'camera {camera.name!r}: the depth image has no valid pixel '
                                 f'(all NaN, 0 or outside {near}..{far} m)')
         if camera.parent_frame != self.workspace.frame_id:

@@ -15,6 +15,10 @@ CAMERA_INFO_TOPIC = '/{camera}/color/camera_info'
 # Perception output: the fused top-down maps, one stamp for both.
 HEIGHTMAP_COLOR_TOPIC = '/tvf/heightmap/color'
 HEIGHTMAP_HEIGHT_TOPIC = '/tvf/heightmap/height'
+# Calibration self-check of the perception node (std_srvs/Trigger) and its diagnostics.
+CALIBRATION_CHECK_SERVICE = '/tvf/perception/check_calibration'
+CALIBRATION_REFINE_SERVICE = '/tvf/perception/refine_calibration'
+DIAGNOSTICS_TOPIC = '/diagnostics'
 
 # Planner.
 PICK_PLACE_TOPIC = '/tvf/planner/pick_place'

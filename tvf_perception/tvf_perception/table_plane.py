@@ -95,9 +95,8 @@ class TablePlane:
         return self.slope_x * (np.asarray(x) - self.centre_xy[0]) \
             + self.slope_y * (np.asarray(y) - self.centre_xy[1]) + self.offset_m
 
-    def leveling_transform(self, optical_centre) -> np.ndarray:
-        """4 x 4 base-frame motion that puts this plane on z = 0: rotate about the optical
-        centre so the normal is vertical, then shift the plane's centre point to z = 0."""
+    def leveling_rotation(self) -> np.ndarray:
+        """The smallest rotation that turns this plane's normal to vertical."""
         normal = self.normal
         up = np.array([0.0, 0.0, 1.0])
         axis = np.cross(normal, up)
@@ -107,12 +106,24 @@ class TablePlane:
             k = axis / sine
             skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
             rotation = np.eye(3) + sine * skew + (1.0 - cosine) * skew @ skew
+        return rotation
+
+    def height_after_leveling(self, optical_centre) -> float:
+        """Height of the plane once the camera is turned about its optical centre so that
+        the plane is level: the part of the error that a vertical shift explains."""
         origin = np.asarray(optical_centre, dtype=np.float64)
         centre = np.array([self.centre_xy[0], self.centre_xy[1], self.offset_m])
-        moved = rotation @ (centre - origin) + origin
+        return float((self.leveling_rotation() @ (centre - origin) + origin)[2])
+
+    def leveling_transform(self, optical_centre) -> np.ndarray:
+        """4 x 4 base-frame motion that puts this plane on z = 0: rotate about the optical
+        centre so the normal is vertical, then shift the plane down to z = 0."""
+        rotation = self.leveling_rotation()
+        origin = np.asarray(optical_centre, dtype=np.float64)
         transform = np.eye(4)
         transform[:3, :3] = rotation
-        transform[:3, 3] = origin - rotation @ origin - np.array([0.0, 0.0, moved[2]])
+        transform[:3, 3] = origin - rotation @ origin \
+            - np.array([0.0, 0.0, self.height_after_leveling(origin)])
         return transform
 
 
