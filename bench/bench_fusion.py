@@ -1,8 +1,11 @@
 """Benchmark `fuse_views`: three 480 x 640 sim cameras into the workspace grid.
 
 The views are rendered analytically (a table plane and a few yawed boxes, ray cast with
-the calibration's pinhole model), so the benchmark needs no simulator. Writes
-bench/results/fusion.json (or --output) atomically.
+the calibration's pinhole model), so the benchmark needs no simulator. The exact
+max-height fusion is timed on the exact views; the robust fusion (perception.yaml's, what
+the node and the simulator run) on the exact views and on the same views through the
+sensor model's d4xx_combined profile (noise, holes, edge effects, one camera off its
+calibration). Writes bench/results/fusion.json (or --output) atomically.
 
     .venv/bin/python bench/bench_fusion.py [--runs 100] [--output PATH]
 """
@@ -21,8 +24,10 @@ import numpy as np
 
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.config_files import package_config_path
-from tvf_perception.fusion import CameraView, fuse_views, load_background_filter
+from tvf_perception.fusion import (CameraView, fuse_views, load_background_filter,
+                                   load_robust_fusion)
 from tvf_perception.workspace import load_workspace
+from tvf_sim_bridge.sensor_model import load_sensor_model_config, SensorModel
 
 DEFAULT_OUTPUT = Path(__file__).resolve().parent / 'results' / 'fusion.json'
 TABLE_COLOR = (90, 90, 96)
@@ -105,16 +110,16 @@ def write_json_atomically(path: Path, payload: dict) -> None:
         raise
 
 
-def time_fusion(views, workspace, background, runs: int, warmup: int) -> dict:
+def time_fusion(views, workspace, background, runs: int, warmup: int, robust=None) -> dict:
     start = time.perf_counter()
-    fused = fuse_views(views, workspace, background)
+    fused = fuse_views(views, workspace, background, robust)
     cold_ms = 1e3 * (time.perf_counter() - start)  # includes building the ray caches
     for _ in range(warmup):
-        fuse_views(views, workspace, background)
+        fuse_views(views, workspace, background, robust)
     times_ms = []
     for _ in range(runs):
         start = time.perf_counter()
-        fuse_views(views, workspace, background)
+        fuse_views(views, workspace, background, robust)
         times_ms.append(1e3 * (time.perf_counter() - start))
     return {
         'median_ms': float(np.median(times_ms)),
@@ -152,6 +157,19 @@ def main(argv=None) -> dict:
 
     result = time_fusion(views, headline, background, args.runs, args.warmup)
     intrinsics = cameras[0].intrinsics
+    robust = load_robust_fusion()
+    sensor = SensorModel(load_sensor_model_config('d4xx_combined'))
+    noisy = []
+    for camera in cameras:
+        mounted = render_view(sensor.render_camera(camera),
+                              random_scene(np.random.default_rng(args.seed)))
+        color, depth = sensor.apply(mounted.color, mounted.depth_m, camera.depth_range_m)
+        noisy.append(CameraView(camera=camera, color=color, depth_m=depth))
+    result['robust'] = time_fusion(views, headline, background, args.runs, args.warmup, robust)
+    result['robust_d4xx_combined'] = time_fusion(noisy, headline, background, args.runs,
+                                                 args.warmup, robust)
+    result['robust_configured_grid'] = time_fusion(noisy, configured, background, args.runs,
+                                                   args.warmup, robust)
     result.update({
         'runs': args.runs,
         'resolution': [intrinsics.height, intrinsics.width],

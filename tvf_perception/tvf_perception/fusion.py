@@ -66,6 +66,11 @@ _ROI_MARGIN_PX = 1.0
 BELOW_FLOOR_TOLERANCE_M = 0.002
 # Fixed cameras hit the cache every time; a wrist camera adds one entry per capture pose.
 _GEOMETRY_CACHE_SIZE = 16
+# Colour channels packed into one integer for one bincount (see _robust_view).
+_COLOR_SHIFTS = np.array([0, 17, 34], dtype=np.int64)
+_COLOR_PACKING = np.left_shift(1, _COLOR_SHIFTS)
+_COLOR_FIELD = (1 << 17) - 1
+_PACKED_COLOR_MAX_POINTS = _COLOR_FIELD // 255
 
 
 @dataclass(frozen=True)
@@ -432,7 +437,8 @@ def _robust_view(view: CameraView, pose: np.ndarray, workspace: Workspace,
             camera.name, False, None, f'no valid depth over the workspace (all NaN, 0 or '
             f'outside {near:g}..{far:g} m)')
     origin, directions = geometry.origin, geometry.directions
-    plane = fit_table_plane(view_points_in_base(view, workspace, config.table.sample_points),
+    sample = valid_index[::-(-len(valid_index) // config.table.sample_points)]
+    plane = fit_table_plane(origin[:, None] + directions[:, sample] * depth[sample],
                             workspace.center, config.table)
     if plane is None:
         return None, None, None, 0.0, CameraFusionReport(
@@ -462,11 +468,17 @@ def _robust_view(view: CameraView, pose: np.ndarray, workspace: Workspace,
     mean_height = np.full(cells, np.nan)
     mean_height[seen] = np.bincount(top_cell, weights=height[top], minlength=cells)[seen] \
         / count[seen]
-    colors = view.color.reshape(-1, 3)[geometry.pixels[keep[top]]]  # (M, 3)
-    mean_color = np.zeros((cells, 3))
-    for channel in range(3):
-        mean_color[seen, channel] = np.bincount(
-            top_cell, weights=colors[:, channel], minlength=cells)[seen] / count[seen]
+    colors = view.color.reshape(-1, 3)[geometry.pixels[keep[top]]]  # (M, 3) uint8
+    if count.max(initial=0) <= _PACKED_COLOR_MAX_POINTS:
+        # The three channels summed by one bincount, packed 17 bits apart: exact in
+        # float64's 53 bits while a cell has at most _PACKED_COLOR_MAX_POINTS points.
+        packed = np.bincount(top_cell, weights=colors.astype(np.int64) @ _COLOR_PACKING,
+                             minlength=cells).astype(np.int64)
+        sums = (packed[:, None] >> _COLOR_SHIFTS) & _COLOR_FIELD  # (cells, 3)
+    else:
+        sums = np.stack([np.bincount(top_cell, weights=colors[:, channel], minlength=cells)
+                         for channel in range(3)], axis=1)
+    mean_color = (sums / np.maximum(count, 1)[:, None]).astype(np.float32)
     return mean_height, mean_color, count, band, CameraFusionReport(camera.name, True, plane)
 
 
@@ -492,22 +504,29 @@ def _fuse_robust(views, poses, workspace: Workspace, background: Optional[Backgr
     seen = ~np.isnan(stacked)
     seen_count = seen.sum(axis=0)
     valid = seen_count > 0
-    filled = np.where(seen, stacked, -np.inf)
-    ordered = -np.sort(-filled, axis=0)  # (V, cells), descending
-    top = ordered[0]
+    filled = np.where(seen, stacked, -np.inf)  # (V, cells)
+    top = filled.max(axis=0)
     if len(heights) > 1:
         # The highest camera alone is outvoted when another camera saw the cell.
+        second = filled.copy()
+        second[filled.argmax(axis=0), np.arange(filled.shape[1])] = -np.inf
+        second = second.max(axis=0)
         with np.errstate(invalid='ignore'):
-            outvoted = (seen_count > 1) & (ordered[0] - ordered[1] > config.agreement_m)
-        top = np.where(outvoted, ordered[1], ordered[0])
+            outvoted = (seen_count > 1) & (top - second > config.agreement_m)
+        top = np.where(outvoted, second, top)
     with np.errstate(invalid='ignore'):
         member = seen & (filled <= top) & (filled >= top - max(bands))  # (V, cells)
-    weight = member * np.stack(counts)  # (V, cells)
-    total = np.maximum(weight.sum(axis=0), 1)
-    fused = np.where(member, stacked, 0.0)
-    fused = (weight * fused).sum(axis=0) / total
-    color_sum = np.einsum('vc,vck->ck', weight.astype(np.float64), np.stack(colors))
-    color = np.floor(color_sum / total[:, None] + 0.5)
+    total = np.zeros(len(top))
+    height_sum = np.zeros(len(top))
+    color_sum = np.zeros((len(top), 3), dtype=np.float32)
+    for view_index, (count, color) in enumerate(zip(counts, colors)):
+        weight = np.where(member[view_index], count, 0)
+        total += weight
+        height_sum += weight * np.where(member[view_index], stacked[view_index], 0.0)
+        color_sum += weight[:, None].astype(np.float32) * color
+    total = np.maximum(total, 1)
+    fused = height_sum / total
+    color = np.floor(color_sum / total[:, None].astype(np.float32) + 0.5)
     color = np.where(valid[:, None], np.clip(color, 0, 255), 0).astype(np.uint8)
     height = np.where(valid, fused, 0.0).astype(np.float32)
     observation = Observation(color=color.reshape(workspace.rows, workspace.cols, 3),

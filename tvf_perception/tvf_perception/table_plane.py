@@ -40,7 +40,7 @@ class TablePlaneConfig:
     search_band_m: float = 0.04
     inlier_bands_m: tuple = (0.015, 0.006, 0.003)
     noise_factor: float = 3.0
-    sample_points: int = 8000
+    sample_points: int = 4000
     min_points: int = 200
     min_inlier_fraction: float = 0.3
     max_tilt_deg: float = 6.0
@@ -128,9 +128,12 @@ class TablePlane:
 
 
 def _fit(x, y, z, centre):
-    design = np.stack([x - centre[0], y - centre[1], np.ones_like(x)], axis=1)
-    solution, *_ = np.linalg.lstsq(design, z, rcond=None)
-    return solution
+    """Least-squares (slope_x, slope_y, offset) by the 3 x 3 normal equations (the points
+    are centred on the workspace, so they are well conditioned)."""
+    dx, dy = x - centre[0], y - centre[1]
+    normal = np.array([[dx @ dx, dx @ dy, dx.sum()], [dx @ dy, dy @ dy, dy.sum()],
+                       [dx.sum(), dy.sum(), float(len(x))]])
+    return np.linalg.solve(normal, np.array([dx @ z, dy @ z, z.sum()]))
 
 
 def fit_table_plane(points: np.ndarray, centre_xy, config: TablePlaneConfig = TablePlaneConfig()
