@@ -133,6 +133,8 @@ def _fit(x, y, z, centre):
     dx, dy = x - centre[0], y - centre[1]
     normal = np.array([[dx @ dx, dx @ dy, dx.sum()], [dx @ dy, dy @ dy, dy.sum()],
                        [dx.sum(), dy.sum(), float(len(x))]])
+    if np.linalg.cond(normal) > 1e12:
+        return None  # the points lie on a line: no plane
     return np.linalg.solve(normal, np.array([dx @ z, dy @ z, z.sum()]))
 
 
@@ -163,6 +165,8 @@ def fit_table_plane(points: np.ndarray, centre_xy, config: TablePlaneConfig = Ta
         if np.count_nonzero(inliers) < config.min_points:
             return None
         solution = _fit(x[inliers], y[inliers], z[inliers], centre_xy)
+        if solution is None:
+            return None
     residual = z[inliers] - (solution[0] * (x[inliers] - centre_xy[0])
                              + solution[1] * (y[inliers] - centre_xy[1]) + solution[2])
     count = int(np.count_nonzero(inliers))
