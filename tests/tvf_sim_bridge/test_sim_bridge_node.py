@@ -300,3 +300,28 @@ def test_cameras_publish_colour_depth_and_info_with_one_stamp():
             assert np.array_equal(depth == 0, expected == 0)  # the same window has no data
             assert np.mean(np.abs(depth.astype(np.int64) - expected) <= 1) > 0.99
             assert np.count_nonzero(depth) > 0.3 * depth.size
+
+
+def test_the_sensor_model_parameter_perturbs_the_published_cameras():
+    with RosHarness() as ros:
+        node = ros.add_node(SimBridgeNode(context=ros.context, parameter_overrides=[
+            Parameter('camera_rate_hz', value=5.0), Parameter('depth_encoding', value='16UC1'),
+            Parameter('joint_state_rate_hz', value=20.0),
+            Parameter('sensor_model', value='d4xx_combined'), Parameter('sensor_seed', value=3)]))
+        assert node.world.sensor is not None and node.world.sensor.config.seed == 3
+        log = ros.subscribe(Image, ros_interfaces.CAMERA_DEPTH_TOPIC.format(camera='front'),
+                            ros_interfaces.SENSOR_QOS)
+        assert ros.spin_until(lambda: len(log) >= 1, timeout_s=5.0)
+        depth, _ = image_to_array(log[0])
+        node.world.sensor = None
+        exact = depth_to_millimetres(node.world.render_views(workspace_only=True)[0].depth_m)
+        both = (depth > 0) & (exact > 0)
+        # Noise of millimetres on most pixels, and holes where the exact image has depth.
+        assert np.mean(depth[both] != exact[both]) > 0.5
+        assert np.count_nonzero((depth == 0) & (exact > 0)) > 0.02 * np.count_nonzero(exact)
+
+
+def test_an_unknown_sensor_model_is_refused_by_name():
+    with RosHarness() as ros, pytest.raises(ValueError, match="unknown sensor model profile 'x'"):
+        SimBridgeNode(context=ros.context, parameter_overrides=[
+            Parameter('camera_rate_hz', value=0.0), Parameter('sensor_model', value='x')])

@@ -29,7 +29,11 @@ and no depth) and published, all with the physics time of the capture as stamp, 
 `{camera}` topic templates: colour rgb8, depth 32FC1 metres (NaN = no data) or 16UC1
 millimetres (0 = no data) as `depth_encoding` says, and camera_info (K, P, size,
 frame_id = the camera's frame_id). Rendering three cameras takes about 0.15 s, during which
-physics waits and then catches up.
+physics waits and then catches up. `sensor_model` names a profile of
+config/sensor_model.yaml (tvf_sim_bridge.sensor_model; default 'off', exact images) and
+`sensor_seed` its seed (-1: the profile's): the cameras then render from their mounted
+poses (calibration plus the profile's calibration errors) and publish a real camera's
+noise, holes and quantisation, while camera_info and the calibration stay as they were.
 
 Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
 and `seed`: set them first, e.g. with rclpy's AsyncParameterClient):
@@ -81,6 +85,7 @@ from tvf_perception.image_messages import array_to_image
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
+from tvf_sim_bridge.sensor_model import load_sensor_model_config
 from tvf_sim_bridge.sim_cameras import load_sim_cameras
 from tvf_sim_bridge.tasks import BLOCK_SIZE_M, load_task
 from tvf_sim_bridge.trajectory_follower import JointTrajectoryCommand, TrajectoryFollower
@@ -205,8 +210,13 @@ class SimBridgeNode(Node):
         if problem:
             raise ValueError(problem)
 
+        sensor_profile = str(declare('sensor_model', 'off', read_only).value)
+        sensor_seed = int(declare('sensor_seed', -1, read_only).value)
+        sensor_model = load_sensor_model_config(
+            sensor_profile, seed=None if sensor_seed < 0 else sensor_seed)
+
         cameras = load_calibration(calibration_file) if calibration_file else load_sim_cameras()
-        self.world = SimWorld(cameras=cameras)
+        self.world = SimWorld(cameras=cameras, sensor_model=sensor_model)
         self.last_error = ''
         robot = self.world.robot
         self._joint_names = robot.arm_joint_names
