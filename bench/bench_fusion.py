@@ -116,13 +116,17 @@ def time_fusion(views, workspace, background, runs: int, warmup: int, robust=Non
     cold_ms = 1e3 * (time.perf_counter() - start)  # includes building the ray caches
     for _ in range(warmup):
         fuse_views(views, workspace, background, robust)
-    times_ms = []
+    times_ms, cpu_ms = [], []
     for _ in range(runs):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fuse_views(views, workspace, background, robust)
         times_ms.append(1e3 * (time.perf_counter() - start))
+        cpu_ms.append(1e3 * (time.process_time() - start_cpu))
     return {
         'median_ms': float(np.median(times_ms)),
+        # CPU time of this process: what a run costs when other processes share the cores
+        # (the wall-clock figures then also count the time spent waiting for one).
+        'median_cpu_ms': float(np.median(cpu_ms)),
         'p90_ms': float(np.percentile(times_ms, 90)),
         'min_ms': float(np.min(times_ms)),
         'cold_ms': cold_ms,
