@@ -21,6 +21,7 @@ import contextlib
 import fcntl
 import json
 from pathlib import Path
+import subprocess
 import sys
 import time
 
@@ -38,10 +39,23 @@ POLICIES = ('gctn', 'tvf-small', 'tvf-large')
 CLEAN = 'clean'
 
 
-def _row_summary(results: dict, row: str, exact: bool, sensor) -> dict:
+def _commit() -> str:
+    """The checkout's commit (with '+' when it has uncommitted changes), for the record."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=root, capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
+                               cwd=root, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return 'unknown'
+    return commit + ('+' if dirty.strip() else '')
+
+
+def _row_summary(results: dict, row: str, exact: bool, sensor, commit: str) -> dict:
     tasks = results['tasks']
     return {
-        'row': row, 'fusion': 'exact' if exact else 'robust',
+        'row': row, 'fusion': 'exact' if exact else 'robust', 'commit': commit,
         'sensor_model': None if sensor is None else repr(sensor),
         'success_rate': sum(t['success_rate'] for t in tasks.values()) / len(tasks),
         'mean_progress': sum(t['mean_progress'] for t in tasks.values()) / len(tasks),
@@ -130,6 +144,7 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
+    commit = _commit()
     command = 'bench/bench_robustness.py ' + ' '.join(sys.argv[1:] if argv is None else argv)
     with tqdm(total=len(args.policies) * len(args.rows) * len(specs) * args.episodes,
               unit='episode', file=sys.stderr) as progress:
@@ -143,7 +158,7 @@ def main(argv=None) -> int:
                     progress.set_description(f'{policy_name} {row}')
                     results = evaluate_policy(policy, specs, args.episodes, world,
                                               base_seed=args.seed, progress=progress)
-                summary = _row_summary(results, row, args.exact_fusion, sensors[row])
+                summary = _row_summary(results, row, args.exact_fusion, sensors[row], commit)
                 key = row + (' (exact fusion)' if args.exact_fusion else '')
                 store(args.output, policy_name, key, summary, command)
                 print(f'{policy_name} {key}: success {100 * summary["success_rate"]:.1f} %, '
