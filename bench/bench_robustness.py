@@ -13,7 +13,10 @@ goal observation of each episode is made through the same cameras, as on a real 
 
 Results accumulate in the output JSON (keyed by policy, then row), written atomically after
 every row, so separate processes (one policy each, say with OMP_NUM_THREADS=1) can fill one
-file; a Markdown table beside it shows each row next to the clean row.
+file; a Markdown table beside it shows each row next to the clean row. One row can also be
+split over processes by task (`--tasks`, each into its own `--output`) and joined with
+`--merge PART.json ... --output FILE` (the parts of a row must hold disjoint tasks, run with
+the same seeds and episodes).
 """
 
 import argparse
@@ -114,6 +117,53 @@ def store(path: Path, policy: str, row_key: str, summary: dict, command: str) ->
         atomic_write_bytes(path.with_suffix('.md'), markdown(payload).encode())
 
 
+def merge_rows(first: dict, second: dict) -> dict:
+    """One row from two parts run on disjoint tasks with the same seeds and episodes."""
+    for key in ('row', 'fusion', 'sensor_model', 'episodes_per_task', 'base_seed'):
+        if first[key] != second[key]:
+            raise ValueError(f'cannot merge rows that differ in {key}: {first[key]!r} and '
+                             f'{second[key]!r}')
+    shared = sorted(set(first['tasks']) & set(second['tasks']))
+    if shared:
+        raise ValueError(f'cannot merge rows that both hold tasks {shared}')
+    tasks = {**first['tasks'], **second['tasks']}
+    merged = dict(first, tasks=dict(sorted(tasks.items())))
+    merged['success_rate'] = sum(t['success_rate'] for t in tasks.values()) / len(tasks)
+    merged['mean_progress'] = sum(t['mean_progress'] for t in tasks.values()) / len(tasks)
+    merged['wall_time_s'] = first['wall_time_s'] + second['wall_time_s']
+    merged['commit'] = first['commit'] if first.get('commit') == second.get('commit') \
+        else f'{first.get("commit")} and {second.get("commit")}'
+    merged['planning_time_s'] = {'parts': [first['planning_time_s'],
+                                           second['planning_time_s']]}
+    return merged
+
+
+def merge(paths, output: Path) -> int:
+    """Join part files (and `output` itself, if it exists) row by row into `output`."""
+    payload = json.loads(output.read_text()) if output.is_file() else {}
+    for path in paths:
+        try:
+            part = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as error:
+            print(f'error: cannot read {path}: {error}', file=sys.stderr)
+            return 2
+        for policy, rows in part.get('results', {}).items():
+            target = payload.setdefault('results', {}).setdefault(policy, {})
+            for key, row in rows.items():
+                try:
+                    target[key] = merge_rows(target[key], row) if key in target else row
+                except ValueError as error:
+                    print(f'error: {path}: {policy} {key}: {error}', file=sys.stderr)
+                    return 2
+        for command in part.get('commands', []):
+            payload.setdefault('commands', []).append(command)
+    with _locked(output):
+        atomic_write_json(output, payload)
+        atomic_write_bytes(output.with_suffix('.md'), markdown(payload).encode())
+    print(markdown(payload), end='')
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--policies', nargs='+', default=['tvf-small', 'tvf-large'],
@@ -130,7 +180,11 @@ def main(argv=None) -> int:
     parser.add_argument('--gctn', type=Path, default=DEFAULT_GCTN)
     parser.add_argument('--vf', type=Path, default=DEFAULT_VF)
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
+    parser.add_argument('--merge', type=Path, nargs='+', default=None,
+                        help='join these part files into --output instead of running')
     args = parser.parse_args(argv)
+    if args.merge:
+        return merge(args.merge, args.output)
     try:
         specs = resolve_tasks(args.tasks)
         known = set(sensor_model_profiles())
