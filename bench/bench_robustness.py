@@ -131,7 +131,7 @@ def merge_rows(first: dict, second: dict) -> dict:
     merged['success_rate'] = sum(t['success_rate'] for t in tasks.values()) / len(tasks)
     merged['mean_progress'] = sum(t['mean_progress'] for t in tasks.values()) / len(tasks)
     merged['wall_time_s'] = first['wall_time_s'] + second['wall_time_s']
-    merged['commit'] = first['commit'] if first.get('commit') == second.get('commit') \
+    merged['commit'] = first.get('commit') if first.get('commit') == second.get('commit') \
         else f'{first.get("commit")} and {second.get("commit")}'
     merged['planning_time_s'] = {'parts': [first['planning_time_s'],
                                            second['planning_time_s']]}
