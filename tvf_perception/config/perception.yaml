@@ -33,3 +33,13 @@ robust_fusion:
     min_inlier_fraction: 0.3
     max_tilt_deg: 6.0
     max_offset_m: 0.04
+
+# Temporal filter (tvf_perception.temporal_filter): each camera's depth and colour averaged
+# per pixel over up to `frames` frames of the scene at rest; a pixel whose depth jumps by
+# more than reset_m restarts (the scene moved there). 1 = off. Used by SimWorld, which then
+# takes `frames` frames per observation when its sensor model is on; not yet by the
+# perception node. Off by default: its effect on the policies has not been measured yet
+# (docs/perception_robustness.md).
+temporal_filter:
+  frames: 1
+  reset_m: 0.025

@@ -209,12 +209,23 @@ class SensorModel:
               depth_range_m: Tuple[float, float]) -> Tuple[np.ndarray, np.ndarray]:
         """One view as the sensor would deliver it: (h, w, 3) uint8 colour and (h, w) float32
         depth in metres, NaN where there is no data. Inputs are not modified."""
-        config, rng = self.config, self._rng
         near, far = depth_range_m
         depth = np.array(depth_m, dtype=np.float32)
         with np.errstate(invalid='ignore'):
             valid = np.isfinite(depth) & (depth > near) & (depth < far)
         depth[~valid] = np.nan
+        # Only the rectangle that holds depth is worked on (a workspace-window render).
+        rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
+        out_color = np.array(color, dtype=np.uint8)
+        if len(rows):
+            window = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+            out_color[window], depth[window] = self._apply(color[window], depth[window])
+        if self.config.left_band_px:
+            depth[:, :self.config.left_band_px] = np.nan
+        return out_color, depth
+
+    def _apply(self, color: np.ndarray, depth: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        config, rng = self.config, self._rng
         if config.edge_dropout > 0 or config.flying_pixel > 0:
             depth = self._edges(depth)
         if config.depth_noise_coefficient > 0:
@@ -226,8 +237,6 @@ class SensorModel:
             holes = rng.random((rows, cols)) < config.hole_fraction
             holes = np.repeat(np.repeat(holes, size, axis=0), size, axis=1)
             depth[holes[:depth.shape[0], :depth.shape[1]]] = np.nan
-        if config.left_band_px:
-            depth[:, :config.left_band_px] = np.nan
         if config.quantize_mm:
             with np.errstate(invalid='ignore'):
                 millimetres = np.round(depth.astype(np.float64) * _MM_PER_M)

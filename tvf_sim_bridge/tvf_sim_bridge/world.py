@@ -15,7 +15,7 @@ mounted pose (calibration plus its calibration error) and its images get a real 
 noise, holes and quantisation, while perception still sees the calibration file's camera.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 import os
 from typing import List, Optional, Sequence, Union
@@ -29,6 +29,8 @@ from tvf_perception.camera import CameraModel
 from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
                                    load_background_filter, load_robust_fusion,
                                    RobustFusionConfig)
+from tvf_perception.temporal_filter import (load_temporal_filter, TemporalDepthFilter,
+                                            TemporalFilterConfig)
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_sim_bridge.metrics import PlacementScore, score_placement
 from tvf_sim_bridge.oracle import moved_pose
@@ -115,6 +117,7 @@ class SimWorld:
             raise ValueError(f"robust must be a RobustFusionConfig, None or 'config', got "
                              f'{robust!r}')
         self.robust: Optional[RobustFusionConfig] = robust
+        self.temporal: TemporalFilterConfig = load_temporal_filter()
         if sensor_model is not None and not isinstance(sensor_model, SensorModelConfig):
             raise ValueError(f'sensor_model must be a SensorModelConfig or None, got '
                              f'{type(sensor_model).__name__}')
@@ -329,11 +332,14 @@ class SimWorld:
         return tuple(self._block_ids)
 
     # --- perception -------------------------------------------------------------------
-    def render_views(self, workspace_only: bool = False) -> List[CameraView]:
+    def render_views(self, workspace_only: bool = False, frames: int = 1) -> List[CameraView]:
         """One RGB-D capture per camera, each camera's pose resolved into the base frame.
 
         With `workspace_only`, each camera renders only the window of pixels that can see
-        the workspace box (the rest: colour 0, depth NaN); the heightmap is the same.
+        the workspace box (the rest: colour 0, depth NaN); the heightmap is the same. With a
+        sensor model and `frames` > 1, each camera takes that many frames of the scene at
+        rest (one render, the sensor's faults drawn anew per frame) through the temporal
+        filter of the perception config, as the perception node does with a live camera.
         """
         if self._robot_id is not None:
             self._sync_robot_visuals()
@@ -354,15 +360,20 @@ class SimWorld:
             window = workspace_window(mounted, self.workspace) if workspace_only else None
             color, depth_m = render_rgbd(self.client_id, mounted, window)
             if self.sensor is not None:
-                color, depth_m = self.sensor.apply(color, depth_m, camera.depth_range_m)
+                exact_color, exact_depth = color, depth_m
+                temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
+                for _ in range(frames):
+                    color, depth_m = temporal.update(*self.sensor.apply(
+                        exact_color, exact_depth, camera.depth_range_m), camera.depth_range_m)
             views.append(CameraView(camera=camera, color=color, depth_m=depth_m))
         return views
 
     def observe(self) -> FusedHeightmap:
         """The fused top-down observation, through the same fusion and background filter as
         the real cell (rendering only the pixels that see the workspace)."""
-        return fuse_views(self.render_views(workspace_only=True), self.workspace,
-                          self.background, self.robust)
+        frames = self.temporal.frames if self.sensor is not None else 1
+        return fuse_views(self.render_views(workspace_only=True, frames=frames),
+                          self.workspace, self.background, self.robust)
 
     # --- data-generation primitive ----------------------------------------------------
     def _top_hits(self, points_xy: np.ndarray) -> List[tuple]:
