@@ -28,7 +28,7 @@ robust_fusion:
     search_band_m: 0.04
     inlier_bands_m: [0.015, 0.006, 0.003]
     noise_factor: 3.0
-    sample_points: 2500
+    sample_points: 8000
     min_points: 200
     min_inlier_fraction: 0.3
     max_tilt_deg: 6.0

@@ -40,7 +40,7 @@ class TablePlaneConfig:
     search_band_m: float = 0.04
     inlier_bands_m: tuple = (0.015, 0.006, 0.003)
     noise_factor: float = 3.0
-    sample_points: int = 2500
+    sample_points: int = 8000
     min_points: int = 200
     min_inlier_fraction: float = 0.3
     max_tilt_deg: float = 6.0
