@@ -96,8 +96,10 @@ def markdown(payload: dict) -> str:
 
 @contextlib.contextmanager
 def _locked(path: Path):
+    """Hold an exclusive lock beside `path` (processes sharing the file); removed after."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix('.lock'), 'w') as lock:
+    lock_path = path.with_name(f'.{path.name}.lock')
+    with open(lock_path, 'w') as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             yield
