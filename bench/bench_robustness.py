@@ -96,7 +96,7 @@ def markdown(payload: dict) -> str:
 
 @contextlib.contextmanager
 def _locked(path: Path):
-    """Hold an exclusive lock beside `path` (processes sharing the file); removed after."""
+    """Hold an exclusive lock file beside `path` (for processes sharing the results)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     lock_path = path.with_name(f'.{path.name}.lock')
     with open(lock_path, 'w') as lock:
