@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from tests.fuzz.conftest import (hostile_value, mutate_bytes, mutate_tree, single_line_naming)
+from tests.fuzz.conftest import hostile_value, mutate_bytes, mutate_tree, single_line_naming
 from tests.tvf_planner.conftest import make_episode
 from tvf_planner.learning.dataset import DatasetError, read_episode, write_episode
 

@@ -15,6 +15,28 @@ ray. Depth that is NaN, infinite, or outside the camera's open depth range (near
 
 The back-projection rays of a camera, restricted to the pixels that can see the workspace
 box at all, are cached per (intrinsics, pose, workspace), so fixed cameras pay for them once.
+
+Robust fusion (`fuse_views(..., robust=RobustFusionConfig())`, what the perception node and
+the simulator use) is built for a real RGB-D camera, whose depth is noisy, has holes and
+flying pixels, and comes through a calibration that is a few millimetres and a fraction of a
+degree off:
+- table model per camera: each camera's table plane is fitted to its own points near z = 0
+  (tvf_perception.table_plane) and the camera's points are re-levelled onto it (a rotation
+  about the optical centre and a vertical shift), so heights are measured from the table
+  that camera sees. A camera in which no table is found (covered lens, no valid depth,
+  depth at one value, a pose far off) is skipped and reported by name in `cameras`.
+- robust per-cell height per camera: the mean of the points within a band of the cell's
+  highest point, instead of that single point; its colour is their mean colour. The band is
+  `top_band_m`, widened to `noise_band_factor` times the camera's depth noise (the RMS
+  residual of its table plane), so that a noisy table averages out while an exact camera
+  keeps a stand tile's edge.
+- agreement between cameras: where two or more cameras saw a cell, a camera whose height
+  is above every other camera's by more than `agreement_m` is outvoted (a flying pixel, a
+  block seen through a wrong calibration); the fused height is the point-count weighted
+  mean of the cameras within the band of the highest confirmed height, and the colour
+  their mean colour.
+- isolated-cell clean-up: after the background filter, a foreground cell with fewer than
+  `min_neighbors` foreground cells among its 8 neighbours becomes background.
 """
 
 from dataclasses import dataclass
@@ -29,6 +51,7 @@ import yaml
 from tvf_perception.camera import CameraModel
 from tvf_perception.config_files import package_config_path
 from tvf_perception.observation import Observation
+from tvf_perception.table_plane import fit_table_plane, TablePlane, TablePlaneConfig
 from tvf_perception.workspace import Workspace
 
 # A rigid pose whose rotation is further than this from orthonormal is a broken calibration.
@@ -43,6 +66,11 @@ _ROI_MARGIN_PX = 1.0
 BELOW_FLOOR_TOLERANCE_M = 0.002
 # Fixed cameras hit the cache every time; a wrist camera adds one entry per capture pose.
 _GEOMETRY_CACHE_SIZE = 16
+# Colour channels packed into one integer for one bincount (see _robust_view).
+_COLOR_SHIFTS = np.array([0, 17, 34], dtype=np.int64)
+_COLOR_PACKING = np.left_shift(1, _COLOR_SHIFTS)
+_COLOR_FIELD = (1 << 17) - 1
+_PACKED_COLOR_MAX_POINTS = _COLOR_FIELD // 255
 
 
 @dataclass(frozen=True)
@@ -94,11 +122,67 @@ class BackgroundFilter:
 
 
 @dataclass(frozen=True)
+class RobustFusionConfig:
+    """The robust fusion's parameters (module docstring).
+
+    table: how each camera's table plane is found (TablePlaneConfig). top_band_m: a cell's
+    height in one camera is the mean of its points within this of the cell's highest point,
+    or within `noise_band_factor` times the camera's table residual if that is wider.
+    agreement_m: a camera higher than every other by more than this is outvoted. min_neighbors: a
+    foreground cell needs this many foreground cells among its 8 neighbours (0 = no
+    clean-up).
+    """
+
+    table: TablePlaneConfig = TablePlaneConfig()
+    top_band_m: float = 0.002
+    noise_band_factor: float = 3.0
+    agreement_m: float = 0.01
+    min_neighbors: int = 2
+
+    def __post_init__(self):
+        if not isinstance(self.table, TablePlaneConfig):
+            raise ValueError(f'RobustFusionConfig.table must be a TablePlaneConfig, got '
+                             f'{type(self.table).__name__}')
+        for name, high in (('top_band_m', 0.1), ('agreement_m', 0.1),
+                           ('noise_band_factor', 10.0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+                    or not 0.0 <= float(value) <= high:
+                raise ValueError(f'RobustFusionConfig.{name} must be a number in [0, {high:g}], '
+                                 f'got {value!r}')
+            object.__setattr__(self, name, float(value))
+        neighbors = self.min_neighbors
+        if isinstance(neighbors, bool) or not isinstance(neighbors, numbers.Integral) \
+                or not 0 <= neighbors <= 8:
+            raise ValueError(f'RobustFusionConfig.min_neighbors must be an integer in 0..8, got '
+                             f'{self.min_neighbors!r}')
+
+
+@dataclass(frozen=True)
+class CameraFusionReport:
+    """What the fusion made of one camera: whether it was used, the table plane it saw (its
+    tilt and height against the calibration; None without robust fusion or without a
+    table) and, when skipped, why."""
+
+    camera: str
+    used: bool
+    plane: Optional[TablePlane] = None
+    message: str = ''
+
+
+@dataclass(frozen=True)
 class FusedHeightmap:
-    """The fused observation and which cells at least one camera saw a point in."""
+    """The fused observation, which cells at least one camera saw a point in, and one report
+    per camera (in the order of the views)."""
 
     observation: Observation
     valid: np.ndarray
+    cameras: Tuple[CameraFusionReport, ...] = ()
+
+    @property
+    def skipped(self) -> Tuple[CameraFusionReport, ...]:
+        """Reports of the cameras that were left out."""
+        return tuple(report for report in self.cameras if not report.used)
 
     def __post_init__(self):
         if not isinstance(self.observation, Observation):
@@ -261,12 +345,31 @@ def _highest_points(view: CameraView, pose: np.ndarray,
     return best_height, best_pixel
 
 
+def view_points_in_base(view: CameraView, workspace: Workspace,
+                        max_points: Optional[int] = None) -> np.ndarray:
+    """(3, N) base-frame points of a view's valid depth pixels that can see the workspace box
+    (at most `max_points`, evenly strided), as the calibration places them."""
+    if not isinstance(view, CameraView):
+        raise ValueError(f'view must be a CameraView, got {type(view).__name__}')
+    pose = _pose_in_base(view.camera, workspace)
+    geometry = _view_geometry(view.camera.intrinsics, tuple(pose.ravel().tolist()), workspace)
+    near, far = (float(limit) for limit in view.camera.depth_range_m)
+    depth = view.depth_m.reshape(-1)[geometry.pixels]
+    with np.errstate(invalid='ignore'):
+        index = np.flatnonzero((depth > near) & (depth < far))
+    if max_points is not None and len(index) > max_points:
+        index = index[::-(-len(index) // max_points)]
+    return geometry.origin[:, None] + geometry.directions[:, index] * depth[index]
+
+
 def fuse_views(views: Sequence[CameraView], workspace: Workspace,
-               background: Optional[BackgroundFilter] = None) -> FusedHeightmap:
+               background: Optional[BackgroundFilter] = None,
+               robust: Optional[RobustFusionConfig] = None) -> FusedHeightmap:
     """Fuse RGB-D views into the workspace's top-down colour and height map.
 
     Cells no camera saw get height 0, colour 0 and valid False. With `background`, cells it
-    classifies as background get colour 0 and height 0 and stay valid.
+    classifies as background get colour 0 and height 0 and stay valid. With `robust`, the
+    robust fusion of the module docstring; without, each cell keeps the highest point.
     """
     if not isinstance(workspace, Workspace):
         raise ValueError(f'workspace must be a Workspace, got {type(workspace).__name__}')
@@ -279,7 +382,12 @@ def fuse_views(views: Sequence[CameraView], workspace: Workspace,
     if background is not None and not isinstance(background, BackgroundFilter):
         raise ValueError(f'background must be a BackgroundFilter or None, got '
                          f'{type(background).__name__}')
+    if robust is not None and not isinstance(robust, RobustFusionConfig):
+        raise ValueError(f'robust must be a RobustFusionConfig or None, got '
+                         f'{type(robust).__name__}')
     poses = [_pose_in_base(view.camera, workspace) for view in views]  # all checked first
+    if robust is not None:
+        return _fuse_robust(views, poses, workspace, background, robust)
 
     cells = workspace.rows * workspace.cols
     height = np.full(cells, -1.0)
@@ -305,7 +413,143 @@ def fuse_views(views: Sequence[CameraView], workspace: Workspace,
                               height_m=height.reshape(workspace.shape))
     if background is not None:
         observation = apply_background_filter(observation, background)
-    return FusedHeightmap(observation=observation, valid=valid.reshape(workspace.shape))
+    return FusedHeightmap(observation=observation, valid=valid.reshape(workspace.shape),
+                          cameras=tuple(CameraFusionReport(view.camera.name, True)
+                                        for view in views))
+
+
+def _robust_view(view: CameraView, pose: np.ndarray, workspace: Workspace,
+                 config: RobustFusionConfig):
+    """One camera's robust cell heights (NaN where unseen), mean colours and point counts,
+    all over the cells, its band (m) and its report; heights are None when it is skipped."""
+    camera = view.camera
+    geometry = _view_geometry(camera.intrinsics, tuple(pose.ravel().tolist()), workspace)
+    near, far = (float(limit) for limit in camera.depth_range_m)
+    if len(geometry.pixels) == 0:
+        return None, None, None, 0.0, CameraFusionReport(camera.name, False, None,
+                                                         'sees none of the workspace')
+    depth = view.depth_m.reshape(-1)[geometry.pixels]  # (N,) float32
+    with np.errstate(invalid='ignore'):
+        in_range = (depth > near) & (depth < far)
+    valid_index = np.flatnonzero(in_range)
+    if len(valid_index) == 0:
+        return None, None, None, 0.0, CameraFusionReport(
+            camera.name, False, None, f'no valid depth over the workspace (all NaN, 0 or '
+            f'outside {near:g}..{far:g} m)')
+    origin, directions = geometry.origin, geometry.directions
+    sample = valid_index[::-(-len(valid_index) // config.table.sample_points)]
+    plane = fit_table_plane(origin[:, None] + directions[:, sample] * depth[sample],
+                            workspace.center, config.table)
+    if plane is None:
+        return None, None, None, 0.0, CameraFusionReport(
+            camera.name, False, None, f'no table plane within {config.table.max_tilt_deg:g} '
+            f'deg and {config.table.max_offset_m * 100:g} cm of the calibration (lens covered, '
+            f'depth at one value, or the camera moved)')
+    leveling = plane.leveling_transform(origin)
+    origin = leveling[:3, :3] @ origin + leveling[:3, 3]
+    directions = leveling[:3, :3] @ directions  # (3, N)
+    with np.errstate(invalid='ignore', over='ignore'):
+        x = origin[0] + directions[0] * depth
+        y = origin[1] + directions[1] * depth
+        z = origin[2] + directions[2] * depth
+        row, col = workspace.world_to_pixel(x, y)
+        keep = np.flatnonzero(in_range & (z >= workspace.z_min - BELOW_FLOOR_TOLERANCE_M)
+                              & (z <= workspace.z_max) & workspace.pixel_in_grid(row, col))
+    cells = workspace.rows * workspace.cols
+    cell = row[keep] * workspace.cols + col[keep]
+    height = np.maximum(z[keep] - workspace.z_min, 0.0)
+    highest = np.full(cells, -np.inf)
+    np.maximum.at(highest, cell, height)
+    band = max(config.top_band_m, config.noise_band_factor * plane.residual_m)
+    top = np.flatnonzero(height >= highest[cell] - band)
+    top_cell = cell[top]
+    count = np.bincount(top_cell, minlength=cells)
+    seen = count > 0
+    mean_height = np.full(cells, np.nan)
+    mean_height[seen] = np.bincount(top_cell, weights=height[top], minlength=cells)[seen] \
+        / count[seen]
+    colors = view.color.reshape(-1, 3)[geometry.pixels[keep[top]]]  # (M, 3) uint8
+    if count.max(initial=0) <= _PACKED_COLOR_MAX_POINTS:
+        # The three channels summed by one bincount, packed 17 bits apart: exact in
+        # float64's 53 bits while a cell has at most _PACKED_COLOR_MAX_POINTS points.
+        packed = np.bincount(top_cell, weights=colors.astype(np.int64) @ _COLOR_PACKING,
+                             minlength=cells).astype(np.int64)
+        sums = (packed[:, None] >> _COLOR_SHIFTS) & _COLOR_FIELD  # (cells, 3)
+    else:
+        sums = np.stack([np.bincount(top_cell, weights=colors[:, channel], minlength=cells)
+                         for channel in range(3)], axis=1)
+    mean_color = (sums / np.maximum(count, 1)[:, None]).astype(np.float32)
+    return mean_height, mean_color, count, band, CameraFusionReport(camera.name, True, plane)
+
+
+def _fuse_robust(views, poses, workspace: Workspace, background: Optional[BackgroundFilter],
+                 config: RobustFusionConfig) -> FusedHeightmap:
+    heights, colors, counts, bands, reports = [], [], [], [], []
+    for view, pose in zip(views, poses):
+        height, color, count, band, report = _robust_view(view, pose, workspace, config)
+        reports.append(report)
+        if height is not None:
+            heights.append(height)
+            colors.append(color)
+            counts.append(count)
+            bands.append(band)
+    if not heights:
+        observation = Observation(
+            color=np.zeros((workspace.rows, workspace.cols, 3), dtype=np.uint8),
+            height_m=np.zeros(workspace.shape, dtype=np.float32))
+        return FusedHeightmap(observation=observation,
+                              valid=np.zeros(workspace.shape, dtype=bool),
+                              cameras=tuple(reports))
+    stacked = np.stack(heights)  # (V, cells), NaN where a camera saw nothing
+    seen = ~np.isnan(stacked)
+    seen_count = seen.sum(axis=0)
+    valid = seen_count > 0
+    filled = np.where(seen, stacked, -np.inf)  # (V, cells)
+    top = filled.max(axis=0)
+    if len(heights) > 1:
+        # The highest camera alone is outvoted when another camera saw the cell.
+        second = filled.copy()
+        second[filled.argmax(axis=0), np.arange(filled.shape[1])] = -np.inf
+        second = second.max(axis=0)
+        with np.errstate(invalid='ignore'):
+            outvoted = (seen_count > 1) & (top - second > config.agreement_m)
+        top = np.where(outvoted, second, top)
+    with np.errstate(invalid='ignore'):
+        member = seen & (filled <= top) & (filled >= top - max(bands))  # (V, cells)
+    total = np.zeros(len(top))
+    height_sum = np.zeros(len(top))
+    color_sum = np.zeros((len(top), 3), dtype=np.float32)
+    for view_index, (count, color) in enumerate(zip(counts, colors)):
+        weight = np.where(member[view_index], count, 0)
+        total += weight
+        height_sum += weight * np.where(member[view_index], stacked[view_index], 0.0)
+        color_sum += weight[:, None].astype(np.float32) * color
+    total = np.maximum(total, 1)
+    fused = height_sum / total
+    color = np.floor(color_sum / total[:, None].astype(np.float32) + 0.5)
+    color = np.where(valid[:, None], np.clip(color, 0, 255), 0).astype(np.uint8)
+    height = np.where(valid, fused, 0.0).astype(np.float32)
+    observation = Observation(color=color.reshape(workspace.rows, workspace.cols, 3),
+                              height_m=height.reshape(workspace.shape))
+    if background is not None:
+        observation = apply_background_filter(observation, background)
+        if config.min_neighbors > 0:
+            observation = _remove_isolated_cells(observation, config.min_neighbors)
+    return FusedHeightmap(observation=observation, valid=valid.reshape(workspace.shape),
+                          cameras=tuple(reports))
+
+
+def _remove_isolated_cells(observation: Observation, min_neighbors: int) -> Observation:
+    """Foreground (height > 0) cells with fewer than `min_neighbors` foreground 8-neighbours
+    become background."""
+    foreground = observation.height_m > 0
+    padded = np.pad(foreground, 1).astype(np.int8)
+    rows, cols = foreground.shape
+    neighbors = sum(padded[1 + dr:1 + dr + rows, 1 + dc:1 + dc + cols]
+                    for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0))
+    keep = foreground & (neighbors >= min_neighbors)
+    return Observation(color=observation.color * keep[..., None],
+                       height_m=observation.height_m * keep)
 
 
 def apply_background_filter(observation: Observation, background: BackgroundFilter) -> Observation:
@@ -340,3 +584,35 @@ def load_background_filter(path: Optional[Union[str, Path]] = None) -> Backgroun
         return BackgroundFilter(**section)
     except ValueError as error:
         raise ValueError(f'{path}: {error}') from error
+
+
+def load_robust_fusion(path: Optional[Union[str, Path]] = None) -> Optional[RobustFusionConfig]:
+    """The robust fusion of a perception config (default: tvf_perception's
+    config/perception.yaml); None where its robust_fusion section says enabled: false."""
+    path = Path(path) if path is not None else package_config_path(
+        'tvf_perception', 'perception.yaml')
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ValueError(f'{path}: cannot read perception config: {error}') from error
+    section = data.get('robust_fusion') if isinstance(data, dict) else None
+    if section is None:
+        return None
+    if not isinstance(section, dict) or not isinstance(section.get('enabled'), bool):
+        raise ValueError(f'{path}: robust_fusion needs enabled: true or false')
+    values = dict(section)
+    if not values.pop('enabled'):
+        return None
+    known = set(RobustFusionConfig.__dataclass_fields__)
+    table_known = set(TablePlaneConfig.__dataclass_fields__)
+    table = values.pop('table', {}) or {}
+    unknown = sorted(set(values) - known) + sorted(
+        f'table.{name}' for name in set(table) - table_known)
+    if unknown or not isinstance(table, dict):
+        raise ValueError(f'{path}: robust_fusion has unknown fields {unknown}')
+    try:
+        if 'inlier_bands_m' in table:
+            table['inlier_bands_m'] = tuple(table['inlier_bands_m'])
+        return RobustFusionConfig(table=TablePlaneConfig(**table), **values)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f'{path}: robust_fusion: {error}') from error

@@ -15,8 +15,6 @@ import zlib
 import numpy as np
 
 from tvf_perception.workspace import BLOCK_SIZE_M, Pose2D, Workspace
-# The scatter margins belong to the task definition (the loader checks that a task's blocks
-# fit); they are re-exported here, where scenes are drawn.
 from tvf_sim_bridge.tasks import (SCENE_CLEARANCE_M, SCENE_MARGIN_M, stand_tiles_in_world,
                                   TaskSpec, TILE_SIZE_M)
 

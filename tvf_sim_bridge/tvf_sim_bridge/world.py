@@ -9,13 +9,16 @@ Two ways to act on the world:
 - the robot-facing calls (`set_joint_targets`, `step`, `suction_on`, `suction_off`) drive
   the arm and the suction tip physically, for the ROS bridge and the executor.
 Perception is the real pipeline: `observe()` renders the calibrated sim cameras and fuses
-them with the same `fuse_views` and background filter the real cell uses.
+them with the same `fuse_views` and background filter the real cell uses. With a
+`sensor_model` (tvf_sim_bridge.sensor_model; off by default) each camera renders from its
+mounted pose (calibration plus its calibration error) and its images get a real camera's
+noise, holes and quantisation, while perception still sees the calibration file's camera.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 import os
-from typing import List, Optional, Sequence
+from typing import List, Optional, Sequence, Union
 
 import numpy as np
 import pybullet as p
@@ -24,12 +27,15 @@ import pybullet_data
 from tvf_executor.robot import load_robot_description, RobotDescription
 from tvf_perception.camera import CameraModel
 from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
-                                   load_background_filter)
+                                   load_background_filter, load_robust_fusion, RobustFusionConfig)
+from tvf_perception.temporal_filter import (load_temporal_filter, TemporalDepthFilter,
+                                            TemporalFilterConfig)
 from tvf_perception.workspace import (BLOCK_SIZE_M, load_workspace, PickPlace, Pose2D, Workspace,
                                       wrap_angle)
 from tvf_sim_bridge.metrics import PlacementScore, score_placement
 from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.scene import sample_scene
+from tvf_sim_bridge.sensor_model import SensorModel, SensorModelConfig
 from tvf_sim_bridge.sim_cameras import (check_renderable, load_sim_cameras, render_rgbd,
                                         workspace_window)
 from tvf_sim_bridge.suction import SuctionGripper
@@ -96,7 +102,11 @@ class SimWorld:
 
     def __init__(self, workspace: Workspace = None, cameras: Sequence[CameraModel] = None,
                  with_robot: bool = True, background: BackgroundFilter = None,
-                 robot: str = SIM_ROBOT):
+                 robot: str = SIM_ROBOT,
+                 sensor_model: Optional[SensorModelConfig] = None,
+                 robust: Union[RobustFusionConfig, None, str] = 'config'):
+        """`robust`: the fusion's RobustFusionConfig, None for the exact max-height fusion,
+        or 'config' (default) for what tvf_perception's perception.yaml says."""
         self._robot_name = robot
         self.workspace = workspace if workspace is not None else load_workspace()
         self.cameras: List[CameraModel] = list(cameras) if cameras is not None \
@@ -106,6 +116,20 @@ class SimWorld:
         for camera in self.cameras:
             check_renderable(camera)
         self.background = background if background is not None else load_background_filter()
+        if isinstance(robust, str) and robust == 'config':
+            robust = load_robust_fusion()
+        if robust is not None and not isinstance(robust, RobustFusionConfig):
+            raise ValueError(f"robust must be a RobustFusionConfig, None or 'config', got "
+                             f'{robust!r}')
+        self.robust: Optional[RobustFusionConfig] = robust
+        self.temporal: TemporalFilterConfig = load_temporal_filter()
+        if sensor_model is not None and not isinstance(sensor_model, SensorModelConfig):
+            raise ValueError(f'sensor_model must be a SensorModelConfig or None, got '
+                             f'{type(sensor_model).__name__}')
+        self.sensor: Optional[SensorModel] = None
+        if sensor_model is not None:
+            self.sensor = SensorModel(sensor_model)
+            self.sensor.check_cameras([camera.name for camera in self.cameras])
         self.robot: Optional[RobotDescription] = None
         self.client_id = p.connect(p.DIRECT)
         self.spec: Optional[TaskSpec] = None
@@ -313,16 +337,22 @@ class SimWorld:
         return tuple(self._block_ids)
 
     # --- perception -------------------------------------------------------------------
-    def render_views(self, workspace_only: bool = False) -> List[CameraView]:
+    def render_views(self, workspace_only: bool = False, frames: int = 1) -> List[CameraView]:
         """One RGB-D capture per camera, each camera's pose resolved into the base frame.
 
         With `workspace_only`, each camera renders only the window of pixels that can see
-        the workspace box (the rest: colour 0, depth NaN); the heightmap is the same.
+        the workspace box (the rest: colour 0, depth NaN); the heightmap is the same. With a
+        sensor model and `frames` > 1, each camera takes that many frames of the scene at
+        rest (one render, the sensor's faults drawn anew per frame) through the temporal
+        filter of the perception config, as the perception node does with a live camera.
         """
         if self._robot_id is not None:
             self._sync_robot_visuals()
         views = []
         for camera, parent in zip(self.cameras, self._camera_parents):
+            # The sensor model's mounting error moves the pose the camera renders from;
+            # the view still carries the calibration's camera, as on a real cell.
+            mounted = camera if self.sensor is None else self.sensor.render_camera(camera)
             if parent is not None:
                 state = p.getLinkState(self._robot_id, parent, computeForwardKinematics=True,
                                        physicsClientId=self.client_id)
@@ -331,16 +361,24 @@ class SimWorld:
                     p.getMatrixFromQuaternion(state[5]), (3, 3))
                 parent_in_base[:3, 3] = state[4]
                 camera = camera.with_parent_pose(parent_in_base, self.workspace.frame_id)
-            window = workspace_window(camera, self.workspace) if workspace_only else None
-            color, depth_m = render_rgbd(self.client_id, camera, window)
+                mounted = mounted.with_parent_pose(parent_in_base, self.workspace.frame_id)
+            window = workspace_window(mounted, self.workspace) if workspace_only else None
+            color, depth_m = render_rgbd(self.client_id, mounted, window)
+            if self.sensor is not None:
+                exact_color, exact_depth = color, depth_m
+                temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
+                for _ in range(frames):
+                    color, depth_m = temporal.update(*self.sensor.apply(
+                        exact_color, exact_depth, camera.depth_range_m), camera.depth_range_m)
             views.append(CameraView(camera=camera, color=color, depth_m=depth_m))
         return views
 
     def observe(self) -> FusedHeightmap:
         """The fused top-down observation, through the same fusion and background filter as
         the real cell (rendering only the pixels that see the workspace)."""
-        return fuse_views(self.render_views(workspace_only=True), self.workspace,
-                          self.background)
+        frames = self.temporal.frames if self.sensor is not None else 1
+        return fuse_views(self.render_views(workspace_only=True, frames=frames),
+                          self.workspace, self.background, self.robust)
 
     # --- data-generation primitive ----------------------------------------------------
     def _top_hits(self, points_xy: np.ndarray) -> List[tuple]:

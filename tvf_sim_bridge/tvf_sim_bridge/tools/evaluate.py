@@ -44,6 +44,7 @@ from tvf_sim_bridge.arm_execution import SimulatedArmExecutor
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
+from tvf_sim_bridge.sensor_model import add_sensor_model_arguments, sensor_model_from_arguments
 from tvf_sim_bridge.tasks import SPLITS, TaskSpec
 from tvf_sim_bridge.tools.generate_demos import MAX_CONSECUTIVE_REJECTIONS, resolve_tasks
 from tvf_sim_bridge.world import SimWorld
@@ -415,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run: 'carry' moves the block rigidly, 'arm' runs "
                              "the executor's motions on the simulated Panda")
+    add_sensor_model_arguments(parser)
     return parser
 
 
@@ -441,12 +443,13 @@ def main(argv=None) -> int:
     try:
         _check_arguments(args)
         specs = resolve_tasks(args.tasks)
+        sensor_model = sensor_model_from_arguments(args)
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
     for path in remove_stale_temp_files(args.output, recursive=True):
         print(f'removed {path}, left by a run that was killed', file=sys.stderr)
-    with SimWorld(with_robot=args.execution == 'arm') as world:
+    with SimWorld(with_robot=args.execution == 'arm', sensor_model=sensor_model) as world:
         try:
             policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf,
                                      k=args.k, depth=args.depth)

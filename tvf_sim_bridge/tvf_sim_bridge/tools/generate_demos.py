@@ -22,6 +22,7 @@ from tvf_planner.learning.dataset import (DatasetError, Episode, episode_path, e
                                           EpisodeStep, read_episode, SPLITS, write_episode)
 from tvf_sim_bridge.oracle_rollout import RANDOM_ACTIONS_PER_TRAINING_DEMO, run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
+from tvf_sim_bridge.sensor_model import add_sensor_model_arguments, sensor_model_from_arguments
 from tvf_sim_bridge.tasks import load_task, task_names, TaskSpec
 from tvf_sim_bridge.world import SimWorld
 
@@ -142,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='train demos carry two random actions; test demos none')
     parser.add_argument('--seed', type=int, default=0, help='base seed (>= 0)')
     parser.add_argument('--output', type=Path, required=True, help='dataset root folder')
+    add_sensor_model_arguments(parser)
     return parser
 
 
@@ -154,6 +156,7 @@ def main(argv=None) -> int:
         specs = resolve_tasks(args.tasks)
         check_output_dir(args.output, '--output')
         check_output_file(args.output / args.split / 'summary.json', '--output summary')
+        sensor_model = sensor_model_from_arguments(args)
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
@@ -162,8 +165,9 @@ def main(argv=None) -> int:
     started = time.monotonic()
     summary = {'split': args.split, 'base_seed': args.seed, 'episodes_per_task': args.episodes,
                'tasks': {}}
-    with SimWorld() as world, tqdm(total=args.episodes * len(specs), unit='demo',
-                                   desc='demos', file=sys.stderr) as progress:
+    with SimWorld(sensor_model=sensor_model) as world, tqdm(
+            total=args.episodes * len(specs), unit='demo', desc='demos',
+            file=sys.stderr) as progress:
         for spec in specs:
             progress.set_postfix_str(spec.name)
             try:
