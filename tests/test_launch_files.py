@@ -26,6 +26,7 @@ from rclpy.parameter import Parameter
 import yaml
 
 from tests.conftest import REPO_ROOT
+from tvf_perception import ros_interfaces
 from tvf_perception.config_files import load_parameter_file
 
 PACKAGES = ('tvf_perception', 'tvf_sim_bridge', 'tvf_executor', 'tvf_planner')
@@ -202,8 +203,11 @@ def test_parameter_files_set_only_declared_parameters(use, tmp_path):
             declared = set(node._parameters)
             names = _graph_names(node)
             assert len([name for name in names if name.startswith('/cell1/tvf/')]) >= 2, names
+            # rosout, parameter events and /diagnostics (what diagnostic aggregators and
+            # rqt_robot_monitor read) are global by ROS convention.
             outside = [name for name in names if not name.startswith('/cell1/')
-                       and name not in ('/rosout', '/parameter_events')]
+                       and name not in ('/rosout', '/parameter_events',
+                                        ros_interfaces.DIAGNOSTICS_TOPIC)]
             assert not outside, f'{use.executable} in /cell1 still uses {outside}'
             for name, value in values.items():
                 if name in declared and name not in required:
