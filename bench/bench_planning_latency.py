@@ -2,20 +2,25 @@
 
     .venv/bin/python bench/bench_planning_latency.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--tasks tower row stair-3 pyramid] [--episodes 2] [--min-steps 20]
-        [--output bench/results/planning_latency.json]
+        [--threads 1 2] [--output bench/results/planning_latency.json]
 
 The states are the observations of oracle rollouts of the test seeds, each with its
 episode's goal, so every policy plans from exactly the same inputs. The policies take
-turns on each state (one untimed warm-up call each first), so a change of machine load
-hits all of them alike. Reports the median and p10 / p90 of select_action's wall time.
+turns on each state (one untimed warm-up call each first), and with several --threads
+settings (torch's intra-op threads) every setting takes its turn on each state too, so a
+change of machine load hits all of them alike. Reports the median and p10 / p90 of
+select_action's wall time, and of its process CPU time (all threads together), which a
+loaded machine distorts less than the wall time; the load average before and after goes
+into the JSON, since on a shared machine it decides the wall times.
 """
 
 import argparse
+import os
 from pathlib import Path
 import platform
 import sys
 import time
-from typing import Dict, List, Mapping, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import torch
 from tqdm import tqdm
@@ -52,26 +57,61 @@ def collect_states(world: SimWorld, task_names: Sequence[str], episodes: int,
     return states
 
 
-def measure_planning_latency(policies: Mapping[str, Policy],
-                             states: Sequence[State]) -> Dict[str, Dict]:
-    """Wall time of select_action per policy over `states` (see the module docstring)."""
+def measure_planning_latency(policies: Mapping[str, Policy], states: Sequence[State],
+                             thread_counts: Optional[Sequence[int]] = None) -> Dict[str, Dict]:
+    """Wall and CPU time of select_action per policy over `states` (see the module
+    docstring). thread_counts None: torch's current threads, results by policy name;
+    otherwise results by thread count (as a string), then by policy name."""
     if not states:
         raise ValueError('need at least one state to time the policies on')
-    times: Dict[str, List[float]] = {name: [] for name in policies}
+    settings = [None] if thread_counts is None else list(thread_counts)
+    previous = torch.get_num_threads()
+    times = {(threads, name): ([], []) for threads in settings for name in policies}
     info: Dict[str, Dict] = {}
     _, first_obs, first_goal = states[0]
-    for policy in policies.values():
-        policy.reset()
-        policy.select_action(first_obs, first_goal)
-    for _, obs, goal in tqdm(states, desc='states', file=sys.stderr):
-        for name, policy in policies.items():
-            started = time.perf_counter()
-            step = policy.select_action(obs, goal)
-            times[name].append(time.perf_counter() - started)
-            info[name] = {key: step.info[key] for key in ('gctn_evaluations', 'vf_evaluations')
-                          if key in step.info}
-    return {name: {**timing_summary(values), 'model_evaluations_last_step': info[name]}
-            for name, values in times.items()}
+    try:
+        for threads in settings:
+            if threads is not None:
+                torch.set_num_threads(threads)
+            for policy in policies.values():
+                policy.reset()
+                policy.select_action(first_obs, first_goal)
+        for _, obs, goal in tqdm(states, desc='states', file=sys.stderr):
+            for threads in settings:
+                if threads is not None:
+                    torch.set_num_threads(threads)
+                for name, policy in policies.items():
+                    wall, cpu = times[(threads, name)]
+                    started, started_cpu = time.perf_counter(), time.process_time()
+                    step = policy.select_action(obs, goal)
+                    wall.append(time.perf_counter() - started)
+                    cpu.append(time.process_time() - started_cpu)
+                    info[name] = {key: step.info[key]
+                                  for key in ('gctn_evaluations', 'vf_evaluations')
+                                  if key in step.info}
+    finally:
+        torch.set_num_threads(previous)
+
+    def row(threads, name):
+        wall, cpu = times[(threads, name)]
+        cpu_summary = timing_summary(cpu)
+        return {**timing_summary(wall),
+                'cpu': {key: cpu_summary[key] for key in ('median_s', 'p10_s', 'p90_s')},
+                'model_evaluations_last_step': info[name]}
+    if thread_counts is None:
+        return {name: row(None, name) for name in policies}
+    return {str(threads): {name: row(threads, name) for name in policies}
+            for threads in settings}
+
+
+def _print_table(results: Mapping[str, Dict], threads: int) -> None:
+    print(f'\ntorch threads {threads}\n| policy | median s | p10 s | p90 s | CPU median s | '
+          f'GCTN / VF calls |\n|---|---:|---:|---:|---:|---|')
+    for name, row in results.items():
+        calls = row['model_evaluations_last_step']
+        print(f'| {name} | {row["median_s"]:.3f} | {row["p10_s"]:.3f} | {row["p90_s"]:.3f} | '
+              f'{row["cpu"]["median_s"]:.3f} | {calls.get("gctn_evaluations", "-")} / '
+              f'{calls.get("vf_evaluations", "-")} |')
 
 
 def main(argv=None) -> int:
@@ -81,6 +121,9 @@ def main(argv=None) -> int:
     parser.add_argument('--tasks', nargs='+', default=list(DEFAULT_TASKS))
     parser.add_argument('--episodes', type=int, default=2, help='oracle rollouts per task')
     parser.add_argument('--min-steps', type=int, default=20, help='fewest states to time on')
+    parser.add_argument('--threads', type=int, nargs='+', default=[torch.get_num_threads()],
+                        help="torch intra-op thread counts to compare (default: torch's own, "
+                             'one per core)')
     parser.add_argument('--output', type=Path,
                         default=Path('bench/results/planning_latency.json'))
     args = parser.parse_args(argv)
@@ -98,20 +141,28 @@ def main(argv=None) -> int:
         print(f'error: only {len(states)} states from {args.tasks} x {args.episodes} '
               f'episodes; need {args.min_steps} (add tasks or episodes)', file=sys.stderr)
         return 2
-    results = measure_planning_latency(policies, states)
-    report = {'policies': results, 'states': len(states), 'tasks': list(args.tasks),
+    if any(threads < 1 for threads in args.threads):
+        print(f'error: --threads must be >= 1, got {args.threads}', file=sys.stderr)
+        return 2
+    load_before = os.getloadavg()
+    by_threads = measure_planning_latency(policies, states, args.threads)
+    load_after = os.getloadavg()
+    report = {'policies': by_threads[str(args.threads[0])],
+              'by_threads': by_threads, 'states': len(states), 'tasks': list(args.tasks),
               'episodes_per_task': args.episodes,
               'checkpoints': {'gctn': str(args.gctn), 'vf': str(args.vf)},
               'machine': {'processor': platform.processor() or platform.machine(),
-                          'torch_threads': torch.get_num_threads(),
+                          'cpu_count': os.cpu_count(),
+                          'torch_threads': args.threads[0],
+                          'load_average_1_5_15_before': list(load_before),
+                          'load_average_1_5_15_after': list(load_after),
                           'device': 'cpu'},
               'wall_time_s': time.monotonic() - started}
     atomic_write_json(args.output, report)
-    print('| policy | median s | p10 s | p90 s | GCTN / VF calls |\n|---|---:|---:|---:|---|')
-    for name, row in results.items():
-        calls = row['model_evaluations_last_step']
-        print(f'| {name} | {row["median_s"]:.3f} | {row["p10_s"]:.3f} | {row["p90_s"]:.3f} | '
-              f'{calls.get("gctn_evaluations", "-")} / {calls.get("vf_evaluations", "-")} |')
+    print(f'load average before {load_before[0]:.1f}, after {load_after[0]:.1f} '
+          f'on {os.cpu_count()} cores')
+    for threads in args.threads:
+        _print_table(by_threads[str(threads)], threads)
     return 0
 
 

@@ -28,7 +28,8 @@ import torch.nn.functional as F
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_planner.models.config import ModelConfig, require_odd_int, require_positive_int
-from tvf_planner.models.layers import correlate, ResidualFCN, rotated_patches, table_centred
+from tvf_planner.models.layers import (correlate, correlate_inference, ResidualFCN,
+                                       rotated_patches, table_centred)
 from tvf_planner.models.normalization import observation_to_tensor
 
 
@@ -102,6 +103,18 @@ class GCTNPrediction:
         return torch.stack([pixel // width, pixel % width], -1), rotation
 
 
+@dataclass(frozen=True)
+class GoalEncoding:
+    """What GCTN computes from the goal alone (`GCTN.encode_goal`), so that a planner that
+    evaluates many observations against one goal computes it once: the table-centred goal
+    (1, 4, H, W), the attention's second input, and the goal stream's features
+    (1, C, H, W), which multiply the key and query features."""
+
+    goal: torch.Tensor
+    centred: torch.Tensor
+    features: torch.Tensor
+
+
 def rotation_bin(delta_yaw, num_rotations: int):
     """Nearest of `num_rotations` bins over a full turn for a place - pick yaw in radians
     (any range; a scalar gives an int, an array an int64 array)."""
@@ -155,14 +168,20 @@ class GCTN(nn.Module):
         if pick_pixels.shape != (batch, 2):
             raise ValueError(f'pick_pixels must be ({batch}, 2), got {tuple(pick_pixels.shape)}')
         obs, goal = table_centred(obs), table_centred(goal)
-        goal_features = self.goal(goal)  # (B, C, H, W)
-        key = self.key(obs) * goal_features  # (B, C, H, W)
-        query = self.query(obs) * goal_features  # (B, C, H, W)
+        return self._place_from_features(obs, self.goal(goal), pick_pixels, correlate)
+
+    def _place_from_features(self, centred_obs: torch.Tensor, goal_features: torch.Tensor,
+                             pick_pixels: torch.Tensor, correlation) -> torch.Tensor:
+        """Q_place logits (B, H, W, R) from the table-centred obs (B, 4, H, W) and the goal
+        features (B or 1, C, H, W), correlated with `correlation` (layers.correlate or
+        layers.correlate_inference)."""
+        key = self.key(centred_obs) * goal_features  # (B, C, H, W)
+        query = self.query(centred_obs) * goal_features  # (B, C, H, W)
         kernels = rotated_patches(query, pick_pixels, self.rotation_angles,
                                   self.config.crop_size)  # (B, R, C, k, k)
         # Scaled like an attention dot product so that the untrained logits are O(1).
         scale = 1.0 / math.sqrt(self.config.feature_channels * self.config.crop_size ** 2)
-        return (correlate(key, kernels) * scale).permute(0, 2, 3, 1)  # (B, H, W, R)
+        return (correlation(key, kernels) * scale).permute(0, 2, 3, 1)  # (B, H, W, R)
 
     def forward(self, batch: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
         """Training loss. batch: obs, goal (B, 4, H, W); pick, place (B, 2) long (row, col);
@@ -189,6 +208,31 @@ class GCTN(nn.Module):
         pick_pixels = flat_argmax_pixels(pick_logits)
         return GCTNPrediction(pick_logits, pick_pixels,
                               self.place_logits(obs, goal, pick_pixels))
+
+    @torch.no_grad()
+    def encode_goal(self, goal: torch.Tensor) -> GoalEncoding:
+        """The goal's share of `predict`, computed once: goal (4, H, W) normalised."""
+        expected = (4, *self.config.image_shape)
+        if goal.ndim != 3 or tuple(goal.shape) != expected:
+            raise ValueError(f'goal must be {expected}, got {tuple(goal.shape)}')
+        centred = table_centred(goal[None])
+        return GoalEncoding(goal=goal, centred=centred, features=self.goal(centred))
+
+    @torch.no_grad()
+    def predict_encoded(self, obs: torch.Tensor, encoding: GoalEncoding) -> GCTNPrediction:
+        """`predict` for a batch of observations (B, 4, H, W) against one encoded goal:
+        the same maps to float precision, without the goal stream and with the cheaper
+        correlation (layers.correlate_inference)."""
+        if not isinstance(encoding, GoalEncoding):
+            raise ValueError(f'encoding must be a GoalEncoding, got {type(encoding).__name__}')
+        self._check_images(obs, encoding.centred.expand_as(obs))
+        centred = table_centred(obs)
+        both = torch.cat([centred, encoding.centred.expand_as(centred)], 1)  # (B, 8, H, W)
+        pick_logits = self.attention(both)[:, 0]
+        pick_pixels = flat_argmax_pixels(pick_logits)
+        place_logits = self._place_from_features(centred, encoding.features, pick_pixels,
+                                                 correlate_inference)
+        return GCTNPrediction(pick_logits, pick_pixels, place_logits)
 
     def reset(self) -> None:
         """GCTN keeps no state between steps."""

@@ -13,6 +13,8 @@ Rotation convention: an angle a > 0 turns the displayed image (row down, col rig
 counter-clockwise, as cv2.getRotationMatrix2D(+degrees) does, which is a world yaw of +a.
 """
 
+from functools import lru_cache
+import math
 from typing import Sequence, Tuple
 
 import torch
@@ -176,4 +178,59 @@ def correlate(features: torch.Tensor, kernels: torch.Tensor) -> torch.Tensor:
     feature_spectrum = torch.fft.rfft2(padded, s=fft_shape)  # (B, C, H+2h, W/2+h+1)
     kernel_spectrum = torch.fft.rfft2(kernels, s=fft_shape)  # (B, R, C, H+2h, W/2+h+1)
     product = torch.einsum('bchw,brchw->brhw', feature_spectrum, kernel_spectrum.conj())
+    return torch.fft.irfft2(product, s=fft_shape)[..., :height, :width]  # (B, R, H, W)
+
+
+@lru_cache(maxsize=8)
+def _conjugate_dft_matrices(fft_shape: Tuple[int, int], kernel_size: int,
+                            device: torch.device) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The conjugated 2-D real DFT of a k x k kernel zero-padded to `fft_shape` (P, Q), as
+    matrices: rows (P, k) complex64, columns (k, 2 * (Q // 2 + 1)) float32 with the real
+    parts then the imaginary parts (`correlate_inference`)."""
+    offsets = torch.arange(kernel_size, dtype=torch.float64)
+    rows = torch.arange(fft_shape[0], dtype=torch.float64)
+    cols = torch.arange(fft_shape[1] // 2 + 1, dtype=torch.float64)
+    row_matrix = torch.polar(torch.ones(len(rows), kernel_size, dtype=torch.float64),
+                             2 * math.pi * rows[:, None] * offsets[None] / fft_shape[0])
+    col_matrix = torch.polar(torch.ones(kernel_size, len(cols), dtype=torch.float64),
+                             2 * math.pi * offsets[:, None] * cols[None] / fft_shape[1])
+    columns = torch.cat([col_matrix.real, col_matrix.imag], 1)
+    return (row_matrix.to(device=device, dtype=torch.complex64),
+            columns.to(device=device, dtype=torch.float32))
+
+
+def correlate_inference(features: torch.Tensor, kernels: torch.Tensor) -> torch.Tensor:
+    """`correlate` computed for inference: the same numbers to float precision (the tests
+    compare the two) for about half the work.
+
+    The kernels fill only k x k of the padded FFT grid, so their conjugated spectra are
+    two small matrix products (the DFT matrix's rows, the kernel, its columns) rather than
+    full 2-D FFTs, and the sum over channels is a running product-sum rather than an
+    einsum that materialises its operands. float32 only.
+
+    features (B, C, H, W); kernels (B, R, C, k, k) with k odd -> (B, R, H, W).
+    """
+    batch, channels, height, width = features.shape
+    size = kernels.shape[-1]
+    if kernels.ndim != 5 or kernels.shape[0] != batch or kernels.shape[2] != channels \
+            or size % 2 != 1 or kernels.shape[-2] != size:
+        raise ValueError(f'kernels must be ({batch}, R, {channels}, k, k) with k odd, got '
+                         f'{tuple(kernels.shape)}')
+    if features.dtype != torch.float32 or kernels.dtype != torch.float32:
+        raise ValueError(f'correlate_inference takes float32 tensors, got {features.dtype} '
+                         f'and {kernels.dtype}')
+    half = size // 2
+    fft_shape = (height + 2 * half, width + 2 * half)
+    bins = fft_shape[1] // 2 + 1
+    padded = F.pad(features, (half, half, half, half))
+    feature_spectrum = torch.fft.rfft2(padded, s=fft_shape)  # (B, C, P, Q/2+1)
+    row_dft, col_dft = _conjugate_dft_matrices(fft_shape, size, features.device)
+    count = kernels.shape[0] * kernels.shape[1] * channels  # N = B * R * C kernels
+    along_cols = (kernels.reshape(count * size, size) @ col_dft).view(count, size, 2, bins)
+    along_cols = torch.complex(along_cols[:, :, 0], along_cols[:, :, 1])  # (N, k, Q/2+1)
+    spectrum = row_dft @ along_cols.permute(1, 0, 2).reshape(size, count * bins)
+    spectrum = spectrum.view(fft_shape[0], *kernels.shape[:3], bins).permute(1, 2, 3, 0, 4)
+    product = spectrum[:, :, 0] * feature_spectrum[:, None, 0]  # (B, R, P, Q/2+1)
+    for channel in range(1, channels):
+        product += spectrum[:, :, channel] * feature_spectrum[:, None, channel]
     return torch.fft.irfft2(product, s=fft_shape)[..., :height, :width]  # (B, R, H, W)

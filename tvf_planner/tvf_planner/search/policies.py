@@ -20,7 +20,7 @@ only in `pixel_action_to_pick_place` (pixel centres, through the workspace).
 import abc
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, Optional, Tuple, Union
+from typing import Any, Callable, Dict, Optional, Tuple, Union
 
 import torch
 
@@ -28,11 +28,12 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace
 from tvf_planner.models.checkpoint import load_model
 from tvf_planner.models.foresight import VisualForesight
-from tvf_planner.models.gctn import GCTN
+from tvf_planner.models.gctn import GCTN, GoalEncoding
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
 from tvf_planner.models.shipped import missing_model_message
 from tvf_planner.search.proposals import argmax_action, ProposedAction, rotation_bin_to_radians
-from tvf_planner.search.tree_search import ActionValueModel, ForesightModel, search, SearchConfig
+from tvf_planner.search.tree_search import (ActionValueModel, ForesightModel, goal_conditioned,
+                                            search, SearchConfig)
 
 POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 # The paper's two TVF variants: (K, depth).
@@ -64,7 +65,8 @@ class Policy(abc.ABC):
     name = 'policy'
 
     def reset(self) -> None:
-        """Forget anything kept from the previous episode (these policies keep nothing)."""
+        """Forget anything kept from the previous episode (no decision depends on it: the
+        learned policies keep only the goal's GCTN features, recomputed for a new goal)."""
 
     @abc.abstractmethod
     def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
@@ -91,7 +93,11 @@ def _action_info(action: ProposedAction) -> Dict[str, Any]:
 
 class GctnProbabilities:
     """Thin adapter: the project's GCTN (whose predict returns logits) as the interface the
-    search consumes, predict(obs, goal) -> softmax (q_pick (B, H, W), q_place (B, H, W, R))."""
+    search consumes, predict(obs, goal) -> softmax (q_pick (B, H, W), q_place (B, H, W, R)).
+
+    `conditioned_on(goal)` is the same for many observations against one goal: the goal's
+    features (GCTN.encode_goal) are computed once and kept until a different goal comes,
+    so an episode computes them once, not once per tree node and step."""
 
     def __init__(self, model: GCTN):
         if not isinstance(model, GCTN):
@@ -99,6 +105,7 @@ class GctnProbabilities:
         self.model = model.eval()
         self.config = model.config
         self.num_rotations = model.config.num_rotations
+        self._encoding: Optional[GoalEncoding] = None
 
     @property
     def device(self) -> torch.device:
@@ -108,6 +115,23 @@ class GctnProbabilities:
                 goal: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         prediction = self.model.predict(obs, goal)
         return prediction.pick_probabilities(), prediction.place_probabilities()
+
+    def conditioned_on(self, goal: torch.Tensor
+                       ) -> Callable[[torch.Tensor], Tuple[torch.Tensor, torch.Tensor]]:
+        """predict(obs, goal) as a function of obs (B, 4, H, W) alone, for goal (4, H, W)."""
+        encoding = self._encoding
+        if encoding is None or encoding.goal.shape != goal.shape \
+                or not torch.equal(encoding.goal, goal):
+            encoding = self._encoding = self.model.encode_goal(goal.clone())
+
+        def predict(obs: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+            prediction = self.model.predict_encoded(obs, encoding)
+            return prediction.pick_probabilities(), prediction.place_probabilities()
+        return predict
+
+    def reset(self) -> None:
+        """Forget the kept goal features."""
+        self._encoding = None
 
 
 def as_action_value_model(gctn: Any) -> ActionValueModel:
@@ -161,6 +185,11 @@ class _LearnedPolicy(Policy):
         _check_grid(self.gctn, self.workspace, 'GCTN')
         self.device = _model_device(self.gctn)
 
+    def reset(self) -> None:
+        reset = getattr(self.gctn, 'reset', None)
+        if callable(reset):
+            reset()
+
     def _tensors(self, observation: Observation,
                  goal: Observation) -> Tuple[torch.Tensor, torch.Tensor]:
         for name, value in (('observation', observation), ('goal', goal)):
@@ -185,7 +214,7 @@ class GctnPolicy(_LearnedPolicy):
     def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
         obs, goal_tensor = self._tensors(observation, goal)
         with torch.inference_mode():
-            q_pick, q_place = self.gctn.predict(obs[None], goal_tensor[None])
+            q_pick, q_place = goal_conditioned(self.gctn, goal_tensor)(obs[None])
         q_pick = q_pick[0].detach().cpu().numpy()  # (H, W)
         q_place = q_place[0].detach().cpu().numpy()  # (H, W, R)
         action = argmax_action(q_pick, q_place)

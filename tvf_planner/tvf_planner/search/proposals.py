@@ -32,12 +32,21 @@ import warnings
 import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.exceptions import ConvergenceWarning
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from tvf_perception.workspace import wrap_angle
 
 # K-means restarts: fixed, with a fixed random_state, so one input gives one answer.
 KMEANS_N_INIT = 10
+_THREADPOOLS: List[ThreadpoolController] = []
+
+
+def _threadpools() -> ThreadpoolController:
+    """The process's thread pools, found once: finding them scans every loaded library,
+    which cost a quarter of a proposal's time when done on each call."""
+    if not _THREADPOOLS:
+        _THREADPOOLS.append(ThreadpoolController())
+    return _THREADPOOLS[0]
 
 
 @dataclass(frozen=True)
@@ -146,7 +155,7 @@ def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: floa
         points = np.stack([rows, cols], axis=1).astype(np.float64)  # (N, 2)
         # One thread: on 100 points OpenMP start-up, and contention with torch's threads,
         # cost ten times the clustering itself.
-        with warnings.catch_warnings(), threadpool_limits(limits=1):
+        with warnings.catch_warnings(), _threadpools().limit(limits=1):
             # Duplicate-free points can still collapse into fewer clusters than asked for.
             warnings.simplefilter('ignore', ConvergenceWarning)
             labels = KMeans(n_clusters=config.k, n_init=KMEANS_N_INIT,

@@ -18,8 +18,10 @@ costs sum_{d=0..D-1} K^d GCTN and sum_{d=1..D} K^d VF evaluations (K = 3, D = 3:
 
 `search` sends all nodes of one depth through GCTN as one batch and all their children
 through the foresight model as one batch (optionally split into chunks of `max_batch`).
-`search_unbatched` is the naive reference, one node and one model call at a time; the
-two return the same action.
+`search_unbatched` is the naive reference, one node and one model call at a time, always
+through gctn.predict(obs, goal); `search` asks the model for its goal-conditioned form
+(`goal_conditioned`), which computes the goal's features once. The two return the same
+action (tests/tvf_planner/test_planning_equivalence.py).
 
 Two choices the paper leaves open. Ties between node values go to the node met first in
 breadth-first order (depth, then proposal rank along the path), like the paper's strict
@@ -45,6 +47,11 @@ from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, P
 
 
 class ActionValueModel(Protocol):
+    """predict(obs, goal) as in the module docstring. A model may also offer
+    conditioned_on(goal (4, H, W)) -> a function of obs (B, 4, H, W) alone returning the
+    same maps, which computes the goal's features once (policies.GctnProbabilities);
+    `goal_conditioned` uses it when it is there."""
+
     def predict(self, obs: torch.Tensor,
                 goal: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         ...
@@ -201,10 +208,23 @@ def _check_pair(observation: torch.Tensor, goal: torch.Tensor) -> None:
                          f'{tuple(goal.shape)} differ in shape')
 
 
-def _gctn_maps(gctn: ActionValueModel, obs: torch.Tensor, goal: torch.Tensor):
-    """GCTN on a batch, with its outputs checked; returns numpy (B, H, W), (B, H, W, R)."""
+def goal_conditioned(gctn: ActionValueModel, goal: torch.Tensor
+                     ) -> Callable[[torch.Tensor], Tuple[torch.Tensor, torch.Tensor]]:
+    """gctn.predict(obs, goal) as a function of obs (B, 4, H, W) for one goal (4, H, W):
+    the model's own conditioned_on(goal) where it has one, else predict with the goal
+    repeated over the batch."""
+    conditioned_on = getattr(gctn, 'conditioned_on', None)
+    if callable(conditioned_on):
+        return conditioned_on(goal)
+    return lambda obs: gctn.predict(obs, goal[None].expand(len(obs), -1, -1, -1))
+
+
+def _gctn_maps(predict: Callable[[torch.Tensor], Tuple[torch.Tensor, torch.Tensor]],
+               obs: torch.Tensor):
+    """GCTN (`predict`, see goal_conditioned) on a batch, with its outputs checked;
+    returns numpy (B, H, W), (B, H, W, R)."""
     batch, _, height, width = obs.shape
-    q_pick, q_place = gctn.predict(obs, goal[None].expand(batch, -1, -1, -1))
+    q_pick, q_place = predict(obs)
     if tuple(q_pick.shape) != (batch, height, width) or q_place.ndim != 4 \
             or tuple(q_place.shape[:3]) != (batch, height, width):
         raise ValueError(f'GCTN returned q_pick {tuple(q_pick.shape)} and q_place '
@@ -266,8 +286,9 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
     first_children = None
     expanded = vf_evaluations = 0
     with torch.inference_mode():
+        predict = goal_conditioned(gctn, goal)
         for depth in range(1, config.depth + 1):
-            maps = _in_chunks(lambda a, b: _gctn_maps(gctn, frontier[a:b], goal),
+            maps = _in_chunks(lambda a, b: _gctn_maps(predict, frontier[a:b]),
                               len(frontier), config.max_batch)
             expanded += len(frontier)
             parents: List[int] = []
@@ -324,7 +345,9 @@ def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
 
     def expand(obs: torch.Tensor, depth: int, ranks: Tuple[int, ...],
                path: Tuple[ProposedAction, ...], path_prior: float) -> None:
-        q_pick, q_place = _gctn_maps(gctn, obs[None], goal)
+        q_pick, q_place = _gctn_maps(
+            lambda batch: gctn.predict(batch, goal[None].expand(len(batch), -1, -1, -1)),
+            obs[None])
         counts['gctn'] += 1
         counts['rotations'] = q_place.shape[-1]
         proposed = propose_with_config(q_pick[0], q_place[0], proposal_config)
