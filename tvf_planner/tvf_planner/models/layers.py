@@ -51,7 +51,13 @@ class ResidualFCN(nn.Module):
         self.head = nn.Conv2d(width, out_channels, 1)
         to_channels_last(self)
 
+    # A callable that computes forward for no-grad calls (models.runtime.use_onnxruntime
+    # sets one); None: torch's own kernels.
+    runtime = None
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.runtime is not None and not torch.is_grad_enabled():
+            return self.runtime(x)
         x = x.contiguous(memory_format=torch.channels_last)
         return self.head(self.blocks(F.relu(self.stem(x))))  # (B, out, H, W)
 

@@ -30,6 +30,7 @@ from tvf_planner.models.checkpoint import load_model
 from tvf_planner.models.foresight import VisualForesight
 from tvf_planner.models.gctn import GCTN, GoalEncoding
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
+from tvf_planner.models.runtime import use_onnxruntime
 from tvf_planner.models.shipped import missing_model_message
 from tvf_planner.search.proposals import argmax_action, ProposedAction, rotation_bin_to_radians
 from tvf_planner.search.tree_search import (ActionValueModel, ForesightModel, goal_conditioned,
@@ -286,16 +287,25 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[
     return TvfPolicy(gctn, foresight, k, depth, workspace)
 
 
+RUNTIMES = ('onnxruntime', 'torch')
+
+
 def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
                 vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
-                depth: Optional[int] = None, workspace: Optional[Workspace] = None) -> Policy:
+                depth: Optional[int] = None, workspace: Optional[Workspace] = None,
+                runtime: str = 'onnxruntime') -> Policy:
     """`make_policy` with the models it needs loaded from checkpoint files (CPU).
 
+    runtime: 'onnxruntime' (the default, chosen by measurement: models.runtime) runs the
+    models' trunks through ONNX Runtime, falling back to torch where it is not installed;
+    'torch' keeps torch's kernels. The decisions are the same either way.
     FileNotFoundError names a missing checkpoint; ValueError (models.checkpoint's
     CheckpointError) a corrupt one, or one of the wrong model kind or grid.
     """
     if name not in POLICY_NAMES:
         raise ValueError(f'unknown policy {name!r}; expected one of {list(POLICY_NAMES)}')
+    if runtime not in RUNTIMES:
+        raise ValueError(f'unknown runtime {runtime!r}; expected one of {list(RUNTIMES)}')
     needs = {'oracle': (), 'gctn': ('gctn',)}.get(name, ('gctn', 'vf'))
     paths = {'gctn': gctn_path, 'vf': vf_path}
     for kind in needs:
@@ -308,5 +318,8 @@ def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
         workspace = load_workspace()
     models = {kind: load_model(paths[kind], expected_model=kind, workspace=workspace)
               for kind in needs}
+    if runtime == 'onnxruntime':
+        for model in models.values():
+            use_onnxruntime(model)
     return make_policy(name, gctn=models.get('gctn'), foresight=models.get('vf'), k=k,
                        depth=depth, workspace=workspace)
