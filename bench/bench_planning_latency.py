@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_planning_latency.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--tasks tower row stair-3 pyramid] [--episodes 2] [--min-steps 20]
-        [--threads 1 2] [--output bench/results/planning_latency.json]
+        [--max-states N] [--threads 1 2] [--output bench/results/planning_latency.json]
 
 The states are the observations of oracle rollouts of the test seeds, each with its
 episode's goal, so every policy plans from exactly the same inputs. The policies take
@@ -121,6 +121,8 @@ def main(argv=None) -> int:
     parser.add_argument('--tasks', nargs='+', default=list(DEFAULT_TASKS))
     parser.add_argument('--episodes', type=int, default=2, help='oracle rollouts per task')
     parser.add_argument('--min-steps', type=int, default=20, help='fewest states to time on')
+    parser.add_argument('--max-states', type=int, default=None,
+                        help='time on at most this many of the states, evenly spaced')
     parser.add_argument('--threads', type=int, nargs='+', default=[torch.get_num_threads()],
                         help="torch intra-op thread counts to compare (default: torch's own, "
                              'one per core)')
@@ -137,6 +139,9 @@ def main(argv=None) -> int:
         policies = {name: load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf)
                     for name in POLICIES}
         states = collect_states(world, args.tasks, args.episodes)
+    if args.max_states is not None and len(states) > args.max_states > 0:
+        stride = len(states) / args.max_states
+        states = [states[int(i * stride)] for i in range(args.max_states)]
     if len(states) < args.min_steps:
         print(f'error: only {len(states)} states from {args.tasks} x {args.episodes} '
               f'episodes; need {args.min_steps} (add tasks or episodes)', file=sys.stderr)

@@ -1,0 +1,197 @@
+"""The planner's faster paths decide exactly as the plain ones: the goal encoded once
+(GCTN.encode_goal / predict_encoded, GctnProbabilities.conditioned_on), the matrix-DFT
+correlation (layers.correlate_inference) and the ONNX Runtime trunks (models.runtime).
+
+Two kinds of reference: the plain path run live next to the fast one (GCTN.predict with
+the goal repeated per node, torch's kernels), and the decisions the shipped models made on
+real simulator states before these paths existed (data/shipped_model_decisions.json).
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tvf_perception.observation import Observation
+from tvf_planner.models.checkpoint import load_model
+from tvf_planner.models.gctn import GCTN, GCTNConfig
+from tvf_planner.models.layers import correlate, correlate_inference, ResidualFCN
+from tvf_planner.models.runtime import onnxruntime_available, use_onnxruntime
+from tvf_planner.search.policies import GctnProbabilities, load_policy, make_policy
+
+DATA = Path(__file__).parent / 'data'
+MODELS = Path(__file__).resolve().parents[2] / 'models'
+VALUE_TOLERANCE = 1e-5
+
+
+def shipped_states():
+    arrays = np.load(DATA / 'shipped_model_states.npz', allow_pickle=False)
+    return [(Observation(arrays['obs_color'][i], arrays['obs_height_m'][i]),
+             Observation(arrays['goal_color'][i], arrays['goal_height_m'][i]))
+            for i in range(len(arrays['obs_color']))]
+
+
+class PlainGctn:
+    """The plain path: only predict(obs, goal), so the search repeats the goal per node."""
+
+    def __init__(self, model: GCTN):
+        self.adapter = GctnProbabilities(model)
+        self.config = model.config
+
+    def predict(self, obs, goal):
+        return self.adapter.predict(obs, goal)
+
+
+def decision(step):
+    info = step.info
+    plan = [(tuple(a['pick_px']), tuple(a['place_px']), a['rotation_index'])
+            for a in info.get('plan', [])]
+    return (tuple(info['pick_px']), tuple(info['place_px']), info['rotation_index'],
+            info.get('best_depth'), plan)
+
+
+def assert_same_step(fast, plain):
+    assert decision(fast) == decision(plain)
+    for key in ('q_value', 'value'):
+        if key in plain.info:
+            assert fast.info[key] == pytest.approx(plain.info[key], abs=VALUE_TOLERANCE)
+    if 'root_values' in plain.info:
+        assert len(fast.info['root_values']) == len(plain.info['root_values'])
+        assert np.allclose(fast.info['root_values'], plain.info['root_values'], rtol=0,
+                           atol=VALUE_TOLERANCE)
+
+
+def test_matrix_dft_correlation_matches_the_fft_one():
+    generator = torch.Generator().manual_seed(3)
+    for batch, channels, height, width, size in ((3, 4, 40, 40, 21), (2, 2, 24, 31, 7)):
+        features = torch.randn(batch, channels, height, width, generator=generator)
+        kernels = torch.randn(batch, 5, channels, size, size, generator=generator)
+        expected = correlate(features, kernels)
+        torch.testing.assert_close(correlate_inference(features, kernels), expected,
+                                   rtol=0, atol=1e-5 * float(expected.abs().max()))
+    with pytest.raises(ValueError, match='kernels'):
+        correlate_inference(features, kernels[..., :-1])
+    with pytest.raises(ValueError, match='float32'):
+        correlate_inference(features.double(), kernels.double())
+
+
+def tiny_gctn():
+    with torch.random.fork_rng():
+        torch.manual_seed(1)
+        model = GCTN(GCTNConfig(image_shape=(24, 24), pixel_size_m=0.00625,
+                                attention_width=6, transport_width=6, feature_channels=3,
+                                dilations=(1, 2), crop_size=7, num_rotations=8))
+        for parameter in model.parameters():  # the zero-initialised convs too
+            parameter.data.normal_(0.0, 0.3)
+    return model.eval()
+
+
+def test_the_encoded_goal_gives_predicts_maps():
+    model = tiny_gctn()
+    generator = torch.Generator().manual_seed(4)
+    obs = torch.rand(3, 4, 24, 24, generator=generator)
+    goal = torch.rand(4, 24, 24, generator=generator)
+    plain = model.predict(obs, goal[None].expand(3, -1, -1, -1))
+    fast = model.predict_encoded(obs, model.encode_goal(goal))
+    assert torch.equal(fast.pick_pixels, plain.pick_pixels)
+    for name in ('pick_logits', 'place_logits'):  # to float precision of the largest logit
+        expected = getattr(plain, name)
+        torch.testing.assert_close(getattr(fast, name), expected, rtol=0,
+                                   atol=1e-5 * float(expected.abs().max()))
+    with pytest.raises(ValueError, match='goal'):
+        model.encode_goal(goal[None])
+
+
+def test_the_conditioned_adapter_keeps_one_goal_and_follows_a_new_one():
+    adapter = GctnProbabilities(tiny_gctn())
+    generator = torch.Generator().manual_seed(5)
+    obs = torch.rand(2, 4, 24, 24, generator=generator)
+    goals = torch.rand(2, 4, 24, 24, generator=generator)
+    first = adapter.conditioned_on(goals[0])
+    kept = adapter._encoding
+    assert adapter.conditioned_on(goals[0].clone()) is not None and adapter._encoding is kept
+    for goal in (goals[1], goals[0]):  # a new goal, then the first again
+        q_pick, q_place = adapter.conditioned_on(goal)(obs)
+        plain_pick, plain_place = adapter.predict(obs, goal[None].expand(2, -1, -1, -1))
+        torch.testing.assert_close(q_pick, plain_pick, rtol=1e-4, atol=1e-7)
+        torch.testing.assert_close(q_place, plain_place, rtol=1e-4, atol=1e-8)
+    # A predictor made earlier stays bound to its own goal.
+    torch.testing.assert_close(first(obs)[0], adapter.predict(obs, goals[0][None].expand(
+        2, -1, -1, -1))[0], rtol=1e-4, atol=1e-7)
+    adapter.reset()
+    assert adapter._encoding is None
+
+
+needs_onnxruntime = pytest.mark.skipif(not onnxruntime_available(),
+                                       reason='onnxruntime is not installed')
+
+
+@needs_onnxruntime
+def test_onnxruntime_trunks_match_torch_and_leave_training_to_torch():
+    model = tiny_gctn()
+    x = torch.rand(2, 8, 24, 24)
+    with torch.no_grad():
+        expected = model.attention(x)
+    assert use_onnxruntime(model) is model
+    assert all(m.runtime is not None for m in model.modules() if isinstance(m, ResidualFCN))
+    with torch.no_grad():
+        torch.testing.assert_close(model.attention(x), expected, rtol=0, atol=1e-5)
+    # With autograd on, the call is torch's: it has a gradient to follow.
+    out = model.attention(x.requires_grad_())
+    assert out.grad_fn is not None
+    out.sum().backward()
+    assert x.grad is not None
+
+
+def test_load_policy_rejects_an_unknown_runtime():
+    with pytest.raises(ValueError, match='runtime'):
+        load_policy('gctn', gctn_path=MODELS / 'gctn.pt', runtime='tensorrt')
+
+
+@pytest.fixture(scope='module')
+def shipped_policies(one_torch_thread, workspace):
+    """Each policy twice from the shipped checkpoints: the fast path as load_policy builds
+    it, and the plain path (torch kernels, GCTN.predict per node)."""
+    fast = {name: load_policy(name, MODELS / 'gctn.pt', MODELS / 'vf.pt',
+                              workspace=workspace)
+            for name in ('gctn', 'tvf-small', 'tvf-large')}
+    gctn = load_model(MODELS / 'gctn.pt', expected_model='gctn', workspace=workspace)
+    foresight = load_model(MODELS / 'vf.pt', expected_model='vf', workspace=workspace)
+    plain = {'gctn': make_policy('gctn', gctn=PlainGctn(gctn), workspace=workspace)}
+    for name in ('tvf-small', 'tvf-large'):
+        plain[name] = make_policy(name, gctn=PlainGctn(gctn), foresight=foresight,
+                                  workspace=workspace)
+    return fast, plain
+
+
+def test_fast_and_plain_planning_decide_alike_on_synthetic_episodes(shipped_policies,
+                                                                    synthetic_episodes):
+    fast, plain = shipped_policies
+    for episode in synthetic_episodes:
+        goal = episode.observation(episode.num_steps)
+        observation = episode.observation(0)
+        for name in fast:
+            assert_same_step(fast[name].select_action(observation, goal),
+                             plain[name].select_action(observation, goal))
+
+
+def test_planning_repeats_the_recorded_decisions_on_real_states(shipped_policies):
+    fast, _ = shipped_policies
+    recorded = json.loads((DATA / 'shipped_model_decisions.json').read_text())['decisions']
+    for name, policy in fast.items():
+        policy.reset()
+        for (observation, goal), expected in zip(shipped_states(), recorded[name], strict=True):
+            step = policy.select_action(observation, goal)
+            info = step.info
+            assert (info['pick_px'], info['place_px'], info['rotation_index']) == \
+                (expected['pick_px'], expected['place_px'], expected['rotation_index'])
+            assert info['q_value'] == pytest.approx(expected['q_value'], rel=1e-4)
+            if 'plan' in expected:
+                assert info['plan'] == [dict(a, q_value=pytest.approx(a['q_value'], rel=1e-4))
+                                        for a in expected['plan']]
+                assert info['best_depth'] == expected['best_depth']
+                assert info['value'] == pytest.approx(expected['value'], abs=VALUE_TOLERANCE)
+                assert np.allclose(info['root_values'], expected['root_values'], rtol=0,
+                                   atol=VALUE_TOLERANCE)
