@@ -12,6 +12,14 @@ change of machine load hits all of them alike. Reports the median and p10 / p90 
 select_action's wall time, and of its process CPU time (all threads together), which a
 loaded machine distorts less than the wall time; the load average before and after goes
 into the JSON, since on a shared machine it decides the wall times.
+
+--plain adds each learned policy's plain twin ('<name>-plain'): the same models through
+torch's kernels, with GCTN run through predict(obs, goal), the goal repeated for every
+node (the planner's path before the goal encoding, the matrix-DFT correlation and ONNX
+Runtime; only the thread-pool lookup of the proposals is the new, cheaper one). The twins
+take their turns on the same states in the same process, so they give a before/after
+comparison under the same load, and the JSON counts the states on which each twin chose
+the same action and plan as its policy.
 """
 
 import argparse
@@ -28,7 +36,7 @@ from tqdm import tqdm
 from tvf_perception.atomic_io import atomic_write_json
 from tvf_perception.observation import Observation
 from tvf_planner.learning.dataset import episode_seed
-from tvf_planner.search.policies import Policy
+from tvf_planner.search.policies import load_policy, Policy
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
@@ -57,6 +65,33 @@ def collect_states(world: SimWorld, task_names: Sequence[str], episodes: int,
     return states
 
 
+class GoalPerNode:
+    """A GCTN adapter reduced to predict(obs, goal): the search then repeats the goal for
+    every node and runs GCTN.predict (the plain path of --plain)."""
+
+    def __init__(self, adapter):
+        self._adapter = adapter
+        self.config = adapter.config
+
+    def predict(self, obs, goal):
+        return self._adapter.predict(obs, goal)
+
+
+def plain_twin(name: str, gctn_path: Path, vf_path: Path) -> Policy:
+    """Policy `name` on the plain path (module docstring)."""
+    policy = load_policy(name, gctn_path=gctn_path, vf_path=vf_path, runtime='torch')
+    policy.gctn = GoalPerNode(policy.gctn)
+    return policy
+
+
+def decision(step) -> Tuple:
+    """The action and plan of a PlanStep, in pixels."""
+    plan = tuple((tuple(a['pick_px']), tuple(a['place_px']), a['rotation_index'])
+                 for a in step.info.get('plan', ()))
+    return (tuple(step.info['pick_px']), tuple(step.info['place_px']),
+            step.info['rotation_index'], plan)
+
+
 def measure_planning_latency(policies: Mapping[str, Policy], states: Sequence[State],
                              thread_counts: Optional[Sequence[int]] = None) -> Dict[str, Dict]:
     """Wall and CPU time of select_action per policy over `states` (see the module
@@ -68,6 +103,7 @@ def measure_planning_latency(policies: Mapping[str, Policy], states: Sequence[St
     previous = torch.get_num_threads()
     times = {(threads, name): ([], []) for threads in settings for name in policies}
     info: Dict[str, Dict] = {}
+    decisions: Dict[str, List] = {name: [] for name in policies}
     _, first_obs, first_goal = states[0]
     try:
         for threads in settings:
@@ -89,15 +125,23 @@ def measure_planning_latency(policies: Mapping[str, Policy], states: Sequence[St
                     info[name] = {key: step.info[key]
                                   for key in ('gctn_evaluations', 'vf_evaluations')
                                   if key in step.info}
+                    if 'pick_px' in step.info:
+                        decisions[name].append(decision(step))
     finally:
         torch.set_num_threads(previous)
 
     def row(threads, name):
         wall, cpu = times[(threads, name)]
         cpu_summary = timing_summary(cpu)
-        return {**timing_summary(wall),
-                'cpu': {key: cpu_summary[key] for key in ('median_s', 'p10_s', 'p90_s')},
-                'model_evaluations_last_step': info[name]}
+        result = {**timing_summary(wall),
+                  'cpu': {key: cpu_summary[key] for key in ('median_s', 'p10_s', 'p90_s')},
+                  'model_evaluations_last_step': info[name]}
+        twin = name[:-len('-plain')] if name.endswith('-plain') else None
+        if twin in decisions and decisions[twin] and len(decisions[twin]) == len(decisions[name]):
+            result['same_decision_as'] = {
+                'policy': twin, 'calls': len(decisions[name]),
+                'identical': sum(a == b for a, b in zip(decisions[name], decisions[twin]))}
+        return result
     if thread_counts is None:
         return {name: row(None, name) for name in policies}
     return {str(threads): {name: row(threads, name) for name in policies}
@@ -109,9 +153,12 @@ def _print_table(results: Mapping[str, Dict], threads: int) -> None:
           f'GCTN / VF calls |\n|---|---:|---:|---:|---:|---|')
     for name, row in results.items():
         calls = row['model_evaluations_last_step']
-        print(f'| {name} | {row["median_s"]:.3f} | {row["p10_s"]:.3f} | {row["p90_s"]:.3f} | '
-              f'{row["cpu"]["median_s"]:.3f} | {calls.get("gctn_evaluations", "-")} / '
-              f'{calls.get("vf_evaluations", "-")} |')
+        same = row.get('same_decision_as')
+        same = f' (same decision as {same["policy"]}: {same["identical"]}/{same["calls"]})' \
+            if same else ''
+        print(f'| {name}{same} | {row["median_s"]:.3f} | {row["p10_s"]:.3f} | '
+              f'{row["p90_s"]:.3f} | {row["cpu"]["median_s"]:.3f} | '
+              f'{calls.get("gctn_evaluations", "-")} / {calls.get("vf_evaluations", "-")} |')
 
 
 def main(argv=None) -> int:
@@ -126,6 +173,8 @@ def main(argv=None) -> int:
     parser.add_argument('--threads', type=int, nargs='+', default=[torch.get_num_threads()],
                         help="torch intra-op thread counts to compare (default: torch's own, "
                              'one per core)')
+    parser.add_argument('--plain', action='store_true',
+                        help="also time each learned policy's plain twin (module docstring)")
     parser.add_argument('--output', type=Path,
                         default=Path('bench/results/planning_latency.json'))
     args = parser.parse_args(argv)
@@ -138,6 +187,9 @@ def main(argv=None) -> int:
     with SimWorld(with_robot=False) as world:
         policies = {name: load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf)
                     for name in POLICIES}
+        if args.plain:
+            policies.update({f'{name}-plain': plain_twin(name, args.gctn, args.vf)
+                             for name in POLICIES})
         states = collect_states(world, args.tasks, args.episodes)
     if args.max_states is not None and len(states) > args.max_states > 0:
         stride = len(states) / args.max_states
