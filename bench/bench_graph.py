@@ -48,7 +48,8 @@ from tvf_planner.search.policies import POLICY_NAMES, TVF_VARIANTS
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.tasks import TaskSpec
 from tvf_sim_bridge.tools.demo import (_child_specs, DemoDriver, DemoError, EpisodeRun,
-                                       ExecutorFinal, planner_spec, raise_on_sigterm,
+                                       ExecutorFinal, planner_spec, protocol_limits, PROTOCOLS,
+                                       raise_on_sigterm,
                                        restart_child, ros_environment, run_episode, running_graph,
                                        StampedArrival, STARTUP_TIMEOUT_S, wait_for_graph)
 from tvf_sim_bridge.tools.evaluate import (evaluate_policy, EXECUTIONS, results_markdown,
@@ -60,6 +61,8 @@ DEFAULT_OUTPUT = Path('bench/results/graph_vs_evaluate.json')
 DEFAULT_LOG_DIR = Path('runs/bench_graph/logs')
 PHASES = ('perception', 'planning', 'execution')
 GRAPH, EVALUATE = 'graph', 'tvf-evaluate'
+# Where each protocol's graph results go in the JSON ('graph': the paper's, as before).
+PROTOCOL_KEYS = {'paper': GRAPH, 'product': 'graph_product'}
 # The planner may take this long per episode: a fixed allowance plus one per block (a
 # pick-and-place is about 5 s of motion; on a loaded machine fresh maps and IK add more).
 EPISODE_TIMEOUT_BASE_S = 60.0
@@ -77,18 +80,55 @@ class StepTiming:
     planning_s: Optional[float]
     execution_s: Optional[float]
     executor_state: Optional[str]
+    executor_phase: Optional[str] = None
+    executor_message: Optional[str] = None
+    failure_check: Optional[str] = None
+    # Of perception_s: from the capture stamp to the capture's camera_info at the driver
+    # (the sim bridge's physics lag and rendering); the rest is images to the map.
+    rendered_s: Optional[float] = None
+
+
+# The executor's reasons (tvf_executor.execution) by the check that produced them, in the
+# order they are tried: the first whose text occurs in the reason names it.
+FAILURE_CHECKS = (
+    ('grasp miss', 'no grasp'),
+    ('suction service timeout', 'suction service did not answer'),
+    ('suction service unavailable', 'suction service not available'),
+    ('suction refused release', 'refused to release'),
+    ('stale joint states', 'stopped answering'),
+    ('no joint states', 'no joint_states'),
+    ('motion timeout', 'final point not reached'),
+    ('limits', 'refused to send'),
+    ('busy', 'busy executing'),
+    ('robot not answering', 'robot not answering'),
+    ('outside the workspace', 'outside the workspace'),
+    ('limits', 'limit'),
+    ('unreachable', 'from its target'),
+    ('unreachable', 'rejected while planning'),
+    ('internal error', 'internal error'),
+)
+
+
+def failure_check(state: Optional[str], message: str) -> Optional[str]:
+    """Which executor check a failed or rejected command's message comes from ('other' when
+    none is known); None for a command that succeeded or never concluded."""
+    if state not in ('failed', 'rejected'):
+        return None
+    return next((name for name, text in FAILURE_CHECKS if text in message), 'other')
 
 
 def step_timings(maps: Sequence[StampedArrival], commands: Sequence[StampedArrival],
-                 finals: Mapping[int, ExecutorFinal], started_ns: int) -> List[StepTiming]:
+                 finals: Mapping[int, ExecutorFinal], started_ns: int,
+                 rendered: Mapping[int, int] = {}) -> List[StepTiming]:
     """The phases of each command of one episode, from when its messages reached the driver.
 
     maps: every heightmap of the episode (stamp = capture stamp), in arrival order;
     commands: the planner's commands in order (stamp = when it was sent); finals: the first
     final executor status of each command, by command stamp; started_ns: when the run was
-    started. The observation of a step is the first map stamped after the previous
-    command's completion (after `started_ns` for the first), as the planning loop waits for
-    it, that arrived no later than the command.
+    started; rendered: when each capture's camera_info reached the driver, by stamp. The
+    observation of a step is the first map stamped after the previous command's completion
+    (after `started_ns` for the first), as the planning loop waits for it, that arrived no
+    later than the command.
     """
     steps = []
     fresh_after_ns = int(started_ns)
@@ -102,7 +142,13 @@ def step_timings(maps: Sequence[StampedArrival], commands: Sequence[StampedArriv
             / _NS_PER_S,
             execution_s=None if final is None else (final.arrival_ns - command.arrival_ns)
             / _NS_PER_S,
-            executor_state=None if final is None else final.state))
+            executor_state=None if final is None else final.state,
+            executor_phase=None if final is None else final.phase,
+            executor_message=None if final is None else final.message,
+            failure_check=None if final is None
+            else failure_check(final.state, final.message),
+            rendered_s=None if used is None or used.stamp_ns not in rendered
+            else (rendered[used.stamp_ns] - used.stamp_ns) / _NS_PER_S))
         if final is not None and final.completion_ns is not None:
             fresh_after_ns = max(fresh_after_ns, final.completion_ns)
         else:
@@ -176,7 +222,9 @@ def bench_markdown(graph: Mapping[str, Any], evaluated: Mapping[str, Any]) -> st
     done = {name: row for name, row in evaluated['tasks'].items() if name in graph['tasks']}
     evaluated_times = [step['planning_time_s'] for row in done.values()
                        for episode in row['episodes_detail'] for step in episode['steps']]
-    lines = [f'# {graph["policy"]}: the ROS graph against tvf-evaluate, same test seeds', '',
+    protocol = graph.get('protocol', 'paper')
+    lines = [f'# {graph["policy"]}, {protocol} protocol: the ROS graph against tvf-evaluate, '
+             'same test seeds', '',
              results_markdown({GRAPH: graph, EVALUATE: dict(
                  evaluated, tasks=done, averages=split_averages(done),
                  planning_time_s=timing_summary(evaluated_times))}).rstrip('\n'), '',
@@ -194,15 +242,48 @@ def bench_markdown(graph: Mapping[str, Any], evaluated: Mapping[str, Any]) -> st
         lines.append(f'| {name} | {steps} | '
                      + ' | '.join(_cell(row[f'{phase}_time_s']) for phase in PHASES)
                      + f' | {_cell(wall, digits=1)} |')
+    steps = [step for row in graph['tasks'].values() for episode in row['episodes_detail']
+             for step in episode['steps']]
+    split = [(step['rendered_s'], step['perception_s']) for step in steps
+             if step.get('rendered_s') is not None and step.get('perception_s') is not None]
+    if split:
+        rendered = float(np.median([r for r, _ in split]))
+        rest = float(np.median([p - r for r, p in split]))
+        lines += ['', f'Perception split over {len(split)} steps, median: capture stamp to '
+                      f'the capture rendered (its camera_info at the driver) {rendered:.3f} s; '
+                      f'from there to the map at the driver {rest:.3f} s.']
+    lines += ['', *failure_lines(graph)]
     return '\n'.join(lines) + '\n'
+
+
+def failure_lines(graph: Mapping[str, Any]) -> List[str]:
+    """Markdown lines: the graph's executor failures and rejections, each with its task,
+    seed, step, phase, check and message."""
+    steps, failures = 0, []
+    for name, row in graph['tasks'].items():
+        for episode in row['episodes_detail']:
+            for index, step in enumerate(episode['steps'], 1):
+                steps += 1
+                if step.get('executor_state') in ('failed', 'rejected'):
+                    failures.append((name, episode['seed'], index, step))
+    lines = [f'Executor failures and rejections: {len(failures)} in {steps} steps'
+             + (':' if failures else '.')]
+    if failures:
+        lines += ['', '| task | seed | step | phase | check | message |',
+                  '|---|---:|---:|---|---|---|']
+        lines += [f'| {name} | {seed} | {index} | {step.get("executor_phase") or "-"} | '
+                  f'{step.get("failure_check") or "-"} | {step.get("executor_message") or "-"} |'
+                  for name, seed, index, step in failures]
+    return lines
 
 
 def write_bench(output: Path, payload: Mapping[str, Any]) -> Path:
     """OUTPUT (JSON) and OUTPUT with .md, atomically; returns the .md path."""
     markdown_path = output.with_suffix('.md')
     atomic_write_json(output, payload)
-    atomic_write_bytes(markdown_path, bench_markdown(payload[GRAPH], payload[EVALUATE])
-                       .encode())
+    sections = [bench_markdown(payload[key], payload[EVALUATE])
+                for key in PROTOCOL_KEYS.values() if key in payload]
+    atomic_write_bytes(markdown_path, '\n'.join(sections).encode())
     return markdown_path
 
 
@@ -245,7 +326,8 @@ def _graph_episode(driver: DemoDriver, spec: TaskSpec, seed: int,
                              driver.maps.arrivals)
     commands = [arrival for arrival, message in zip(driver.command_arrivals, driver.commands)
                 if len(message.poses) == 2]
-    steps = step_timings(driver.maps.arrivals, commands, driver.executor_finals, started_ns)
+    steps = step_timings(driver.maps.arrivals, commands, driver.executor_finals, started_ns,
+                         driver.rendered_ns)
     return graph_episode(run, steps, time.monotonic() - began, seed, score, status, error,
                          driver.maps.arrivals)
 
@@ -264,10 +346,13 @@ def _print_episode(task: str, graph: Mapping[str, Any],
 
 
 def run_graph(args, specs: Sequence[TaskSpec], evaluated: Mapping[str, Any],
-              on_task: Callable[[Dict[str, Dict[str, Any]]], None]
-              ) -> Dict[str, Dict[str, Any]]:
+              on_task: Callable[[str, Dict[str, Dict[str, Any]]], None]
+              ) -> Dict[str, Dict[str, Dict[str, Any]]]:
     """Every (task, seed) that `evaluated` (evaluate_policy's results) ran, through one
-    graph; `on_task(results so far)` after each task."""
+    graph, task by task under each of `args.protocols` in turn (the planner restarted
+    whenever its step limits change), so that an interrupted run has both protocols on the
+    same tasks; `on_task(protocol, results so far)` after each task. Returns the results
+    by protocol, then task."""
     references = {name: {e['seed']: e for e in row['episodes_detail']}
                   for name, row in evaluated['tasks'].items()}
     seeds = {spec.name: list(references[spec.name]) for spec in specs}
@@ -275,30 +360,37 @@ def run_graph(args, specs: Sequence[TaskSpec], evaluated: Mapping[str, Any],
     first = order[0]
     demo_args = argparse.Namespace(policy=args.policy, gctn=args.gctn, vf=args.vf,
                                    task=first.name, seed=seeds[first.name][0])
-    specs_of_graph = _child_specs(demo_args, first.num_blocks)
+    limits = protocol_limits(args.protocols[0], first.num_blocks)
+    specs_of_graph = _child_specs(demo_args, *limits)
     domain_id, env = ros_environment(None)
     log_dir = args.log_dir
     print(f'graph: ROS_DOMAIN_ID={domain_id}; logs in {log_dir}', flush=True)
-    results: Dict[str, Dict[str, Any]] = {}
+    results: Dict[str, Dict[str, Dict[str, Any]]] = {}
     with running_graph(specs_of_graph, env, log_dir) as driver:
         children = driver.children  # restart_child replaces the planner in this list
         driver.say(f'graph up in {wait_for_graph(driver):.1f} s')
-        max_steps, planner_name = first.num_blocks, 'planner'
+        planner_name = 'planner'
         for spec in order:
-            if spec.num_blocks != max_steps:
-                new = planner_spec(specs_of_graph, spec.num_blocks)
-                restart_child(children, planner_name, new, env, log_dir)
-                planner_name, max_steps = new.name, spec.num_blocks
-                _planner_ready(driver)
-                driver.say(f'planner restarted with at most {max_steps} steps')
-            timeout_s = EPISODE_TIMEOUT_BASE_S + EPISODE_TIMEOUT_PER_BLOCK_S * spec.num_blocks
-            episodes = []
-            for seed in seeds[spec.name]:
-                episodes.append(_graph_episode(driver, spec, seed, timeout_s))
-                _print_episode(spec.name, episodes[-1], references[spec.name].get(seed))
-            results[spec.name] = graph_task_results(spec, episodes)
-            on_task({s.name: results[s.name] for s in specs if s.name in results})
-    return {spec.name: results[spec.name] for spec in specs}
+            for protocol in args.protocols:
+                done = results.setdefault(protocol, {})
+                wanted = protocol_limits(protocol, spec.num_blocks)
+                if wanted != limits:
+                    new = planner_spec(specs_of_graph, *wanted)
+                    restart_child(children, planner_name, new, env, log_dir)
+                    planner_name, limits = new.name, wanted
+                    _planner_ready(driver)
+                    driver.say(f'planner restarted ({protocol}): at most {limits[0]} steps, '
+                               f'{limits[1] or limits[0]} that move something')
+                timeout_s = EPISODE_TIMEOUT_BASE_S + EPISODE_TIMEOUT_PER_BLOCK_S * limits[0]
+                episodes = []
+                for seed in seeds[spec.name]:
+                    episodes.append(_graph_episode(driver, spec, seed, timeout_s))
+                    _print_episode(f'{spec.name} ({protocol})', episodes[-1],
+                                   references[spec.name].get(seed))
+                done[spec.name] = graph_task_results(spec, episodes)
+                on_task(protocol, {s.name: done[s.name] for s in specs if s.name in done})
+    return {protocol: {spec.name: rows[spec.name] for spec in specs}
+            for protocol, rows in results.items()}
 
 
 # --- command line ---------------------------------------------------------------------------
@@ -317,6 +409,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='results JSON; the table goes beside it with .md')
     parser.add_argument('--log-dir', type=Path, default=DEFAULT_LOG_DIR,
                         help="the graph's node logs")
+    parser.add_argument('--protocols', nargs='+', choices=PROTOCOLS, default=['paper'],
+                        help="'paper': at most one step per block; 'product': one step that "
+                             'moves something per block, retries up to twice the blocks')
     parser.add_argument('--execution', choices=EXECUTIONS, default='arm',
                         help="how tvf-evaluate's reference run executes actions ('arm': the "
                              "executor's motions on the simulated Panda, as the graph does)")
@@ -367,14 +462,16 @@ def main(argv=None) -> int:
                    'execution': "the command to the executor's final status at the driver"},
         EVALUATE: evaluated, 'complete': False}
 
-    def on_task(done: Dict[str, Dict[str, Any]]) -> None:
-        payload[GRAPH] = graph_results(args.policy, args.episodes, args.seed, done)
+    def on_task(protocol: str, done: Dict[str, Dict[str, Any]]) -> None:
+        payload[PROTOCOL_KEYS[protocol]] = dict(
+            graph_results(args.policy, args.episodes, args.seed, done), protocol=protocol)
         payload['wall_time_s'] = time.monotonic() - started
         write_bench(args.output, payload)
 
     previous_handler = signal.signal(signal.SIGTERM, raise_on_sigterm)
     try:
-        on_task(run_graph(args, specs, evaluated, on_task))
+        for protocol, done in run_graph(args, specs, evaluated, on_task).items():
+            on_task(protocol, done)
     except DemoError as error:
         print(f'error: {error}', file=sys.stderr)
         return 1

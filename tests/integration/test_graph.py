@@ -1,6 +1,7 @@
 """The whole graph headless: cameras -> perception -> planner -> executor -> sim bridge.
 
-(a) the scripted oracle through the graph builds a 3-block tower; (b) TVF with the shipped
+(a) the scripted oracle through the graph builds a 3-block tower, also when its first grasp
+misses (the step is retried from a fresh observation); (b) TVF with the shipped
 checkpoints makes progress on an unseen task; (c) faults (an unreachable command, a command
 while busy, capture_goal before any observation, the robot going silent mid-motion) each
 give a clear error, move nothing, and leave the graph working. Every trajectory sent is
@@ -9,10 +10,12 @@ checked against the Franka limits (conftest's `trajectories`).
 
 import time
 
+from geometry_msgs.msg import PoseArray
 import pytest
 
 from tvf_perception import ros_interfaces
 from tvf_perception.pick_place_messages import tip_pose
+from tvf_perception.ros_interfaces import stamp_to_ns
 from tvf_perception.workspace import Pose2D
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
@@ -20,8 +23,10 @@ from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 pytestmark = pytest.mark.ros
 
 SEED = episode_seed('test', 0)
-# A full pick-and-place takes about 5 s of motion; planning and fresh maps add a little.
-RUN_TIMEOUT_S = 90.0
+# A full pick-and-place takes about 5 s of motion; planning and fresh maps add a little,
+# but a TVF-Large step took 24 s of planning on two cores shared with other work.
+RUN_TIMEOUT_S = 180.0
+ORACLE_BUILT = ('finished: goal reached', 'finished: the oracle has nothing left to do')
 
 
 def run_planner(graph, task: str, seed: int, **parameters):
@@ -51,21 +56,61 @@ def test_oracle_through_the_graph_builds_a_tower(graph, trajectories):
     status = run_planner(graph, 'tower', SEED, policy='oracle', max_steps=5)
     score = graph.evaluate()
     assert score['success'], (status, score)
-    assert status == 'finished: goal reached'
-    # Three blocks, three steps; two more are allowed for a command the executor fails
-    # (and the planner then repeats from a fresh observation).
+    # The strict goal test stops only on a map identical to the goal's; a tower rebuilt
+    # within tolerance differs by a few pixels, and the run ends when the oracle is done.
+    assert status in ORACLE_BUILT, status
+    # Three blocks, three steps; two more are allowed for a grasp that misses (the planner
+    # then repeats it from a fresh observation).
     assert 3 <= graph.planner.loop.steps <= 5
     assert len(trajectories) > 0
+
+
+def test_a_missed_grasp_is_retried_from_a_fresh_observation_then_the_tower_is_built(
+        graph, trajectories, monkeypatch):
+    # The suction cup fails to seal once (the bridge answers 'touches no block'): the
+    # executor reports the missed grasp, the planner plans that step again from a fresh
+    # observation, and the tower is built in one step more than it has blocks.
+    world = graph.bridge.world
+    real_suction_on, calls = world.suction_on, []
+
+    def suction_on_failing_once(*args, **kwargs):
+        calls.append(time.monotonic())
+        return False if len(calls) == 1 else real_suction_on(*args, **kwargs)
+
+    monkeypatch.setattr(world, 'suction_on', suction_on_failing_once)
+    commands = graph.record(PoseArray, ros_interfaces.PICK_PLACE_TOPIC,
+                            ros_interfaces.COMMAND_QOS)
+    began = time.monotonic()
+    # Two steps to spare (replanning after any failure) for a watchdog a loaded machine
+    # may trip; the grasp miss itself is replanned by default.
+    status = run_planner(graph, 'tower', SEED, policy='oracle', max_steps=6,
+                         replan_after_failure=True)
+    score = graph.evaluate()
+    assert score['success'], (status, score)
+    assert status in ORACLE_BUILT, status
+    assert 4 <= graph.planner.loop.steps <= 6
+    sent = commands.messages()
+    first, _ = graph.executor_outcome(sent[0])
+    assert first.startswith('failed: no grasp') and 'touches no block' in first, first
+    # The retry: the same block (the scene did not change), planned from a map taken after
+    # the miss was over.
+    retry = sent[1]
+    assert (retry.poses[0].position.x, retry.poses[0].position.y) == \
+        (sent[0].poses[0].position.x, sent[0].poses[0].position.y)
+    assert stamp_to_ns(retry.header.stamp) > stamp_to_ns(sent[0].header.stamp)
+    assert len(calls) >= 4 and began < calls[0]
 
 
 def test_tvf_with_the_shipped_models_makes_progress_on_an_unseen_task(graph, trajectories):
     for path in (default_gctn_path(), default_vf_path()):
         assert path.is_file(), f'shipped checkpoint {path} is missing: train the models first'
-    status = run_planner(graph, 'plane-t', SEED, policy='tvf-large', max_steps=4)
+    # One step per block (the paper's protocol): the strict goal test rarely stops a run
+    # early, and each TVF-Large step takes seconds on a loaded machine.
+    status = run_planner(graph, 'plane-t', SEED, policy='tvf-large', max_steps=3)
     score = graph.evaluate()
     assert not status.startswith('error'), status
     assert score['progress'] > 0.0, (status, score)
-    assert 1 <= graph.planner.loop.steps <= 4
+    assert 1 <= graph.planner.loop.steps <= 3
 
 
 def test_faults_give_clear_errors_move_nothing_and_leave_the_graph_working(
@@ -74,7 +119,8 @@ def test_faults_give_clear_errors_move_nothing_and_leave_the_graph_working(
 
     # capture_goal before any observation: a planner listening to a topic nobody publishes.
     graph.start_planner(policy='oracle', heightmap_color_topic='/tvf/test/no_color',
-                        heightmap_height_topic='/tvf/test/no_height')
+                        heightmap_height_topic='/tvf/test/no_height',
+                        capture_goal_timeout_s=0.5)
     response = graph.trigger(ros_interfaces.CAPTURE_GOAL_SERVICE)
     assert not response.success and 'no observation' in response.message
     response = graph.trigger(ros_interfaces.START_SERVICE)

@@ -53,6 +53,8 @@ class FakePanda(Node):
         self.refuse_suction = False
         self.grasp_works = True
         self.suction_on = False
+        # Seconds each of the next suction calls takes to answer (a busy server), in order.
+        self.suction_delays: List[float] = []
         self.events: List[Tuple[str, object]] = []
         self.arrival_s: List[float] = []
         # Arm positions of every joint-state message, by its stamp (sec, nanosec).
@@ -99,6 +101,9 @@ class FakePanda(Node):
                 self._active = (samples, time.monotonic())
 
     def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
+        with self._lock:
+            delay = self.suction_delays.pop(0) if self.suction_delays else 0.0
+        time.sleep(delay)
         with self._lock:
             self.events.append(('suction', bool(request.data)))
             self.arrival_s.append(time.monotonic())

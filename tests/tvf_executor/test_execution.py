@@ -347,16 +347,41 @@ def test_final_point_not_reached_aborts_with_a_hold(plan, kinematics):
     assert runner.sent[-1] is hold
 
 
+def test_an_unanswered_switch_on_then_a_confirmed_off_is_a_missed_grasp(plan, kinematics):
+    # The request to switch on got no answer, switching off did: the block is where it
+    # was, so the run retreats and goes home as after a missed grasp (the planner replans).
+    link = SimulatedLink(kinematics.description.home_joint_positions)
+    answers = iter([None])
+    real = link.call_suction
+
+    def switch_on_unanswered(on, timeout_s):
+        if on and next(answers, 'answer') is None:
+            link.events.append(('suction', on))
+            link.t += timeout_s
+            return None
+        return real(on, timeout_s)
+    link.call_suction = switch_on_unanswered
+    outcome, phases, _ = run(plan, kinematics, link, suction_timeout_s=0.3)
+    assert not outcome.succeeded
+    assert outcome.reason.startswith('no grasp: the suction service did not answer within '
+                                     '0.30 s (switching it on after descend_to_pick; '
+                                     'switched off again)'), outcome.reason
+    assert phases[-2:] == ['retreat_from_pick', 'home']
+    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'off', 'trajectory',
+                            'trajectory']
+
+
 def test_unanswered_suction_aborts_with_a_hold_and_leaves_the_suction(plan, kinematics):
     link = SimulatedLink(kinematics.description.home_joint_positions, suction_answers=False)
     outcome, _, _ = run(plan, kinematics, link, suction_timeout_s=0.3)
     assert outcome.phase == 'descend_to_pick'
     assert outcome.reason.startswith('suction service did not answer within 0.30 s '
                                      '(switching it on after descend_to_pick)')
-    # It may have gripped: the suction is left as it is for the operator to decide.
+    # It may have gripped, and switching off got no answer either: the suction is left as
+    # it is for the operator to decide (the one off request was the recovery's).
     assert outcome.suction_left_on and 'suction left on' in outcome.reason
-    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'trajectory']
-    assert link.events[3][1].num_samples == 1  # the hold: joint states are still live
+    assert link.kinds() == ['trajectory', 'trajectory', 'on', 'off', 'trajectory']
+    assert link.events[4][1].num_samples == 1  # the hold: joint states are still live
 
 
 class StoppingLink(SimulatedLink):

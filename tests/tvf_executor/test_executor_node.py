@@ -341,6 +341,19 @@ def test_missing_suction_service_fails_and_holds(rig):
     assert len(assert_trajectories_within_limits(harness.robot)) == 6
 
 
+def test_a_late_suction_answer_counts_while_the_request_is_sent_again(rig):
+    # The first switch-on takes 0.9 s to answer; the node asks again every 0.3 s, and the
+    # first answer to any of its requests counts: the command succeeds.
+    harness = rig(kind=BackgroundRig, parameters={'suction_timeout_s': 3.0,
+                                                  'suction_retry_s': 0.3})
+    harness.robot.suction_delays = [0.9]
+    harness.send(pick_place(451))
+    text, values, _ = harness.wait_final(451)
+    assert values['state'] == 'succeeded', text
+    calls = harness.robot.suction_calls()
+    assert calls[:2] == [True, True] and calls.count(False) >= 1, calls
+
+
 @pytest.mark.parametrize('switch', ['grasp_works', 'refuse_suction'])
 def test_no_grasp_retreats_straight_up_without_lifting(rig, switch):
     harness = rig()

@@ -166,3 +166,29 @@ def test_bad_arguments_stop_with_a_clear_message_before_anything_runs(
     assert bench['main'](arguments) == 2
     assert message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_each_step_records_the_executor_phase_message_and_check(bench):
+    heightmaps = maps((100.2, 100.3), (104.2, 104.3))
+    commands = [StampedArrival(ns(100.4), ns(100.41)), StampedArrival(ns(104.4), ns(104.41))]
+    lost = ('failed: suction service did not answer within 3.00 s (switching it on after '
+            'descend_to_pick)')
+    finals = {ns(100.4): ExecutorFinal('failed', ns(104.0), ns(104.02), lost,
+                                       'descend_to_pick'),
+              ns(104.4): ExecutorFinal('succeeded', ns(109.0), ns(109.02), 'succeeded',
+                                       'home')}
+    first, second = bench['step_timings'](heightmaps, commands, finals, ns(100.0))
+    assert (first.executor_phase, first.executor_message, first.failure_check) == \
+        ('descend_to_pick', lost, 'suction service timeout')
+    assert second.failure_check is None and second.executor_phase == 'home'
+    check = bench['failure_check']
+    assert check('failed', 'failed: no grasp: the grasp sensor reported no grip') == \
+        'grasp miss'
+    assert check('failed', 'failed: robot stopped answering: no joint_states for 2.1 s') == \
+        'stale joint states'
+    assert check('failed', 'failed: lift: final point not reached within 8.00 s') == \
+        'motion timeout'
+    assert check('rejected', 'rejected: pick position (0.9, 0.0) m lies outside the '
+                             'workspace') == 'outside the workspace'
+    assert check('failed', 'failed: something new') == 'other'
+    assert check('succeeded', 'succeeded') is None

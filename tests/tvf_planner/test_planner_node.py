@@ -123,10 +123,11 @@ def yaw(pose: Pose) -> float:
 
 
 def test_goal_capture_needs_a_recent_observation_and_start_a_goal(ros, workspace):
-    graph = Graph(ros, workspace, policy='oracle')
+    graph = Graph(ros, workspace, policy='oracle', capture_goal_timeout_s=0.5)
     assert graph.node.status == 'waiting for goal'
     response = graph.call(ros_interfaces.CAPTURE_GOAL_SERVICE)
     assert not response.success and 'no observation' in response.message
+    assert 'waited 0.5 s' in response.message
     response = graph.call(ros_interfaces.START_SERVICE)
     assert not response.success and 'no goal' in response.message
     # A map ten seconds old is refused, a fresh one taken and published as the goal.
@@ -150,6 +151,26 @@ def test_goal_capture_needs_a_recent_observation_and_start_a_goal(ros, workspace
     graph.height_pub.publish(array_to_image(bad.height_m, '32FC1', now, frame))
     ros.spin_for(0.3)
     assert graph.node.loop.observation_stamp_ns == stamp
+
+
+def test_a_capture_goal_issued_before_any_map_succeeds_once_a_map_arrives(ros, workspace):
+    graph = Graph(ros, workspace, policy='oracle', capture_goal_timeout_s=20.0)
+    client = ros.probe.create_client(Trigger, ros_interfaces.CAPTURE_GOAL_SERVICE)
+    assert ros.spin_until(client.service_is_ready)
+    pending = client.call_async(Trigger.Request())
+    ros.spin_for(1.0)
+    assert not pending.done(), 'capture_goal answered before any map came'
+    # The node stays responsive meanwhile: start answers (no goal yet).
+    response = graph.call(ros_interfaces.START_SERVICE)
+    assert not response.success and 'no goal' in response.message
+    goal = blocks_map(workspace, GOAL)
+    stamp_ns = graph.publish_map(goal)
+    response = ros.wait_for_future(pending, 10.0, 'the waiting capture_goal')
+    assert response.success, response.message
+    assert graph.node.status == 'goal captured'
+    assert ros.spin_until(lambda: len(graph.goal_heights) == 1)
+    published = graph.goal_heights.latest
+    assert published.header.stamp.sec * NS + published.header.stamp.nanosec == stamp_ns
 
 
 def test_gctn_closed_loop_commands_heights_and_finishes_at_the_goal(ros, workspace,
@@ -194,8 +215,8 @@ def test_gctn_closed_loop_commands_heights_and_finishes_at_the_goal(ros, workspa
     assert graph.node.loop.steps == 1 and len(graph.commands) == 1
 
 
-def test_the_step_limit_ends_the_run_and_failed_commands_count(ros, workspace,
-                                                               gctn_checkpoint):
+def test_the_step_limit_ends_the_run_missed_grasps_count_other_failures_stop_it(
+        ros, workspace, gctn_checkpoint):
     graph = Graph(ros, workspace, policy='gctn', gctn_checkpoint=str(gctn_checkpoint),
                   max_steps=2)
     graph.publish_map(blocks_map(workspace, GOAL))
@@ -203,18 +224,24 @@ def test_the_step_limit_ends_the_run_and_failed_commands_count(ros, workspace,
     graph.executor('idle')
     assert graph.call(ros_interfaces.START_SERVICE).success
     start = blocks_map(workspace, START)
-    for step, outcome in ((1, 'rejected'), (2, 'failed')):
+    # Two missed grasps: each is replanned, and each counts as a step.
+    for step in (1, 2):
         graph.publish_map(start)
         command = graph.wait_command(step, timeout_s=30.0)
-        graph.executor(outcome, command, completed=True, reason='for the test')
+        graph.executor('failed', command, completed=True, reason='no grasp: for the test')
     graph.publish_map(start)
     assert graph.wait_status('finished') == 'finished: step limit'
     assert len(graph.commands) == 2
-    # A new start counts from zero again.
+    # A new start counts from zero again; a rejected command ends the run with its reason.
     assert graph.call(ros_interfaces.START_SERVICE).success
     graph.publish_map(start)
-    graph.wait_command(3, timeout_s=30.0)
+    command = graph.wait_command(3, timeout_s=30.0)
     assert graph.node.loop.steps == 1
+    graph.executor('rejected', command, completed=True, reason='unreachable for the test')
+    graph.publish_map(start)
+    assert graph.wait_status('error') == \
+        'error: step 1: executor rejected: unreachable for the test'
+    assert len(graph.commands) == 3
 
 
 def oracle_message(workspace, pick_xy, place_xyz_yaw) -> PoseArray:

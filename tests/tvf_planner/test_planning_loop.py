@@ -36,16 +36,63 @@ GOAL_BLOCKS = [(0.50, 0.00, 0.3, 0.0), (0.50, 0.05, 0.3, 0.0), (0.50, 0.00, 0.3,
 
 
 # --- goal test -----------------------------------------------------------------------------
-def test_the_goal_itself_and_placements_within_tolerance_reach_the_goal(workspace):
+def near_misses(workspace, rng):
+    """Goal scenes with one block just outside the success tolerance: moved 1.2-2.5 cm, or
+    turned 20-35 degrees (not the bottom block under the top one: turned under a block of
+    the same footprint it cannot be seen from above at all)."""
+    covered = {0}
+    for _ in range(10):
+        for block in range(len(GOAL_BLOCKS)):
+            blocks = list(GOAL_BLOCKS)
+            x, y, yaw, z = blocks[block]
+            distance, angle = rng.uniform(0.012, 0.025), rng.uniform(0, 2 * math.pi)
+            blocks[block] = (x + distance * math.cos(angle), y + distance * math.sin(angle),
+                             yaw, z)
+            yield 'moved', blocks
+            if block in covered:
+                continue
+            blocks = list(GOAL_BLOCKS)
+            blocks[block] = (x, y, yaw + rng.choice([-1, 1]) * rng.uniform(0.35, 0.61), z)
+            yield 'turned', blocks
+
+
+def test_the_goal_itself_reaches_the_goal(workspace):
+    goal = scene(workspace, GOAL_BLOCKS)
+    assert goal_reached(goal, goal, GoalTest.for_workspace(workspace))
+    assert goal_reached(goal, goal)
+
+
+def test_no_near_miss_reaches_the_goal(workspace):
+    # A block 1.2-2.5 cm off or turned 20-35 degrees fails the simulator's score: the
+    # planner must not stop there.
     test = GoalTest.for_workspace(workspace)
     goal = scene(workspace, GOAL_BLOCKS)
-    assert goal_reached(goal, goal, test)
+    for kind, blocks in near_misses(workspace, np.random.default_rng(5)):
+        assert not goal_reached(scene(workspace, blocks), goal, test), (kind, blocks)
+
+
+def test_a_tolerant_test_takes_near_misses_for_the_goal(workspace):
+    # Why the default has no tolerance: at 1 cm (the success tolerance) the test accepts
+    # blocks moved or turned beyond it.
+    tolerant = GoalTest.for_workspace(workspace, 0.01, max_pixels=6)
+    goal = scene(workspace, GOAL_BLOCKS)
+    wrong = [kind for kind, blocks in near_misses(workspace, np.random.default_rng(5))
+             if goal_reached(scene(workspace, blocks), goal, tolerant)]
+    assert 'moved' in wrong and 'turned' in wrong
+
+
+def test_placements_within_tolerance_are_not_certain_so_the_run_goes_on(workspace):
+    # Every block off by up to 0.7 cm per axis and 15 degrees: built, but the map cannot
+    # tell it from a near miss, so the strict test does not stop on it.
+    test = GoalTest.for_workspace(workspace)
+    goal = scene(workspace, GOAL_BLOCKS)
     rng = np.random.default_rng(3)
     for _ in range(20):
-        # Every block off by up to 1 cm in xy (0.7 cm per axis) and 15 degrees in yaw.
         moved = [(x + rng.uniform(-0.007, 0.007), y + rng.uniform(-0.007, 0.007),
                   yaw + rng.uniform(-0.26, 0.26), z) for x, y, yaw, z in GOAL_BLOCKS]
-        assert goal_reached(scene(workspace, moved), goal, test), moved
+        observation = scene(workspace, moved)
+        if np.any(goal_difference(observation, goal, test)):
+            assert not goal_reached(observation, goal, test)
 
 
 @pytest.mark.parametrize('change', ['missing top', 'missing bottom', 'shifted 2.5 cm',
@@ -76,8 +123,10 @@ def test_a_missing_or_misplaced_block_does_not_reach_the_goal(workspace, change)
 
 
 def test_goal_test_scales_its_match_radius_with_the_grid(workspace):
-    assert GoalTest.for_workspace(workspace).match_radius_px == pytest.approx(2.6)
-    assert GoalTest.for_workspace(workspace.scaled(2)).match_radius_px == pytest.approx(1.8)
+    assert GoalTest.for_workspace(workspace).match_radius_px == pytest.approx(0.5)
+    assert GoalTest.for_workspace(workspace, 0.01).match_radius_px == pytest.approx(2.6)
+    assert GoalTest.for_workspace(workspace.scaled(2), 0.01).match_radius_px == \
+        pytest.approx(1.8)
     with pytest.raises(ValueError, match='max_pixels'):
         GoalTest(max_pixels=-1)
     with pytest.raises(ValueError, match='level_step_m'):
@@ -153,8 +202,11 @@ def test_stamp_text():
             stamp_text_to_ns(bad)
 
 
-def done(state, command_s, completion_s):
-    return ExecutorReport(state, int(command_s * S), int(completion_s * S))
+def done(state, command_s, completion_s, message=''):
+    return ExecutorReport(state, int(command_s * S), int(completion_s * S), message)
+
+
+GRASP_MISS = 'failed: no grasp: the grasp sensor reported no grip within 0.50 s'
 
 
 @pytest.fixture
@@ -191,11 +243,54 @@ def test_the_loop_plans_only_from_fresh_observations_while_the_executor_is_idle(
     assert loop.next_decision(31 * S).step == 2
     run = loop.begin_planning()
     loop.command_sent(run, 32 * S, 32 * S)
-    loop.report(done('failed', 32, 40))
+    loop.report(done('failed', 32, 40, GRASP_MISS))
     loop.observe(start, 41 * S)
     decision = loop.next_decision(41 * S)
     assert (decision.kind, decision.reason) == (FINISH, 'finished: step limit')
     assert loop.steps == 2
+
+
+def run_one_step(loop, observation, outcome):
+    """Start, plan from `observation`, send, and conclude with `outcome` (at 20 s)."""
+    loop.start(11 * S)
+    loop.observe(observation, 12 * S)
+    assert loop.next_decision(12 * S).kind == PLAN
+    loop.command_sent(loop.begin_planning(), 14 * S, 14 * S)
+    assert loop.report(outcome) is outcome
+
+
+def test_a_missed_grasp_is_replanned_from_a_fresh_observation(loop, workspace):
+    start = scene(workspace, GOAL_BLOCKS[:2] + [(0.3, -0.2, 0.0, 0.0)])
+    run_one_step(loop, start, done('failed', 14, 20, GRASP_MISS))
+    assert loop.next_decision(20 * S).reason == 'waiting for a fresh observation'
+    loop.observe(start, 21 * S)
+    decision = loop.next_decision(21 * S)
+    assert decision.kind == PLAN and decision.step == 2 and decision.observation is start
+
+
+@pytest.mark.parametrize('outcome', [
+    done('failed', 14, 20, 'failed: suction service did not answer within 3.00 s '
+                           '(switching it on after descend_to_pick)'),
+    done('failed', 14, 20, 'failed: robot stopped answering: no joint_states for 2.10 s'),
+    done('rejected', 14, 20, 'rejected: pick position (0.9500, 0.0000) m lies outside the '
+                             'workspace'),
+])
+def test_any_other_executor_failure_ends_the_run_with_its_reason(workspace, outcome):
+    for replan in (False, True):
+        loop = PlanningLoop(LoopConfig(max_steps=3, replan_after_failure=replan),
+                            GoalTest.for_workspace(workspace))
+        loop.observe(scene(workspace, GOAL_BLOCKS), 10 * S)
+        loop.set_goal(loop.observation)
+        loop.report(ExecutorReport('idle', 0))
+        start = scene(workspace, GOAL_BLOCKS[:2] + [(0.3, -0.2, 0.0, 0.0)])
+        run_one_step(loop, start, outcome)
+        loop.observe(start, 21 * S)
+        decision = loop.next_decision(21 * S)
+        if replan:  # the parameter says otherwise: plan again
+            assert decision.kind == PLAN and decision.step == 2
+        else:
+            assert decision.kind == FINISH
+            assert decision.reason == f'error: step 1: executor {outcome.message}'
 
 
 def test_the_loop_finishes_at_the_goal_and_a_busy_executor_blocks_planning(loop, workspace):

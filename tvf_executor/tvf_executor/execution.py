@@ -39,9 +39,9 @@ from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.motion import MotionPlan, MotionRejected, plan_pick_place
 from tvf_executor.robot import JointLimits, RobotDescription
 from tvf_executor.status import (KEY_COMMAND_STAMP, KEY_COMPLETION_TIME, KEY_PHASE, KEY_REASON,
-                                 KEY_STATE, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, READY_STATES, Stamp,
-                                 STATE_EXECUTING, STATE_FAILED, STATE_IDLE, STATE_REJECTED,
-                                 STATE_STOPPED, STATE_SUCCEEDED)
+                                 KEY_STATE, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, READY_STATES,
+                                 REASON_NO_GRASP, Stamp, STATE_EXECUTING, STATE_FAILED, STATE_IDLE,
+                                 STATE_REJECTED, STATE_STOPPED, STATE_SUCCEEDED)
 from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, limit_tip_speed,
                                      plan_joint_motion, TrajectoryError)
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
@@ -49,8 +49,6 @@ from tvf_perception.workspace import PickPlace, Pose2D, Workspace
 # Phases the run adds to the plan's own (motion.PHASE_*) after a failed grasp.
 PHASE_RETREAT_FROM_PICK = 'retreat_from_pick'
 PHASE_HOME_AFTER_MISS = 'home'
-
-REASON_NO_GRASP = 'no grasp'
 
 
 class CommandRejected(ValueError):
@@ -74,6 +72,9 @@ class ExecutorConfig:
     motion_timeout_s: extra time beyond a trajectory's duration to reach its final point.
     joint_state_timeout_s: joint states older than this mean the robot stopped answering.
     suction_timeout_s: how long a suction service call (and finding the service) may take.
+    suction_retry_s: the node sends a suction request unanswered this long once more
+        (within suction_timeout_s, the earlier ones still pending): switching is
+        idempotent, and one lost reply must not fail the command.
     grasp_timeout_s: how long to wait for the grasp sensor to report a grip.
     approach_height_m: the tip's height above pick and place before and after a descent.
     transfer_height_m: the lowest tip height while carrying a block from pick to place (its
@@ -98,6 +99,7 @@ class ExecutorConfig:
     motion_timeout_s: float = 2.0
     joint_state_timeout_s: float = 0.5
     suction_timeout_s: float = 1.0
+    suction_retry_s: float = 0.5
     grasp_timeout_s: float = 0.5
     approach_height_m: float = 0.10
     transfer_height_m: float = 0.20
@@ -116,9 +118,9 @@ class ExecutorConfig:
 
     def __post_init__(self):
         for name in ('goal_tolerance_rad', 'motion_timeout_s', 'joint_state_timeout_s',
-                     'suction_timeout_s', 'grasp_timeout_s', 'approach_height_m',
-                     'sample_dt_s', 'max_tilt_rad', 'hold_time_s', 'poll_period_s',
-                     'max_tip_speed_m_s', 'final_approach_speed_m_s',
+                     'suction_timeout_s', 'suction_retry_s', 'grasp_timeout_s',
+                     'approach_height_m', 'sample_dt_s', 'max_tilt_rad', 'hold_time_s',
+                     'poll_period_s', 'max_tip_speed_m_s', 'final_approach_speed_m_s',
                      'put_down_tip_height_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -537,11 +539,25 @@ class PickPlaceRun:
                     f'{self._config.grasp_timeout_s:.2f} s of switching the suction on')
         return None
 
-    def _after_missed_grasp(self, descent: JointTrajectorySamples, problem: str) -> RunOutcome:
+    def _unanswered_at_pick(self, descent: JointTrajectorySamples) -> Optional[RunOutcome]:
+        """Switching the suction on at the pick got no answer: switch it off; once that is
+        confirmed, retreat and go home as after a missed grasp (None if unconfirmed)."""
+        reply = self._robot.call_suction(False, self._config.suction_timeout_s)
+        if reply is None or not reply.success:
+            return None
+        self._suction_maybe_on = False
+        return self._after_missed_grasp(
+            descent, f'the suction service did not answer within '
+                     f'{self._config.suction_timeout_s:.2f} s (switching it on after '
+                     f'{self._phase}; switched off again)', already_off=True)
+
+    def _after_missed_grasp(self, descent: JointTrajectorySamples, problem: str,
+                            already_off: bool = False) -> RunOutcome:
         reason = f'{REASON_NO_GRASP}: {problem}'
         self._check_stopped()
         self._log(f'{reason}; switching the suction off and retreating straight up')
-        reply = self._robot.call_suction(False, self._config.suction_timeout_s)
+        reply = SuctionReply(True) if already_off else \
+            self._robot.call_suction(False, self._config.suction_timeout_s)
         if reply is not None and reply.success:
             self._suction_maybe_on = False
         else:
@@ -576,7 +592,20 @@ class PickPlaceRun:
                 self._move(phase.name, phase.samples)
                 if phase.suction_after is True:
                     request_s = self._robot.now_s()
-                    problem = self._grasp_problem(self._suction(True), request_s)
+                    self._check_stopped()
+                    self._suction_maybe_on = True
+                    reply = self._robot.call_suction(True, self._config.suction_timeout_s)
+                    if reply is None:
+                        # Unanswered at the pick: once switching off is confirmed the
+                        # block is where it was, as after a missed grasp.
+                        outcome = self._unanswered_at_pick(phase.samples)
+                        if outcome is not None:
+                            return outcome
+                        raise ExecutionFailed(
+                            f'suction service did not answer within '
+                            f'{self._config.suction_timeout_s:.2f} s (switching it on after '
+                            f'{self._phase}); switching it off got no confirmation either')
+                    problem = self._grasp_problem(reply, request_s)
                     if problem is not None:
                         return self._after_missed_grasp(phase.samples, problem)
                 elif phase.suction_after is False:

@@ -264,17 +264,44 @@ class ExecutorNode(Node):
                 self._grasp_condition.wait(min(remaining, 0.05))
 
     def call_suction(self, on: bool, timeout_s: float) -> Optional[SuctionReply]:
-        deadline = time.monotonic() + timeout_s
+        """Switch the suction; None if no answer came within `timeout_s`. A request left
+        unanswered for `suction_retry_s` is sent once more (and so on), while the earlier
+        ones stay pending: the first answer to any of them counts (switching is
+        idempotent). On a loaded graph a reply can be lost until the transport's next
+        repair, seconds later; a busy server answers late but does answer."""
+        began = time.monotonic()
+        deadline = began + timeout_s
         if not self._suction_client.wait_for_service(timeout_sec=timeout_s):
+            self.get_logger().error(f'suction service not available within {timeout_s:.2f} s')
             return None
-        future = self._suction_client.call_async(SetBool.Request(data=bool(on)))
         answered = threading.Event()
-        future.add_done_callback(lambda _: answered.set())
-        if not answered.wait(max(0.0, deadline - time.monotonic())) or \
-                future.result() is None:
-            self._suction_client.remove_pending_request(future)
+        pending = []
+        result = None
+        try:
+            while result is None:
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                future = self._suction_client.call_async(SetBool.Request(data=bool(on)))
+                future.add_done_callback(lambda _: answered.set())
+                pending.append(future)
+                answered.wait(max(0.0, min(self.config.suction_retry_s, deadline - now)))
+                answered.clear()
+                result = next((f.result() for f in pending
+                               if f.done() and f.result() is not None), None)
+        finally:
+            for future in pending:
+                if not future.done():
+                    self._suction_client.remove_pending_request(future)
+        if result is None:
+            self.get_logger().warn(f'suction {"on" if on else "off"}: no answer to '
+                                   f'{len(pending)} request(s) within {timeout_s:.2f} s')
             return None
-        return SuctionReply(bool(future.result().success), str(future.result().message))
+        reply = SuctionReply(bool(result.success), str(result.message))
+        self.get_logger().info(f'suction {"on" if on else "off"}: answered in '
+                               f'{time.monotonic() - began:.3f} s ({len(pending)} '
+                               f'request(s)): {reply.message}')
+        return reply
 
     def publish_trajectory(self, samples: JointTrajectorySamples):
         self._trajectory_publisher.publish(trajectory_message(

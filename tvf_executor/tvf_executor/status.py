@@ -24,6 +24,10 @@ DONE_STATES = (STATE_SUCCEEDED, STATE_REJECTED, STATE_FAILED, STATE_STOPPED)
 # The planner may send a new command in these states (after a newer observation).
 READY_STATES = (STATE_IDLE, *DONE_STATES)
 
+# The reason of a command that failed because the suction gripped nothing starts with
+# this: the tip went back up empty and the scene is as it was, so the planner replans.
+REASON_NO_GRASP = 'no grasp'
+
 # The key values of a status, in this order.
 KEY_STATE = 'state'
 KEY_PHASE = 'phase'

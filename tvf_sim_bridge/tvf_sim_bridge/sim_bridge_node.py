@@ -30,11 +30,15 @@ and no depth) and published, all with the physics time of the capture as stamp, 
 `{camera}` topic templates: colour rgb8, depth 32FC1 metres (NaN = no data) or 16UC1
 millimetres (0 = no data) as `depth_encoding` says, and camera_info (K, P, size,
 frame_id = the camera's frame_id). Rendering three cameras takes about 0.15 s, during which
-physics waits and then catches up. `sensor_model` names a profile of
-config/sensor_model.yaml (tvf_sim_bridge.sensor_model; default 'off', exact images) and
-`sensor_seed` its seed (-1: the profile's): the cameras then render from their mounted
-poses (calibration plus the profile's calibration errors) and publish a real camera's
-noise, holes and quantisation, while camera_info and the calibration stay as they were.
+physics waits and then catches up; on a loaded machine it can take longer than the camera
+period, and the node would do little else (services answered a second late, physics
+behind): a tick is skipped while the renders would take more than `max_camera_duty` of the
+node's time (default 0.5), so the camera rate drops instead. `sensor_model` names a
+profile of config/sensor_model.yaml (tvf_sim_bridge.sensor_model; default 'off', exact
+images) and `sensor_seed` its seed (-1: the profile's): the cameras then render from their
+mounted poses (calibration plus the profile's calibration errors) and publish a real
+camera's noise, holes and quantisation, while camera_info and the calibration stay as they
+were.
 
 Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
 and `seed`: set them first, e.g. with rclpy's AsyncParameterClient). `task` takes only the
@@ -67,6 +71,7 @@ with the executor, frame_id = the workspace frame):
 
 import json
 import math
+import time
 from typing import Optional, Tuple
 
 from geometry_msgs.msg import PoseArray
@@ -107,6 +112,8 @@ SETTLE_MIN_DELAY_S = 0.1
 SETTLE_TIMEOUT_S = 3.0
 _STEPS_PER_S = round(1.0 / TIME_STEP_S)
 _THROTTLE_S = 2.0
+# A camera tick longer than this is logged: physics and services wait for it.
+_SLOW_CAMERA_TICK_S = 0.5
 
 
 def command_from_message(message: JointTrajectory) -> JointTrajectoryCommand:
@@ -186,6 +193,7 @@ class SimBridgeNode(Node):
         info_topic = declare('camera_info_topic', ros_interfaces.CAMERA_INFO_TOPIC,
                              read_only).value
         camera_rate_hz = float(declare('camera_rate_hz', 2.0, read_only).value)
+        self._max_camera_duty = float(declare('max_camera_duty', 0.5, read_only).value)
         self._depth_encoding = str(declare('depth_encoding', '32FC1').value)
         joint_state_rate_hz = float(declare('joint_state_rate_hz', 100.0, read_only).value)
         suction_rate_hz = float(declare('suction_state_rate_hz', 10.0, read_only).value)
@@ -207,6 +215,9 @@ class SimBridgeNode(Node):
                     (value == 0 and name == 'joint_state_rate_hz'):
                 raise ValueError(f'parameter {name} must be a finite rate > 0 (camera and '
                                  f'suction rates: >= 0, 0 = off), got {value}')
+        if not (math.isfinite(self._max_camera_duty) and 0 < self._max_camera_duty <= 1):
+            raise ValueError(f'parameter max_camera_duty must be in (0, 1], got '
+                             f'{self._max_camera_duty}')
         if not (math.isfinite(self._max_catch_up_s) and self._max_catch_up_s > 0):
             raise ValueError(f'parameter max_catch_up_s must be > 0, got {self._max_catch_up_s}')
         problem = self._check_parameter('task', self._task) or \
@@ -233,6 +244,7 @@ class SimBridgeNode(Node):
         self._origin_ns = self.get_clock().now().nanoseconds
         self._physics_epoch_ns = self._origin_ns
         self._physics_steps = 0
+        self._camera_not_before_s = 0.0
         self._last_q: Optional[np.ndarray] = None
         self._grasped_published: Optional[bool] = None
         self._settle_since_ns: Optional[int] = None
@@ -411,6 +423,7 @@ class SimBridgeNode(Node):
             self._error(f'rejected joint trajectory: {error}')
 
     def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
+        self.get_logger().info(f'suction {"on" if request.data else "off"} requested')
         world = self.world
         if request.data:
             if world.suction_holding():
@@ -462,14 +475,23 @@ class SimBridgeNode(Node):
 
     # --- cameras ------------------------------------------------------------------------
     def _on_camera_tick(self) -> None:
+        began = time.monotonic()
+        if began < self._camera_not_before_s:
+            return  # rendering would take more than max_camera_duty of the node's time
         stamp = Time(nanoseconds=self._physics_ns()).to_msg()
         encoding = self._depth_encoding
         views = self.world.render_views(workspace_only=True)
+        rendered = time.monotonic()
         for (camera, info_pub, color_pub, depth_pub), view in zip(self._camera_pubs, views):
             depth = view.depth_m if encoding == '32FC1' else depth_to_millimetres(view.depth_m)
             info_pub.publish(camera_info_message(camera, stamp))
             color_pub.publish(array_to_image(view.color, 'rgb8', stamp, camera.frame_id))
             depth_pub.publish(array_to_image(depth, encoding, stamp, camera.frame_id))
+        done = time.monotonic()
+        self._camera_not_before_s = began + (done - began) / self._max_camera_duty
+        if done - began > _SLOW_CAMERA_TICK_S:
+            self.get_logger().warn(f'camera tick took {done - began:.2f} s (render '
+                                   f'{rendered - began:.2f} s, publish {done - rendered:.2f} s)')
 
     # --- simulation services ------------------------------------------------------------
     def _spec(self) -> TaskSpec:

@@ -32,6 +32,8 @@
     # Joint states older than this mean the robot stopped answering: the run aborts.
     joint_state_timeout_s: 0.5
     suction_timeout_s: 1.0
+    # A suction request unanswered this long is sent again, within suction_timeout_s.
+    suction_retry_s: 0.5
     grasp_timeout_s: 0.5
     approach_height_m: 0.1
     # Lowest tip height while carrying: the held block's bottom is one block lower, and must

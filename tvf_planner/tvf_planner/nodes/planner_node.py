@@ -9,21 +9,29 @@ the command it refers to, key values state / command_stamp / completion_time). W
 (geometry_msgs/PoseArray [pick, place] on `oracle_action_topic`; empty = nothing left).
 
 Services (std_srvs/Trigger): `capture_goal_service` stores the latest observation as the
-goal (refused without one, or when it is older than `max_observation_age_s`) and publishes
-it on the goal topics (latched); `start_service` starts a run (refused without a goal);
-`stop_service` ends it and asks the executor to stop the command it runs (the arm holds; a
-held block stays held).
+goal and publishes it on the goal topics (latched) with the observation's stamp. Without
+an observation, or while the latest is older than `max_observation_age_s`, it waits up to
+`capture_goal_timeout_s` for one (so a client may call it right after starting the
+graph), then refuses with the reason; the wait runs in the service's own callback group,
+so maps keep arriving meanwhile. A client that must have a map taken after some moment
+(e.g. after rearranging the scene) checks the stamp of the goal published.
+`start_service` starts a run (refused without a goal); `stop_service` ends it and asks the
+executor to stop the command it runs (the arm holds; a held block stays held).
 
-When to plan, the goal test and the tip heights are the ROS-free planning_loop's. Planning
-runs on a worker thread, so the services stay responsive while TVF-Large thinks. The
-command goes out on `pick_place_topic` (command QoS) as geometry_msgs/PoseArray [pick,
-place] stamped now in the workspace frame: position x, y the SE(2) position, z the
-suction-tip height (pick: the block top; place: surface under the held block + block height
-+ release clearance), orientation the yaw about z. The predicted next observation (TVF)
-goes out on the imagined topics with the command's stamp. std_msgs/String statuses on
-`status_topic` (latched): 'waiting for goal', 'goal captured', 'running step i',
-'finished: goal reached', 'finished: step limit', 'finished: the oracle has nothing left to
-do', 'stopped', 'error: ...'.
+When to plan, the goal test, the fault policy and the tip heights are the ROS-free
+planning_loop's: `max_steps` is the total step limit, retries included, and `max_moves`
+(0: none) limits the steps that moved something (not rejected, no missed grasp); after a
+missed grasp the planner plans again from a fresh observation; any other executor failure
+or rejection ends the run with 'error: step i: executor failed: <reason>' unless
+`replan_after_failure` is true. Planning runs on a worker thread, so the services stay
+responsive while TVF-Large thinks. The command goes out on `pick_place_topic` (command
+QoS) as geometry_msgs/PoseArray [pick, place] stamped now in the workspace frame: position
+x, y the SE(2) position, z the suction-tip height (pick: the block top; place: surface
+under the held block + block height + release clearance), orientation the yaw about z.
+The predicted next observation (TVF) goes out on the imagined topics with the command's
+stamp. std_msgs/String statuses on `status_topic` (latched): 'waiting for goal', 'goal
+captured', 'running step i', 'finished: goal reached', 'finished: step limit', 'finished:
+the oracle has nothing left to do', 'stopped', 'error: ...'.
 """
 
 from dataclasses import dataclass, field
@@ -35,6 +43,7 @@ from typing import Any, Dict, Optional
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Image
@@ -66,6 +75,14 @@ STATUS_STOPPED = 'stopped'
 FINISHED_ORACLE_DONE = 'finished: the oracle has nothing left to do'
 
 
+class _NextTurn:
+    """Awaiting it hands control back to the executor once: a coroutine callback waits
+    in steps without holding up the node's other callbacks."""
+
+    def __await__(self):
+        yield
+
+
 @dataclass(frozen=True)
 class PlannedCommand:
     """A finished plan: the action, both tip heights, the imagined next observation."""
@@ -94,11 +111,14 @@ class PlannerNode(Node):
         vf_path = str(declare('vf_checkpoint', str(default_vf_path())))
         max_steps = int(declare('max_steps', 8))
         self._max_age_s = float(declare('max_observation_age_s', 5.0))
+        self._capture_timeout_s = float(declare('capture_goal_timeout_s', 10.0))
         ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
+        replan_after_failure = bool(declare('replan_after_failure', False))
+        max_moves = int(declare('max_moves', 0))
         self._oracle_timeout_s = float(declare('oracle_timeout_s', 5.0))
         decide_period_s = float(declare('decide_period_s', 0.05))
         heights = declare_dataclass_parameters(self, HeightConfig())
-        goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.01))
+        goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.0))
         goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
         workspace_file = str(declare('workspace_file', ''))
         topics = {name: str(declare(name, default)) for name, default in (
@@ -121,6 +141,7 @@ class PlannerNode(Node):
             raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
                              f'{self.policy_name!r}')
         for name, value in (('max_observation_age_s', self._max_age_s),
+                            ('capture_goal_timeout_s', self._capture_timeout_s),
                             ('oracle_timeout_s', self._oracle_timeout_s),
                             ('decide_period_s', decide_period_s)):
             if not (math.isfinite(value) and value > 0):
@@ -128,7 +149,8 @@ class PlannerNode(Node):
         self.workspace = load_workspace(workspace_file or None)
         self.heights = heights
         self.loop = PlanningLoop(
-            LoopConfig(max_steps=max_steps, command_ack_timeout_s=ack_timeout_s),
+            LoopConfig(max_steps=max_steps, command_ack_timeout_s=ack_timeout_s,
+                       replan_after_failure=replan_after_failure, max_moves=max_moves),
             GoalTest.for_workspace(self.workspace, goal_xy_tolerance_m,
                                    max_pixels=goal_max_pixels))
         self.policy = None
@@ -173,7 +195,10 @@ class PlannerNode(Node):
         if self.policy_name == 'oracle':
             self.create_subscription(PoseArray, topics['oracle_action_topic'],
                                      self._on_oracle_action, latched)
-        self.create_service(Trigger, topics['capture_goal_service'], self._on_capture_goal)
+        # Its own group: while a capture waits for a fresh map, the map callbacks (default
+        # group) still run on a single-threaded executor.
+        self.create_service(Trigger, topics['capture_goal_service'], self._on_capture_goal,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, topics['start_service'], self._on_start)
         self.create_service(Trigger, topics['stop_service'], self._on_stop)
         self._executor_stop = ExecutorStopClient(self, topics['executor_stop_service'])
@@ -240,33 +265,43 @@ class PlannerNode(Node):
             self._oracle_condition.notify_all()
 
     # --- services -----------------------------------------------------------------------
-    def _on_capture_goal(self, request: Trigger.Request, response: Trigger.Response):
-        with self._lock:
-            loop = self.loop
-            age = loop.observation_age_s(self._now_ns())
-            if loop.observation is None:
+    async def _on_capture_goal(self, request: Trigger.Request, response: Trigger.Response):
+        deadline = time.monotonic() + self._capture_timeout_s
+        while True:
+            with self._lock:
+                age = self.loop.observation_age_s(self._now_ns())
+                if age is not None and age <= self._max_age_s:
+                    self._capture(response)
+                    break
+            if time.monotonic() >= deadline:
                 response.success = False
-                response.message = (f'no observation received yet on '
-                                    f'{self._topics["heightmap_height_topic"]}')
-            elif age > self._max_age_s:
-                response.success = False
-                response.message = (f'the latest observation is {age:.1f} s old (at most '
-                                    f'{self._max_age_s:.1f} s): is perception running?')
-            else:
-                try:
-                    loop.set_goal(loop.observation)
-                except ValueError as error:
-                    response.success, response.message = False, str(error)
-                else:
-                    stamp = Time(nanoseconds=loop.observation_stamp_ns).to_msg()
-                    self._publish_pair(self._goal_pubs, loop.goal, stamp)
-                    self._set_status(STATUS_GOAL)
-                    response.success = True
-                    response.message = f'goal captured from the observation of {age:.2f} s ago'
+                response.message = (
+                    f'no observation received yet on {self._topics["heightmap_height_topic"]}'
+                    if age is None else
+                    f'the latest observation is {age:.1f} s old (at most '
+                    f'{self._max_age_s:.1f} s): is perception running?')
+                response.message += f' (waited {self._capture_timeout_s:.1f} s)'
+                break
+            await _NextTurn()
         if not response.success:
             self.get_logger().error(f'capture_goal refused: {response.message}',
                                     throttle_duration_sec=_THROTTLE_S)
         return response
+
+    def _capture(self, response: Trigger.Response) -> None:
+        """The latest observation becomes the goal (under the lock)."""
+        loop = self.loop
+        age = loop.observation_age_s(self._now_ns())
+        try:
+            loop.set_goal(loop.observation)
+        except ValueError as error:
+            response.success, response.message = False, str(error)
+            return
+        stamp = Time(nanoseconds=loop.observation_stamp_ns).to_msg()
+        self._publish_pair(self._goal_pubs, loop.goal, stamp)
+        self._set_status(STATUS_GOAL)
+        response.success = True
+        response.message = f'goal captured from the observation of {age:.2f} s ago'
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response):
         with self._lock:

@@ -5,14 +5,24 @@ suction-tip heights of a pick-and-place read off the height map.
 in flight) and answers `next_decision(now_ns)` with wait, plan or finish:
 
 1. not running, a plan being computed, or our last command not yet over: wait;
-2. no executor status seen yet, or the executor busy (with anything): wait;
-3. no observation stamped after our last command's completion (or after start): wait;
-4. the observation matches the goal (`goal_reached`): finish, goal reached;
-5. `max_steps` commands sent: finish, step limit;
-6. otherwise plan from that observation.
+2. our last command failed or was rejected for any reason but a missed grasp, and
+   `LoopConfig.replan_after_failure` is off (the default): finish with an error naming
+   the step and the executor's reason (fault policy);
+3. no executor status seen yet, or the executor busy (with anything): wait;
+4. no observation stamped after our last command's completion (or after start): wait;
+5. the observation matches the goal (`goal_reached`): finish, goal reached;
+6. `max_steps` commands sent, or `max_moves` of them moved something: finish, step
+   limit;
+7. otherwise plan from that observation: after a missed grasp (or, with
+   replan_after_failure, any failure) that is the retry, from a fresh observation.
 
 Every command sent is a step, whatever the executor makes of it (succeeded, failed or
-rejected). Times are integer nanoseconds of the ROS clock (message stamps).
+rejected), so `max_steps` is the total step limit retries included. A step moved
+something unless it was rejected (refused before anything moved) or missed its grasp (the
+tip went back up empty); `max_moves` (0: no such limit) bounds the steps that did, so that
+retries do not eat the per-block budget: the paper's protocol is max_steps = the number
+of blocks, the product's max_moves = the number of blocks with max_steps above it. Times
+are integer nanoseconds of the ROS clock (message stamps).
 
 Heights (the executor's command convention, see tvf_executor.execution): the pick height is
 the block top, the largest height in a small window at the pick pixel; the place height is
@@ -29,7 +39,8 @@ from typing import Optional
 import numpy as np
 from scipy import ndimage
 
-from tvf_executor.status import DONE_STATES, ExecutorReport, NS_PER_S
+from tvf_executor.status import (DONE_STATES, ExecutorReport, NS_PER_S, REASON_NO_GRASP,
+                                 STATE_FAILED, STATE_REJECTED)
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Workspace
 
@@ -49,17 +60,25 @@ class GoalTest:
     by default 2, 6, 10, ... cm, half-way between the block tops on the table and on a
     stand, so that no level runs through a top). At each level a pixel differs when it is
     above the level in one map and not in the other, unless each map's state there is
-    matched by the other map within `match_radius_px`. A block placed within the success
-    tolerance (1 cm in xy, 15 degrees in yaw) thus leaves no differing pixel along its
-    edges, while a missing, extra or misplaced block leaves a patch. The goal is reached
-    while at most `max_pixels` pixels differ at any level (a 4 cm block covers about 40
-    pixels at 6.25 mm per pixel; a block 2.5 cm off leaves more than 15).
+    matched by the other map within `match_radius_px` (below 1: no pixel but itself). The
+    goal is reached while at most `max_pixels` pixels differ at any level.
+
+    The default is strict: the maps agree at every pixel of every level. Measured against
+    the simulator's score (bench/bench_goal_test.py, 14 tasks x 20 test seeds), any
+    tolerance that accepts a structure rebuilt within the success tolerance (1 cm, 15
+    degrees; largest differing patch 3-56 pixels, median 11) also accepts near misses that
+    fail it: a block turned 20-35 degrees leaves 1-11 pixels (median 3) at 6.25 mm per
+    pixel, and a block moved 1.2-2.5 cm is explained by a 1 cm match radius (the previous
+    test, 2.6 px and 6 pixels, said 'reached' for all 280 turned and 131 of 280 moved
+    blocks). The height map cannot tell them apart, so the planner does not stop on it:
+    it stops on the goal only when nothing differs, otherwise at its step limit
+    (max_steps / max_moves).
     """
 
     first_level_m: float = 0.02
     level_step_m: float = BLOCK_SIZE_M
-    match_radius_px: float = 2.6
-    max_pixels: int = 6
+    match_radius_px: float = 0.5
+    max_pixels: int = 0
 
     def __post_init__(self):
         for name in ('first_level_m', 'level_step_m', 'match_radius_px'):
@@ -71,13 +90,16 @@ class GoalTest:
             raise ValueError(f'max_pixels must be an integer >= 0, got {self.max_pixels!r}')
 
     @classmethod
-    def for_workspace(cls, workspace: Workspace, xy_tolerance_m: float = 0.01,
+    def for_workspace(cls, workspace: Workspace, xy_tolerance_m: float = 0.0,
                       **options) -> 'GoalTest':
         """The test whose match radius is `xy_tolerance_m` on the workspace grid, plus one
-        pixel for the partly covered pixels along block edges."""
+        pixel for the partly covered pixels along block edges; 0 (the default): no
+        tolerance (class docstring)."""
         if not (math.isfinite(xy_tolerance_m) and xy_tolerance_m >= 0):
             raise ValueError(f'xy_tolerance_m must be >= 0, got {xy_tolerance_m!r}')
-        return cls(match_radius_px=xy_tolerance_m / workspace.pixel_size_m + 1.0, **options)
+        radius = xy_tolerance_m / workspace.pixel_size_m + 1.0 if xy_tolerance_m > 0 \
+            else cls.match_radius_px
+        return cls(match_radius_px=radius, **options)
 
 
 def _disc(radius_px: float) -> np.ndarray:
@@ -200,6 +222,18 @@ def tip_heights(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
 
 
 # --- the loop ------------------------------------------------------------------------------
+def is_grasp_miss(report: ExecutorReport) -> bool:
+    """Whether a concluded command failed because the suction gripped nothing."""
+    return report.state == STATE_FAILED and \
+        report.message.startswith(f'{STATE_FAILED}: {REASON_NO_GRASP}')
+
+
+def moved_nothing(report: ExecutorReport) -> bool:
+    """Whether a concluded command left the scene as it was: refused before moving, or
+    its grasp missed (the tip went back up empty)."""
+    return report.state == STATE_REJECTED or is_grasp_miss(report)
+
+
 @dataclass(frozen=True)
 class Decision:
     """What to do now: WAIT (reason says for what), PLAN (from `observation`, the
@@ -213,13 +247,24 @@ class Decision:
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """max_steps: commands per run; command_ack_timeout_s: how long the executor may take
-    to report anything about a command before the run stops with an error."""
+    """max_steps: commands per run, retries included; command_ack_timeout_s: how long the
+    executor may take to report anything about a command before the run stops with an
+    error; replan_after_failure: plan again after any failed or rejected command (by
+    default only after a missed grasp; any other failure ends the run); max_moves: at most
+    this many steps that moved something (module docstring; 0 = no such limit)."""
 
     max_steps: int = 8
     command_ack_timeout_s: float = 5.0
+    replan_after_failure: bool = False
+    max_moves: int = 0
 
     def __post_init__(self):
+        if isinstance(self.max_moves, bool) or not isinstance(self.max_moves, int) \
+                or self.max_moves < 0:
+            raise ValueError(f'max_moves must be an integer >= 0, got {self.max_moves!r}')
+        if not isinstance(self.replan_after_failure, bool):
+            raise ValueError(f'replan_after_failure must be a bool, got '
+                             f'{self.replan_after_failure!r}')
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) \
                 or self.max_steps < 1:
             raise ValueError(f'max_steps must be an integer >= 1, got {self.max_steps!r}')
@@ -239,6 +284,7 @@ class PlanningLoop:
         self.running = False
         self.planning = False
         self.steps = 0
+        self.moves = 0
         self.run_id = 0
         self.observation: Optional[Observation] = None
         self.observation_stamp_ns: Optional[int] = None
@@ -268,6 +314,8 @@ class PlanningLoop:
         self._fresh_after_ns = max(self._fresh_after_ns, completion)
         self._pending_stamp_ns = None
         self.last_outcome = report
+        if not moved_nothing(report):
+            self.moves += 1
         return report
 
     def observation_age_s(self, now_ns: int) -> Optional[float]:
@@ -292,6 +340,7 @@ class PlanningLoop:
         self.running = True
         self.planning = False
         self.steps = 0
+        self.moves = 0
         self.run_id += 1
         self.last_outcome = None
         self._pending_stamp_ns = None
@@ -318,6 +367,10 @@ class PlanningLoop:
                                         f'{self.steps} within '
                                         f'{self.config.command_ack_timeout_s:.1f} s')
             return Decision(WAIT, f'executing step {self.steps}')
+        outcome = self.last_outcome
+        if outcome is not None and outcome.state in (STATE_FAILED, STATE_REJECTED) \
+                and not is_grasp_miss(outcome) and not self.config.replan_after_failure:
+            return Decision(FINISH, f'error: step {self.steps}: executor {outcome.message}')
         if self.executor is None:
             return Decision(WAIT, 'no executor status yet')
         if self.executor.busy:
@@ -326,7 +379,8 @@ class PlanningLoop:
             return Decision(WAIT, 'waiting for a fresh observation')
         if goal_reached(self.observation, self.goal, self.goal_test):
             return Decision(FINISH, 'finished: goal reached')
-        if self.steps >= self.config.max_steps:
+        if self.steps >= self.config.max_steps or \
+                0 < self.config.max_moves <= self.moves:
             return Decision(FINISH, 'finished: step limit')
         return Decision(PLAN, observation=self.observation, step=self.steps + 1)
 

@@ -6,12 +6,15 @@ Starts, as a launch file would, sim_bridge_node, perception_node (with the sim c
 calibration), executor_node and planner_node as subprocesses of their console scripts, on
 a private random ROS_DOMAIN_ID with discovery kept on this host; their logs go to
 OUTPUT/logs. An in-process driver node then sets the bridge's task and seed, shows the
-goal (the oracle builds it), captures it as the planner's goal once a fresh heightmap
-shows it, resets the scene, starts the planner, prints every pick-and-place it sends, waits
-for it to finish, and asks the bridge to score the structure. It writes OUTPUT/rollout.png
+goal (the oracle builds it), captures it as the planner's goal from a heightmap taken
+after that (`capture_goal`), resets the scene, starts the planner, prints every
+pick-and-place it sends, waits for it to finish, and asks the bridge to score the
+structure. It writes OUTPUT/rollout.png
 (the goal, the observation before each action with the action drawn on it, and under each
 real observation the one TVF imagined for it) and OUTPUT/summary.json, both atomically.
-Every child process is stopped on exit, on Ctrl-C and on errors.
+Every child process is stopped on exit, on Ctrl-C and on errors. The exit code is 0 only
+when the bridge scores the structure built (1 when it is not or the graph failed, 2 for a
+bad argument, 130 on Ctrl-C).
 
 The pieces are reusable for many episodes on one set of children (bench/bench_graph.py):
 `ros_environment`, `start_children` / `restart_child` / `stop_children`, `DemoDriver`
@@ -40,12 +43,12 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from tvf_executor.parameter_files import sim_executor_parameters
-from tvf_executor.status import DONE_STATES
+from tvf_executor.status import DONE_STATES, KEY_PHASE
 from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
 from tvf_perception.atomic_io import atomic_write_json
@@ -58,11 +61,13 @@ from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.search.policies import POLICY_NAMES
+from tvf_sim_bridge.sim_cameras import load_sim_cameras
 from tvf_sim_bridge.tasks import load_task
-from tvf_sim_bridge.tools.evaluate import rollout_picture, write_picture
+from tvf_sim_bridge.tools.evaluate import rollout_picture, timing_summary, write_picture
 
 DEFAULT_TASK = 'stair-2'
 DEFAULT_SEED = episode_seed('test', 0)
+PROTOCOLS = ('paper', 'product')
 # Node names of the children (their default names), for parameter services.
 BRIDGE_NODE = 'sim_bridge'
 STARTUP_TIMEOUT_S = 90.0
@@ -103,12 +108,13 @@ class StampedArrival:
 class ExecutorFinal:
     """The first status of a command that is over: its state (succeeded, rejected or
     failed), the executor's completion time (ns; None when it gave none), when the status
-    reached the driver (ns) and its message."""
+    reached the driver (ns), its message and the phase it ended in."""
 
     state: str
     completion_ns: Optional[int]
     arrival_ns: int
     message: str = ''
+    phase: str = ''
 
 
 @dataclass(frozen=True)
@@ -279,6 +285,14 @@ class DemoDriver(Node):
         self.planner_status = ''
         self.create_subscription(PoseArray, ros_interfaces.PICK_PLACE_TOPIC, self._on_command,
                                  ros_interfaces.COMMAND_QOS)
+        # When each capture's camera_info came (the bridge publishes it once the capture is
+        # rendered, just before its images), by stamp: splits a map's latency into the
+        # bridge's part (physics lag + rendering) and the rest (images to the map).
+        self.rendered_ns: Dict[int, int] = {}
+        for camera in load_sim_cameras():
+            self.create_subscription(
+                CameraInfo, ros_interfaces.CAMERA_INFO_TOPIC.format(camera=camera.name),
+                self._on_camera_info, ros_interfaces.DRIVER_QOS)
         self.create_subscription(String, ros_interfaces.PLANNER_STATUS_TOPIC,
                                  self._on_planner_status, latched)
         self._executor_said: Dict[int, str] = {}
@@ -297,6 +311,7 @@ class DemoDriver(Node):
         self.command_arrivals.clear()
         self.executor_finals.clear()
         self.maps.arrivals.clear()
+        self.rendered_ns.clear()
         self.run_started_ns = None
 
     def _on_command(self, message: PoseArray) -> None:
@@ -312,6 +327,12 @@ class DemoDriver(Node):
         self.say(f'step {len(self.commands)}: pick ({pick.x:.3f}, {pick.y:.3f}, z {pick_z:.3f})'
                  f' -> place ({place.x:.3f}, {place.y:.3f}, z {place_z:.3f}, yaw '
                  f'{math.degrees(place.yaw):.0f} deg)')
+
+    def _on_camera_info(self, message: CameraInfo) -> None:
+        stamp = stamp_to_ns(message.header.stamp)
+        self.rendered_ns[stamp] = max(self.rendered_ns.get(stamp, 0), self.now_ns())
+        if len(self.rendered_ns) > MapRecorder.ARRIVALS_KEPT:
+            del self.rendered_ns[min(self.rendered_ns)]
 
     def _on_planner_status(self, message: String) -> None:
         if message.data != self.planner_status:
@@ -330,8 +351,9 @@ class DemoDriver(Node):
             report = None
         if report is not None and report.state in DONE_STATES \
                 and stamp not in self.executor_finals:
+            phase = next((item.value for item in status.values if item.key == KEY_PHASE), '')
             self.executor_finals[stamp] = ExecutorFinal(report.state, report.completion_ns,
-                                                        arrival_ns, report.message)
+                                                        arrival_ns, report.message, phase)
         final = not status.message.startswith('executing') and status.message != 'idle'
         if final and self._executor_said.get(stamp) != status.message:
             self._executor_said[stamp] = status.message
@@ -404,6 +426,33 @@ def wait_for_graph(driver: DemoDriver, timeout_s: float = STARTUP_TIMEOUT_S) -> 
     return time.monotonic() - began
 
 
+def capture_goal(driver: DemoDriver, after_ns: int,
+                 timeout_s: float = FRESH_MAP_TIMEOUT_S) -> str:
+    """Capture the planner's goal from a map stamped after `after_ns` (when the goal was
+    shown). The planner takes its latest map, which on a busy machine may still be one from
+    before; the goal it publishes carries that map's stamp, so capture again until it is
+    recent enough. Returns the planner's answer."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        published = driver.goal_maps.count
+        answer = driver.trigger(ros_interfaces.CAPTURE_GOAL_SERVICE)
+        driver.spin_until(lambda: driver.goal_maps.count > published, SERVICE_TIMEOUT_S,
+                          'the captured goal on its topic')
+        if (driver.goal_maps.latest_stamp_ns or 0) > after_ns:
+            return answer
+        if time.monotonic() > deadline:
+            raise DemoError(f'the planner captured no map taken after the goal was shown '
+                            f'within {timeout_s:.0f} s (its latest: {answer})')
+        driver.say('the planner captured a map from before the goal was shown; again')
+        _spin_for(driver, 0.25)
+
+
+def _spin_for(driver: DemoDriver, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        driver.spinner.spin_once(timeout_sec=_SPIN_SLICE_S)
+
+
 def run_episode(driver: DemoDriver, task: str, seed: int, timeout_s: float) -> EpisodeRun:
     """One episode on running children: the bridge's task and seed set, the goal shown and
     captured once a fresh heightmap shows it, the scene reset, the planner started and
@@ -413,9 +462,10 @@ def run_episode(driver: DemoDriver, task: str, seed: int, timeout_s: float) -> E
     driver.begin_episode()
     driver.set_parameters(BRIDGE_NODE, {'task': task, 'seed': seed})
     shown = driver.trigger(ros_interfaces.SIM_SHOW_GOAL_SERVICE)
+    shown_ns = driver.now_ns()
     driver.say(f'task {task}, seed {seed}: {shown}')
-    driver.fresh_map(driver.now_ns())
-    driver.say(f'capture goal: {driver.trigger(ros_interfaces.CAPTURE_GOAL_SERVICE)}')
+    driver.fresh_map(shown_ns)
+    driver.say(f'capture goal: {capture_goal(driver, shown_ns)}')
     driver.say(f'reset: {driver.trigger(ros_interfaces.SIM_RESET_SERVICE)}')
     driver.fresh_map(driver.now_ns())
     setup_s = time.monotonic() - began
@@ -454,13 +504,20 @@ def run_demo(args, driver: DemoDriver) -> Dict[str, object]:
     write_picture(picture_path, rollout_picture(goal, frames, load_workspace()))
     timings['total_s'] = time.monotonic() - began
     summary = {
-        'policy': args.policy, 'task': args.task, 'seed': args.seed,
+        'policy': args.policy, 'task': args.task, 'seed': args.seed, 'protocol': args.protocol,
         'planner_status': driver.planner_status, 'evaluation': score,
         'steps': [{'pick': [a.pick.x, a.pick.y, pick_z], 'place': [a.place.x, a.place.y, place_z],
                    'place_yaw': a.place.yaw}
                   for a, pick_z, place_z in (action_of(c) for c in commands)],
         'heightmaps': {'received': driver.maps.count,
-                       'longest_gap_s': driver.maps.longest_gap_s},
+                       'longest_gap_s': driver.maps.longest_gap_s,
+                       # Capture stamp to arrival at the driver, over the run's maps.
+                       'latency_s': timing_summary(
+                           [(m.arrival_ns - m.stamp_ns) / 1e9 for m in driver.maps.arrivals]),
+                       # Of that, capture stamp to the capture's camera_info (the bridge).
+                       'rendered_s': timing_summary(
+                           [(driver.rendered_ns[m.stamp_ns] - m.stamp_ns) / 1e9
+                            for m in driver.maps.arrivals if m.stamp_ns in driver.rendered_ns])},
         'timings_s': timings, 'picture': str(picture_path)}
     atomic_write_json(args.output / 'summary.json', summary)
     driver.say(f'wrote {picture_path} and {args.output / "summary.json"}')
@@ -474,8 +531,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--task', default=DEFAULT_TASK, help='block task name')
     parser.add_argument('--seed', type=int, default=DEFAULT_SEED,
                         help='scene seed (odd seeds are test seeds)')
+    parser.add_argument('--protocol', choices=PROTOCOLS, default='product',
+                        help="'paper': at most one step per block; 'product': one step that "
+                             'moves something per block, retries of steps that moved nothing '
+                             'up to --max-steps')
     parser.add_argument('--max-steps', type=int, default=None,
-                        help='planner step limit (default: the number of blocks)')
+                        help='total step limit (default: the number of blocks for paper, '
+                             'twice that for product)')
     parser.add_argument('--gctn', type=Path, default=default_gctn_path())
     parser.add_argument('--vf', type=Path, default=default_vf_path())
     parser.add_argument('--output', type=Path, default=Path('runs/demo'))
@@ -486,8 +548,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _child_specs(args, max_steps: int) -> List[ChildSpec]:
-    planner = {'policy': args.policy, 'max_steps': max_steps}
+def protocol_limits(protocol: str, num_blocks: int,
+                    max_steps: Optional[int] = None) -> Tuple[int, int]:
+    """The planner's (max_steps, max_moves) under a protocol: 'paper', at most one step
+    per block (every step counts, whatever it did); 'product', one step that moved
+    something per block, and steps that moved nothing (a missed grasp, a rejected command)
+    retried up to a total of `max_steps` (default twice the blocks)."""
+    if protocol == 'paper':
+        return (num_blocks if max_steps is None else max_steps), 0
+    if protocol == 'product':
+        return (2 * num_blocks if max_steps is None else max_steps), num_blocks
+    raise ValueError(f'protocol must be one of {PROTOCOLS}, got {protocol!r}')
+
+
+def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
+    planner = {'policy': args.policy, 'max_steps': max_steps, 'max_moves': max_moves}
     if args.policy != 'oracle':
         planner.update(gctn_checkpoint=str(args.gctn.resolve()),
                        vf_checkpoint=str(args.vf.resolve()))
@@ -504,12 +579,15 @@ def _child_specs(args, max_steps: int) -> List[ChildSpec]:
     ]
 
 
-def planner_spec(specs: Sequence[ChildSpec], max_steps: int) -> ChildSpec:
-    """The planner of `specs` (from `_child_specs`) with another step limit; its log is
-    planner_<max_steps>steps.log (the node keeps its name)."""
+def planner_spec(specs: Sequence[ChildSpec], max_steps: int, max_moves: int = 0
+                 ) -> ChildSpec:
+    """The planner of `specs` (from `_child_specs`) with other step limits; its log is
+    planner_<max_steps>steps[_<max_moves>moves].log (the node keeps its name)."""
     planner = next(spec for spec in specs if spec.name == 'planner')
-    return replace(planner, name=f'planner_{max_steps}steps',
-                   parameters=dict(planner.parameters, max_steps=max_steps))
+    suffix = f'_{max_moves}moves' if max_moves else ''
+    return replace(planner, name=f'planner_{max_steps}steps{suffix}',
+                   parameters=dict(planner.parameters, max_steps=max_steps,
+                                   max_moves=max_moves))
 
 
 def ros_environment(domain_id: Optional[int]) -> Tuple[int, Dict[str, str]]:
@@ -557,7 +635,7 @@ def main(argv=None) -> int:
         spec = load_task(args.task)
         if args.seed < 0:
             raise ValueError(f'--seed must be >= 0, got {args.seed}')
-        max_steps = args.max_steps if args.max_steps is not None else spec.num_blocks
+        max_steps, max_moves = protocol_limits(args.protocol, spec.num_blocks, args.max_steps)
         if max_steps < 1:
             raise ValueError(f'--max-steps must be >= 1, got {max_steps}')
         needed = {'oracle': (), 'gctn': (args.gctn,)}.get(args.policy, (args.gctn, args.vf))
@@ -571,14 +649,19 @@ def main(argv=None) -> int:
     domain_id, env = ros_environment(args.domain_id)
     args.output.mkdir(parents=True, exist_ok=True)
     print(f'tvf-demo: policy {args.policy}, task {args.task} ({spec.num_blocks} blocks, '
-          f'{spec.split}), seed {args.seed}, at most {max_steps} steps; ROS_DOMAIN_ID='
+          f'{spec.split}), seed {args.seed}, {args.protocol} protocol: at most {max_steps} '
+          f'steps{f", {max_moves} that move something" if max_moves else ""}; ROS_DOMAIN_ID='
           f'{domain_id}; logs in {args.output / "logs"}', flush=True)
     previous_handler = signal.signal(signal.SIGTERM, raise_on_sigterm)
     code = 1
     try:
-        with running_graph(_child_specs(args, max_steps), env, args.output / 'logs') as driver:
+        with running_graph(_child_specs(args, max_steps, max_moves), env,
+                           args.output / 'logs') as driver:
             summary = run_demo(args, driver)
-        code = 0 if str(summary['planner_status']).startswith('finished') else 1
+        built = bool(summary['evaluation'].get('success'))
+        code = 0 if built else 1
+        print(f'tvf-demo: the structure is {"built" if built else "NOT built"} (planner: '
+              f'{summary["planner_status"]})', flush=True)
     except DemoError as error:
         print(f'error: {error}', file=sys.stderr)
     except KeyboardInterrupt:

@@ -1,0 +1,120 @@
+"""tvf-demo's readiness: the goal is captured from a map taken after the goal was shown,
+also when the planner has no map yet or only an older one (its driver and a real
+planner_node in-process, a probe node standing in for perception), and the protocols'
+step limits."""
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+from sensor_msgs.msg import Image
+
+from tvf_perception import ros_interfaces
+from tvf_perception.image_messages import array_to_image
+from tvf_planner.nodes.planner_node import PlannerNode
+from tvf_sim_bridge.tools.demo import capture_goal, DemoDriver, DemoError, protocol_limits
+
+pytestmark = pytest.mark.ros
+
+NS = 1_000_000_000
+
+
+class MapProbe:
+    """Publishes height-map pairs on the perception topics: `publish(stamp_ns)` once, or
+    every `period_s` from `start_after_s` on (stamped now) once `stream` is called."""
+
+    def __init__(self, node, workspace):
+        self.node = node
+        self.workspace = workspace
+        latched = ros_interfaces.LATCHED_QOS
+        self.color = node.create_publisher(Image, ros_interfaces.HEIGHTMAP_COLOR_TOPIC, latched)
+        self.height = node.create_publisher(Image, ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC,
+                                            latched)
+        self.published = []
+
+    def publish(self, stamp_ns: int) -> None:
+        stamp = Time(nanoseconds=stamp_ns).to_msg()
+        frame = self.workspace.frame_id
+        height = np.zeros(self.workspace.shape, np.float32)
+        color = np.zeros((*self.workspace.shape, 3), np.uint8)
+        self.color.publish(array_to_image(color, 'rgb8', stamp, frame))
+        self.height.publish(array_to_image(height, '32FC1', stamp, frame))
+        self.published.append(stamp_ns)
+
+    def stream(self, start_after_s: float, period_s: float = 0.2) -> None:
+        clock = self.node.get_clock()
+        begin_ns = clock.now().nanoseconds + int(start_after_s * NS)
+
+        def tick():
+            now = clock.now().nanoseconds
+            if now >= begin_ns:
+                self.publish(now)
+        self.node.create_timer(period_s, tick)
+
+
+@pytest.fixture
+def graph(workspace):
+    """(driver, planner, probe) on one private context, all spun by the driver."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    nodes = []
+    try:
+        driver = DemoDriver([], context=context)
+        nodes.append(driver)
+
+        def make_planner(**parameters):
+            planner = PlannerNode(context=context, parameter_overrides=[
+                Parameter(name, value=value) for name, value in
+                dict(policy='oracle', **parameters).items()])
+            nodes.append(planner)
+            driver.spinner.add_node(planner)
+            return planner
+        probe_node = rclpy.create_node('demo_test_probe', context=context)
+        nodes.append(probe_node)
+        driver.spinner.add_node(probe_node)
+        yield driver, make_planner, MapProbe(probe_node, workspace)
+    finally:
+        driver.spinner.shutdown(timeout_sec=1.0)
+        for node in reversed(nodes):
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_the_goal_is_captured_from_a_map_after_the_goal_was_shown(graph):
+    driver, make_planner, probe = graph
+    make_planner()
+    # The planner has only a map from before the goal was shown (older maps are recent
+    # enough for capture_goal itself); fresh ones start a second later.
+    probe.publish(driver.now_ns() - NS // 2)
+    driver.spin_until(lambda: driver.maps.count >= 1, 10.0, 'the old map at the driver')
+    shown_ns = driver.now_ns()
+    probe.stream(start_after_s=1.0)
+    answer = capture_goal(driver, shown_ns, timeout_s=15.0)
+    assert answer.startswith('goal captured'), answer
+    assert driver.goal_maps.latest_stamp_ns > shown_ns
+    assert driver.planner_status == 'goal captured'
+
+
+def test_a_capture_before_the_planner_has_any_map_waits_for_one(graph):
+    driver, make_planner, probe = graph
+    make_planner(capture_goal_timeout_s=20.0)
+    shown_ns = driver.now_ns()
+    probe.stream(start_after_s=1.5)
+    assert capture_goal(driver, shown_ns, timeout_s=15.0).startswith('goal captured')
+    assert driver.goal_maps.latest_stamp_ns > shown_ns
+
+
+def test_no_map_at_all_is_a_clear_error_within_the_planner_bound(graph):
+    driver, make_planner, _ = graph
+    make_planner(capture_goal_timeout_s=1.0)
+    with pytest.raises(DemoError, match='no observation received yet'):
+        capture_goal(driver, driver.now_ns(), timeout_s=15.0)
+
+
+def test_the_protocols_step_limits():
+    assert protocol_limits('paper', 3) == (3, 0)
+    assert protocol_limits('product', 3) == (6, 3)
+    assert protocol_limits('product', 3, max_steps=5) == (5, 3)
+    with pytest.raises(ValueError, match='protocol'):
+        protocol_limits('fast', 3)
