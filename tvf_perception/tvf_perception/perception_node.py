@@ -171,6 +171,18 @@ class PerceptionNode(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, diagnostics_topic, 10)
         self.create_service(Trigger, check_service, self._on_check)
         self.create_service(Trigger, refine_service, self._on_refine)
+        self._subscribe_cameras(color_topic, depth_topic, reliable_images)
+        self._hand_parent: Optional[str] = wrist_parents[0] if wrist_parents else None
+        if self._hand_parent is not None:
+            self.create_subscription(PoseStamped, hand_pose_topic, self._on_hand_pose,
+                                     ros_interfaces.SENSOR_QOS)
+        self.get_logger().info(
+            f'fusing {[c.name for c in self.cameras]} into a {self.workspace.rows} x '
+            f'{self.workspace.cols} map on {color_out} and {height_out}')
+
+    def _subscribe_cameras(self, color_topic: str, depth_topic: str,
+                           reliable_images: bool) -> None:
+        """Subscribe every camera's colour, depth and camera_info (topics with `{camera}`)."""
         qos = ros_interfaces.RELIABLE_SENSOR_QOS if reliable_images else ros_interfaces.SENSOR_QOS
         for camera in self.cameras:
             name = camera.name
@@ -185,13 +197,6 @@ class PerceptionNode(Node):
                 lambda message, name=name: self._infos.__setitem__(name, message), qos)
             # Messages name the resolved topic (namespace and remapping applied).
             self._info_topics[name] = info.topic_name
-        self._hand_parent: Optional[str] = wrist_parents[0] if wrist_parents else None
-        if self._hand_parent is not None:
-            self.create_subscription(PoseStamped, hand_pose_topic, self._on_hand_pose,
-                                     ros_interfaces.SENSOR_QOS)
-        self.get_logger().info(
-            f'fusing {[c.name for c in self.cameras]} into a {self.workspace.rows} x '
-            f'{self.workspace.cols} map on {color_out} and {height_out}')
 
     @property
     def cameras_with_info(self) -> List[str]:

@@ -255,28 +255,45 @@ class SimBridgeNode(Node):
             self.world.close()
             raise
 
-        self._joint_state_pub = self.create_publisher(JointState, joint_states_topic,
+        self._connect(dict(joint_states=joint_states_topic, grasped=grasped_topic,
+                           oracle=oracle_topic, info=info_topic, color=color_topic,
+                           depth=depth_topic, trajectory=trajectory_topic,
+                           suction=suction_service, **services),
+                      joint_state_rate_hz, camera_rate_hz, suction_rate_hz)
+        self._publish_grasped()
+        self._publish_oracle_action()
+        self.get_logger().info(
+            f'sim bridge up: task {self.world.spec.name!r} seed {self._seed}, '
+            f'{len(self.world.cameras)} cameras at {camera_rate_hz} Hz, joint states at '
+            f'{joint_state_rate_hz} Hz on {joint_states_topic}, trajectories on '
+            f'{trajectory_topic}')
+
+    def _connect(self, names, joint_state_rate_hz: float, camera_rate_hz: float,
+                 suction_rate_hz: float) -> None:
+        """Create the publishers, subscriptions, services, parameter callbacks and timers on
+        the resolved topic and service `names`."""
+        self._joint_state_pub = self.create_publisher(JointState, names['joint_states'],
                                                       DRIVER_QOS)
-        self._grasped_pub = self.create_publisher(Bool, grasped_topic,
+        self._grasped_pub = self.create_publisher(Bool, names['grasped'],
                                                   ros_interfaces.LATCHED_QOS)
-        self._oracle_pub = self.create_publisher(PoseArray, oracle_topic,
+        self._oracle_pub = self.create_publisher(PoseArray, names['oracle'],
                                                  ros_interfaces.LATCHED_QOS)
         self._camera_pubs = [
             (camera,
-             self.create_publisher(CameraInfo, info_topic.format(camera=camera.name),
+             self.create_publisher(CameraInfo, names['info'].format(camera=camera.name),
                                    DRIVER_QOS),
-             self.create_publisher(Image, color_topic.format(camera=camera.name),
+             self.create_publisher(Image, names['color'].format(camera=camera.name),
                                    DRIVER_QOS),
-             self.create_publisher(Image, depth_topic.format(camera=camera.name),
+             self.create_publisher(Image, names['depth'].format(camera=camera.name),
                                    DRIVER_QOS))
             for camera in self.world.cameras]
-        self.create_subscription(JointTrajectory, trajectory_topic, self._on_trajectory,
+        self.create_subscription(JointTrajectory, names['trajectory'], self._on_trajectory,
                                  ros_interfaces.COMMAND_QOS)
-        self.create_service(SetBool, suction_service, self._on_suction)
-        self.create_service(Trigger, services['reset_service'], self._on_reset)
-        self.create_service(Trigger, services['show_goal_service'], self._on_show_goal)
-        self.create_service(Trigger, services['evaluate_service'], self._on_evaluate)
-        self.create_service(SetBool, services['set_silent_service'], self._on_set_silent)
+        self.create_service(SetBool, names['suction'], self._on_suction)
+        self.create_service(Trigger, names['reset_service'], self._on_reset)
+        self.create_service(Trigger, names['show_goal_service'], self._on_show_goal)
+        self.create_service(Trigger, names['evaluate_service'], self._on_evaluate)
+        self.create_service(SetBool, names['set_silent_service'], self._on_set_silent)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
 
@@ -285,13 +302,6 @@ class SimBridgeNode(Node):
             self.create_timer(1.0 / camera_rate_hz, self._on_camera_tick)
         if suction_rate_hz > 0:
             self.create_timer(1.0 / suction_rate_hz, self._publish_grasped)
-        self._publish_grasped()
-        self._publish_oracle_action()
-        self.get_logger().info(
-            f'sim bridge up: task {self.world.spec.name!r} seed {self._seed}, '
-            f'{len(self.world.cameras)} cameras at {camera_rate_hz} Hz, joint states at '
-            f'{joint_state_rate_hz} Hz on {joint_states_topic}, trajectories on '
-            f'{trajectory_topic}')
 
     # --- parameters ---------------------------------------------------------------------
     @staticmethod

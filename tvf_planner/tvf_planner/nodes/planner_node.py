@@ -177,6 +177,16 @@ class PlannerNode(Node):
         self._status = ''
         self.last_error = ''
 
+        self._connect(topics)
+        self.create_timer(decide_period_s, self._on_decide)
+        self._set_status(STATUS_WAITING)
+        self.get_logger().info(
+            f'planner up: policy {self.policy_name}, at most {max_steps} steps, commands on '
+            f'{topics["pick_place_topic"]}')
+
+    def _connect(self, topics) -> None:
+        """Create the publishers, subscriptions, services and the executor-stop client on the
+        resolved `topics`."""
         latched = ros_interfaces.LATCHED_QOS
         self._command_pub = self.create_publisher(PoseArray, topics['pick_place_topic'],
                                                   ros_interfaces.COMMAND_QOS)
@@ -202,11 +212,6 @@ class PlannerNode(Node):
         self.create_service(Trigger, topics['start_service'], self._on_start)
         self.create_service(Trigger, topics['stop_service'], self._on_stop)
         self._executor_stop = ExecutorStopClient(self, topics['executor_stop_service'])
-        self.create_timer(decide_period_s, self._on_decide)
-        self._set_status(STATUS_WAITING)
-        self.get_logger().info(
-            f'planner up: policy {self.policy_name}, at most {max_steps} steps, commands on '
-            f'{topics["pick_place_topic"]}')
 
     # --- status -------------------------------------------------------------------------
     def _now_ns(self) -> int:
