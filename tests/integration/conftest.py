@@ -94,7 +94,9 @@ def wait_for(predicate: Callable, timeout_s: float, what: str):
 class Graph:
     """See the module docstring."""
 
-    def __init__(self):
+    def __init__(self, namespace: str = ''):
+        """`namespace`: every node (the probe too) starts in it, as `__ns:=/cell1` does."""
+        self.namespace = namespace
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.workspace = load_workspace()
@@ -103,7 +105,8 @@ class Graph:
         self.planner: Optional[PlannerNode] = None
         self._planner_spin = None
         try:
-            self.probe = self._add(Node('integration_probe', context=self.context))
+            self.probe = self._add(Node('integration_probe', context=self.context,
+                                        namespace=namespace))
             self.trajectories = self.record(JointTrajectory, TRAJECTORY_TOPIC, 100)
             self.joint_states = self.record(JointState, ros_interfaces.JOINT_STATES_TOPIC, 10)
             self.executor_status = self.record(
@@ -115,15 +118,17 @@ class Graph:
                                       ros_interfaces.LATCHED_QOS)
             self.commands = self.probe.create_publisher(
                 PoseArray, ros_interfaces.PICK_PLACE_TOPIC, ros_interfaces.COMMAND_QOS)
-            self.bridge = self._add(SimBridgeNode(context=self.context))
+            self.bridge = self._add(SimBridgeNode(context=self.context, namespace=namespace))
             cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
-            self.perception = self._add(PerceptionNode(context=self.context, parameter_overrides=[
-                Parameter('calibration_file', value=str(cameras))]))
+            self.perception = self._add(PerceptionNode(
+                context=self.context, namespace=namespace,
+                parameter_overrides=[Parameter('calibration_file', value=str(cameras))]))
             # The simulator's executor parameters (config/params/executor_sim.yaml): four nodes
             # share one process and two cores here.
-            self.executor_node = self._add(ExecutorNode(context=self.context, parameter_overrides=[
-                Parameter(name, value=value)
-                for name, value in SIM_EXECUTOR_PARAMETERS.items()]))
+            self.executor_node = self._add(ExecutorNode(
+                context=self.context, namespace=namespace,
+                parameter_overrides=[Parameter(name, value=value)
+                                     for name, value in SIM_EXECUTOR_PARAMETERS.items()]))
             wait_for(lambda: len(self.heights) > 0, STARTUP_TIMEOUT_S, 'the first heightmap')
             wait_for(lambda: len(self.joint_states) > 0, STARTUP_TIMEOUT_S, 'joint states')
         except BaseException:
@@ -150,7 +155,7 @@ class Graph:
         """A new planner node (the previous one destroyed), spun by its own executor: a node
         destroyed while another thread's executor waits on it breaks that executor."""
         self.stop_planner()
-        node = PlannerNode(context=self.context, parameter_overrides=[
+        node = PlannerNode(context=self.context, namespace=self.namespace, parameter_overrides=[
             Parameter(name, value=value) for name, value in parameters.items()])
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(node)
@@ -172,8 +177,10 @@ class Graph:
     def start_teleop(self, **parameters) -> TeleopNode:
         """A teleop node, spun with the graph until the graph closes: one per graph (it
         answers the clicks and services at their default names)."""
-        return self._add(TeleopNode(context=self.context, parameter_overrides=[
-            Parameter(name, value=value) for name, value in parameters.items()]))
+        return self._add(TeleopNode(
+            context=self.context, namespace=self.namespace,
+            parameter_overrides=[Parameter(name, value=value)
+                                 for name, value in parameters.items()]))
 
     # --- services -------------------------------------------------------------------------
     def call(self, service_type, name: str, request, timeout_s: float = 30.0):
@@ -292,6 +299,16 @@ class Graph:
 @pytest.fixture(scope='module')
 def graph():
     built = Graph()
+    try:
+        yield built
+    finally:
+        built.close()
+
+
+@pytest.fixture
+def namespaced_graph():
+    """The graph with every node in /cell1."""
+    built = Graph(namespace='/cell1')
     try:
         yield built
     finally:
