@@ -118,3 +118,13 @@ def test_the_protocols_step_limits():
     assert protocol_limits('product', 3, max_steps=5) == (5, 3)
     with pytest.raises(ValueError, match='protocol'):
         protocol_limits('fast', 3)
+
+
+def test_demo_refuses_an_output_it_cannot_write_before_starting_anything(tmp_path, capsys):
+    from tvf_sim_bridge.tools import demo
+    occupied = tmp_path / 'a_file'
+    occupied.write_text('')
+    assert demo.main(['--policy', 'oracle', '--output', str(occupied)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith('error: --output') and 'existing file' in error
+    assert '\n' not in error and not (tmp_path / 'a_file' / 'logs').exists()

@@ -51,7 +51,7 @@ from tvf_executor.parameter_files import sim_executor_parameters
 from tvf_executor.status import DONE_STATES, KEY_PHASE
 from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
-from tvf_perception.atomic_io import atomic_write_json
+from tvf_perception.atomic_io import atomic_write_json, check_output_dir, check_output_file
 from tvf_perception.config_files import package_config_path
 from tvf_perception.image_messages import HeightmapPairs, ImageEncodingError
 from tvf_perception.observation import Observation
@@ -643,6 +643,8 @@ def main(argv=None) -> int:
             if not path.is_file():
                 raise ValueError(f'checkpoint {path} does not exist (train the models, or '
                                  f'pass --gctn / --vf, or --policy oracle)')
+        check_output_dir(args.output, '--output')
+        check_output_file(args.output / 'summary.json', '--output summary')
     except ValueError as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
