@@ -2,7 +2,7 @@
 read ROS parameter files without ROS."""
 
 from pathlib import Path
-from typing import Any, Dict, Union
+from typing import Any, Dict, Optional, Tuple, Union
 
 import yaml
 
@@ -41,6 +41,19 @@ def load_yaml_strict(text: str) -> Any:
         raise ValueError(f'not valid YAML{where}: {problem}') from error
     except yaml.YAMLError as error:
         raise ValueError(f'not valid YAML ({type(error).__name__})') from error
+
+
+def load_config_section(path: Optional[Union[str, Path]], package: str, filename: str,
+                        section: str, what: str) -> Tuple[Path, Any]:
+    """(the file, its `section`) of a YAML config file (default: `package`'s
+    config/`filename`); the section is None when absent. ValueError naming the file when it
+    cannot be read."""
+    path = Path(path) if path is not None else package_config_path(package, filename)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ValueError(f'{path}: cannot read {what}: {error}') from error
+    return path, data.get(section) if isinstance(data, dict) else None
 
 
 def _candidates(package: str, relative: str):

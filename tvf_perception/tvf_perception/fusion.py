@@ -46,10 +46,9 @@ from pathlib import Path
 from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
-import yaml
 
 from tvf_perception.camera import CameraModel
-from tvf_perception.config_files import package_config_path
+from tvf_perception.config_files import load_config_section
 from tvf_perception.observation import Observation
 from tvf_perception.table_plane import fit_table_plane, TablePlane, TablePlaneConfig
 from tvf_perception.workspace import Workspace
@@ -569,13 +568,8 @@ def apply_background_filter(observation: Observation, background: BackgroundFilt
 
 def load_background_filter(path: Optional[Union[str, Path]] = None) -> BackgroundFilter:
     """Read the background filter (default: tvf_perception's config/perception.yaml)."""
-    path = Path(path) if path is not None else package_config_path(
-        'tvf_perception', 'perception.yaml')
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise ValueError(f'{path}: cannot read perception config: {error}') from error
-    section = data.get('background_filter') if isinstance(data, dict) else None
+    path, section = load_config_section(
+        path, 'tvf_perception', 'perception.yaml', 'background_filter', 'perception config')
     expected = {'min_height_m', 'min_value'}
     if not isinstance(section, dict) or set(section) != expected:
         got = sorted(section) if isinstance(section, dict) else type(section).__name__
@@ -589,13 +583,8 @@ def load_background_filter(path: Optional[Union[str, Path]] = None) -> Backgroun
 def load_robust_fusion(path: Optional[Union[str, Path]] = None) -> Optional[RobustFusionConfig]:
     """The robust fusion of a perception config (default: tvf_perception's
     config/perception.yaml); None where its robust_fusion section says enabled: false."""
-    path = Path(path) if path is not None else package_config_path(
-        'tvf_perception', 'perception.yaml')
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise ValueError(f'{path}: cannot read perception config: {error}') from error
-    section = data.get('robust_fusion') if isinstance(data, dict) else None
+    path, section = load_config_section(
+        path, 'tvf_perception', 'perception.yaml', 'robust_fusion', 'perception config')
     if section is None:
         return None
     if not isinstance(section, dict) or not isinstance(section.get('enabled'), bool):

@@ -43,6 +43,15 @@ def declare_dataclass_parameters(node, defaults: ConfigT, read_only: bool = True
     return replace(defaults, **values)
 
 
+def read_only_parameters(node) -> Callable[[str, Any], Any]:
+    """`declare(name, default) -> value` of a read-only parameter of `node`."""
+    descriptor = ParameterDescriptor(read_only=True)
+
+    def declare(name: str, default):
+        return node.declare_parameter(name, default, descriptor).value
+    return declare
+
+
 def run_node(make_node: Callable[..., Any], args: Optional[list] = None,
              name: Optional[str] = None) -> None:
     """The `main()` of a node (module docstring). `name` is the logger of the FATAL line

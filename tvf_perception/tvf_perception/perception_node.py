@@ -58,7 +58,6 @@ from typing import Dict, List, Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
@@ -73,7 +72,7 @@ from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, Fus
                                    load_background_filter, load_robust_fusion, RobustFusionConfig)
 from tvf_perception.image_messages import (array_to_image, color_to_rgb, depth_to_metres,
                                            image_to_array, ImageEncodingError)
-from tvf_perception.node_main import run_node
+from tvf_perception.node_main import read_only_parameters, run_node
 from tvf_perception.workspace import load_workspace
 
 # camera_info's K may differ from the calibration's by float rounding only.
@@ -92,13 +91,11 @@ class PerceptionNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('perception', **kwargs)
-        read_only = ParameterDescriptor(read_only=True)
         default_filter = load_background_filter()
         default_robust = load_robust_fusion()
         default_check = SelfCheckConfig()
 
-        def declare(name, default):
-            return self.declare_parameter(name, default, read_only).value
+        declare = read_only_parameters(self)
 
         calibration_file = str(declare('calibration_file', ''))
         workspace_file = str(declare('workspace_file', ''))

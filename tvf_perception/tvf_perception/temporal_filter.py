@@ -18,9 +18,8 @@ from pathlib import Path
 from typing import Optional, Tuple, Union
 
 import numpy as np
-import yaml
 
-from tvf_perception.config_files import package_config_path
+from tvf_perception.config_files import load_config_section
 
 
 @dataclass(frozen=True)
@@ -94,13 +93,8 @@ class TemporalDepthFilter:
 def load_temporal_filter(path: Optional[Union[str, Path]] = None) -> TemporalFilterConfig:
     """The temporal_filter section of a perception config (default: tvf_perception's
     config/perception.yaml); frames 1 when the section is absent."""
-    path = Path(path) if path is not None else package_config_path(
-        'tvf_perception', 'perception.yaml')
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise ValueError(f'{path}: cannot read perception config: {error}') from error
-    section = data.get('temporal_filter') if isinstance(data, dict) else None
+    path, section = load_config_section(
+        path, 'tvf_perception', 'perception.yaml', 'temporal_filter', 'perception config')
     if section is None:
         return TemporalFilterConfig(frames=1)
     if not isinstance(section, dict) or set(section) - {'frames', 'reset_m'}:

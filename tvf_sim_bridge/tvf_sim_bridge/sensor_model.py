@@ -25,10 +25,9 @@ from pathlib import Path
 from typing import Dict, Optional, Tuple, Union
 
 import numpy as np
-import yaml
 
 from tvf_perception.camera import CameraModel
-from tvf_perception.config_files import package_config_path
+from tvf_perception.config_files import load_config_section
 
 _MM_PER_M = 1000.0
 _UINT16_MAX = 65535
@@ -336,13 +335,8 @@ def sensor_model_config_from_dict(data: dict, source: str = 'sensor model',
 
 def sensor_model_profiles(path: Optional[Union[str, Path]] = None) -> Dict[str, dict]:
     """The named profiles of a sensor model file (default: config/sensor_model.yaml)."""
-    path = Path(path) if path is not None else package_config_path(
-        'tvf_sim_bridge', 'sensor_model.yaml')
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise ValueError(f'{path}: cannot read sensor model config: {error}') from error
-    profiles = data.get('profiles') if isinstance(data, dict) else None
+    path, profiles = load_config_section(
+        path, 'tvf_sim_bridge', 'sensor_model.yaml', 'profiles', 'sensor model config')
     if not isinstance(profiles, dict) or not profiles:
         raise ValueError(f'{path}: a sensor model file needs a non-empty "profiles" mapping')
     return profiles

@@ -42,7 +42,6 @@ from typing import Any, Dict, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.time import Time
@@ -55,7 +54,7 @@ from tvf_executor.status_messages import executor_report
 from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
-from tvf_perception.node_main import declare_dataclass_parameters, run_node
+from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
 from tvf_perception.observation import Observation
 from tvf_perception.pick_place_messages import action_of, pick_place_message
 from tvf_perception.workspace import load_workspace, PickPlace
@@ -99,10 +98,8 @@ class PlannerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('planner', **kwargs)
-        read_only = ParameterDescriptor(read_only=True)
 
-        def declare(name, default):
-            return self.declare_parameter(name, default, read_only).value
+        declare = read_only_parameters(self)
 
         self.policy_name = str(declare('policy', 'tvf-large'))
         k = int(declare('k', 0))

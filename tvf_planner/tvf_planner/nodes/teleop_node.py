@@ -35,7 +35,7 @@ from tvf_executor.status_messages import executor_report
 from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import HeightmapPairs
-from tvf_perception.node_main import declare_dataclass_parameters, run_node
+from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_path, write_episode
@@ -58,10 +58,8 @@ class TeleopNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('teleop', **kwargs)
-        read_only = ParameterDescriptor(read_only=True)
 
-        def declare(name, default):
-            return self.declare_parameter(name, default, read_only).value
+        declare = read_only_parameters(self)
 
         output_dir = str(declare('output_dir', ''))
         task = str(declare('task', ''))
