@@ -2,10 +2,13 @@
 installable here, so nothing is launched).
 
 Each `tvf_*/launch/*.launch.py` is parsed with ast: it must define
-generate_launch_description; every `Node(...)` must name a package of this repository and
-an executable among that package's console_scripts; every `package_config_path(package,
-relative)` must name a file that exists (and that setup.py installs); the parameter files
-and dict keys in a Node's `parameters` must set only parameters that the node declares.
+generate_launch_description; every node it starts, through `cell_node(executable, sim=...,
+values={...})` (tvf_perception.launch_nodes, which names the package and the parameter
+files) or a plain `Node(...)`, must name a package of this repository and an executable
+among that package's console_scripts; every parameter file and every
+`package_config_path(package, relative)` must name a file that exists (and that setup.py
+installs); the parameter files and the dict keys of the values must set only parameters
+that the node declares.
 The declared parameters are read from the node itself: its class (the Node subclass of the
 console script's module) is instantiated in-process with the files' values, which also
 shows that the node accepts them; started in the namespace /cell1, every topic and service
@@ -17,6 +20,7 @@ import ast
 from dataclasses import dataclass, field
 import importlib
 import inspect
+from pathlib import Path
 from typing import Dict, List, Set, Tuple
 
 import pytest
@@ -26,7 +30,7 @@ from rclpy.parameter import Parameter
 import yaml
 
 from tests.conftest import REPO_ROOT
-from tvf_perception import ros_interfaces
+from tvf_perception import launch_nodes, ros_interfaces
 from tvf_perception.config_files import load_parameter_file
 
 PACKAGES = ('tvf_perception', 'tvf_sim_bridge', 'tvf_executor', 'tvf_planner')
@@ -73,34 +77,64 @@ def _config_reference(call: ast.Call) -> Tuple[str, str]:
     return _constant(call.args[0]), _constant(call.args[1])
 
 
+def _literal_keys(item: ast.AST, path) -> Set[str]:
+    assert isinstance(item, ast.Dict), f'{path} line {item.lineno}: values must be a dict'
+    return {_constant(key) for key in item.keys}
+
+
+def _node_use(call: ast.Call, path) -> NodeUse:
+    """A plain launch_ros `Node(package=..., executable=..., parameters=[...])`."""
+    keywords = {k.arg: k.value for k in call.keywords}
+    use = NodeUse(str(path.relative_to(REPO_ROOT)), _constant(keywords['package']),
+                  _constant(keywords['executable']))
+    parameters = keywords.get('parameters')
+    if parameters is not None:
+        assert isinstance(parameters, ast.List), f'{path}: parameters must be a list'
+        for item in parameters.elts:
+            if isinstance(item, ast.Call) and _call_name(item) == 'str':
+                item = item.args[0]
+            if isinstance(item, ast.Call) and _call_name(item) == 'package_config_path':
+                use.parameter_files.append(_config_reference(item))
+            elif isinstance(item, ast.Dict):
+                use.parameter_keys |= _literal_keys(item, path)
+            else:
+                raise AssertionError(f'{path} line {item.lineno}: a parameter entry must '
+                                     'be package_config_path(...) or a dict')
+    return use
+
+
+def _cell_node_use(call: ast.Call, path) -> NodeUse:
+    """`cell_node('<executable>', sim=<literal bool>, values={<literal keys>: ...},
+    condition=...)`: its package and parameter files as launch_nodes resolves them."""
+    assert len(call.args) == 1, f'{path} line {call.lineno}: cell_node(executable, ...)'
+    executable = _constant(call.args[0])
+    assert executable in launch_nodes.CELL_NODES, \
+        f'{path} line {call.lineno}: {executable} is not in launch_nodes.CELL_NODES'
+    keywords = {k.arg: k.value for k in call.keywords}
+    unknown = set(keywords) - {'sim', 'values', 'condition'}
+    assert not unknown, f'{path} line {call.lineno}: unknown cell_node arguments {unknown}'
+    sim = keywords.get('sim', ast.Constant(False))
+    assert isinstance(sim, ast.Constant) and isinstance(sim.value, bool), \
+        f'{path} line {call.lineno}: sim must be True or False'
+    use = NodeUse(str(path.relative_to(REPO_ROOT)), launch_nodes.CELL_NODES[executable][0],
+                  executable, launch_nodes.parameter_files(executable, sim.value))
+    if sim.value:  # resolving the paths also shows that the files exist
+        use.parameter_keys |= set(launch_nodes.sim_values(executable))
+    if 'values' in keywords:
+        use.parameter_keys |= _literal_keys(keywords['values'], path)
+    return use
+
+
 def parse_launch_file(path) -> Tuple[List[NodeUse], List[Tuple[str, str]]]:
-    """The Node(...) uses and every package_config_path reference of one launch file."""
+    """The nodes one launch file starts and every package_config_path reference in it."""
     tree = ast.parse(path.read_text(), filename=str(path))
     functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert 'generate_launch_description' in functions, f'{path}: no generate_launch_description'
     references = [_config_reference(call) for call in ast.walk(tree)
                   if isinstance(call, ast.Call) and _call_name(call) == 'package_config_path']
-    uses = []
-    for call in ast.walk(tree):
-        if not (isinstance(call, ast.Call) and _call_name(call) == 'Node'):
-            continue
-        keywords = {k.arg: k.value for k in call.keywords}
-        use = NodeUse(str(path.relative_to(REPO_ROOT)), _constant(keywords['package']),
-                      _constant(keywords['executable']))
-        parameters = keywords.get('parameters')
-        if parameters is not None:
-            assert isinstance(parameters, ast.List), f'{path}: parameters must be a list'
-            for item in parameters.elts:
-                if isinstance(item, ast.Call) and _call_name(item) == 'str':
-                    item = item.args[0]
-                if isinstance(item, ast.Call) and _call_name(item) == 'package_config_path':
-                    use.parameter_files.append(_config_reference(item))
-                elif isinstance(item, ast.Dict):
-                    use.parameter_keys |= {_constant(key) for key in item.keys}
-                else:
-                    raise AssertionError(f'{path} line {item.lineno}: a parameter entry must '
-                                         'be package_config_path(...) or a dict')
-        uses.append(use)
+    builders = {'Node': _node_use, 'cell_node': _cell_node_use}
+    uses = [builders[_call_name(call)](call, path) for call in ast.walk(tree)
+            if isinstance(call, ast.Call) and _call_name(call) in builders]
     return uses, references
 
 
@@ -137,10 +171,35 @@ def test_launch_file_names_existing_executables_and_files(path):
         scripts = console_scripts(use.package)
         assert use.executable in scripts, \
             f'{path}: {use.package} has no executable {use.executable} ({sorted(scripts)})'
-    for package, relative in references:
+    for package, relative in references + [file for use in uses
+                                           for file in use.parameter_files]:
         assert package in PACKAGES, (path, package)
         assert (REPO_ROOT / package / 'config' / relative).is_file(), \
             f'{path}: {package}/config/{relative} does not exist'
+
+
+def test_every_cell_node_names_an_executable_of_its_package():
+    for executable, (package, name, _) in launch_nodes.CELL_NODES.items():
+        assert package in PACKAGES, executable
+        assert executable in console_scripts(package), (package, executable)
+        assert name and '/' not in name, (executable, name)
+
+
+def test_a_cell_node_reads_its_files_then_the_simulators_then_the_launch_values():
+    config = REPO_ROOT / 'tvf_perception' / 'config'
+    arguments = launch_nodes.node_arguments('perception_node', sim=True,
+                                            values={'max_depth_m': 2.0})
+    assert {key: arguments[key] for key in ('package', 'executable', 'name')} == {
+        'package': 'tvf_perception', 'executable': 'perception_node', 'name': 'perception'}
+    files, values = arguments['parameters'][:-1], arguments['parameters'][-1]
+    assert [Path(file).resolve() for file in files] == [
+        config / 'params' / 'perception.yaml', config / 'params' / 'perception_sim.yaml']
+    assert values == {'calibration_file': str(
+        REPO_ROOT / 'tvf_sim_bridge' / 'config' / 'sim_cameras.yaml'), 'max_depth_m': 2.0}
+    # A real cell: no simulator file, no simulated cameras; no values, no dict.
+    real = launch_nodes.node_arguments('executor_node')['parameters']
+    assert [Path(file).resolve() for file in real] == [
+        REPO_ROOT / 'tvf_executor' / 'config' / 'params' / 'executor.yaml']
 
 
 def test_every_parameter_file_is_wildcard_keyed_and_used():

@@ -12,31 +12,20 @@ are stale. docs/real_cell_bringup.md gives the order and what happens on each fa
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
 
-from tvf_perception.config_files import package_config_path
+from tvf_perception.launch_nodes import cell_node, namespace_argument
 
 
 def generate_launch_description():
-    namespace = LaunchConfiguration('namespace')
     return LaunchDescription([
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='namespace of the cell (e.g. /cell1)'),
+        namespace_argument(),
         DeclareLaunchArgument('robot', default_value='fr3', description='fr3 or panda'),
         DeclareLaunchArgument('calibration_file',
                               description='camera calibration YAML of this cell'),
         DeclareLaunchArgument('policy', default_value='tvf-large',
                               description='tvf-large, tvf-small or gctn'),
-        Node(package='tvf_perception', executable='perception_node', name='perception',
-             namespace=namespace, output='screen',
-             parameters=[str(package_config_path('tvf_perception', 'params/perception.yaml')),
-                         {'calibration_file': LaunchConfiguration('calibration_file')}]),
-        Node(package='tvf_executor', executable='executor_node', name='executor_node',
-             namespace=namespace, output='screen',
-             parameters=[str(package_config_path('tvf_executor', 'params/executor.yaml')),
-                         {'robot': LaunchConfiguration('robot')}]),
-        Node(package='tvf_planner', executable='planner_node', name='planner',
-             namespace=namespace, output='screen',
-             parameters=[str(package_config_path('tvf_planner', 'params/planner.yaml')),
-                         {'policy': LaunchConfiguration('policy')}]),
+        cell_node('perception_node',
+                  values={'calibration_file': LaunchConfiguration('calibration_file')}),
+        cell_node('executor_node', values={'robot': LaunchConfiguration('robot')}),
+        cell_node('planner_node', values={'policy': LaunchConfiguration('policy')}),
     ])

@@ -6,20 +6,15 @@
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
 
-from tvf_perception.config_files import package_config_path
+from tvf_perception.launch_nodes import cell_node, namespace_argument
 
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='namespace of the cell (e.g. /cell1)'),
+        namespace_argument(),
         DeclareLaunchArgument('task', default_value='tower'),
         DeclareLaunchArgument('seed', default_value='0'),
-        Node(package='tvf_sim_bridge', executable='sim_bridge_node', name='sim_bridge',
-             namespace=LaunchConfiguration('namespace'), output='screen',
-             parameters=[str(package_config_path('tvf_sim_bridge', 'params/sim_bridge.yaml')),
-                         {'task': LaunchConfiguration('task'),
-                          'seed': LaunchConfiguration('seed')}]),
+        cell_node('sim_bridge_node', values={'task': LaunchConfiguration('task'),
+                                             'seed': LaunchConfiguration('seed')}),
     ])
