@@ -17,7 +17,7 @@ from the values the node was started with (the dataclass validates them).
 from dataclasses import fields, is_dataclass, replace
 from typing import Any, Callable, Optional, TypeVar
 
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
@@ -50,6 +50,18 @@ def read_only_parameters(node) -> Callable[[str, Any], Any]:
     def declare(name: str, default):
         return node.declare_parameter(name, default, descriptor).value
     return declare
+
+
+def refuse_bad_parameter_changes(node, problem: Callable[[str, Any], str]) -> None:
+    """Make `node` refuse a parameter change, all of it, when `problem(name, value)` of a
+    parameter in it gives a reason (a non-empty string; the reason the caller sees)."""
+    def check(parameters) -> SetParametersResult:
+        for parameter in parameters:
+            reason = problem(parameter.name, parameter.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+    node.add_on_set_parameters_callback(check)
 
 
 def run_node(make_node: Callable[..., Any], args: Optional[list] = None,

@@ -76,7 +76,7 @@ from typing import Optional, Tuple
 
 from geometry_msgs.msg import PoseArray
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -89,7 +89,7 @@ from tvf_executor.robot import ROBOTS
 from tvf_perception import ros_interfaces
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.image_messages import array_to_image
-from tvf_perception.node_main import run_node
+from tvf_perception.node_main import refuse_bad_parameter_changes, run_node
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace
 from tvf_sim_bridge.oracle import oracle_action
@@ -294,7 +294,7 @@ class SimBridgeNode(Node):
         self.create_service(Trigger, names['show_goal_service'], self._on_show_goal)
         self.create_service(Trigger, names['evaluate_service'], self._on_evaluate)
         self.create_service(SetBool, names['set_silent_service'], self._on_set_silent)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        refuse_bad_parameter_changes(self, self._check_parameter)
         self.add_post_set_parameters_callback(self._after_set_parameters)
 
         self.create_timer(1.0 / joint_state_rate_hz, self._on_physics_tick)
@@ -330,13 +330,6 @@ class SimBridgeNode(Node):
             if not isinstance(value, bool):
                 return f'parameter silent must be a bool, got {value!r}'
         return ''
-
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        for parameter in parameters:
-            problem = self._check_parameter(parameter.name, parameter.value)
-            if problem:
-                return SetParametersResult(successful=False, reason=problem)
-        return SetParametersResult(successful=True)
 
     def _after_set_parameters(self, parameters) -> None:
         for parameter in parameters:

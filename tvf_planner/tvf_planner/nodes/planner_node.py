@@ -50,24 +50,22 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from tvf_executor.status import ExecutorReport, STATE_SUCCEEDED
-from tvf_executor.status_messages import executor_report
-from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
-from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
+from tvf_perception.image_messages import array_to_image, ImageEncodingError
 from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
 from tvf_perception.observation import Observation
-from tvf_perception.pick_place_messages import action_of, pick_place_message
+from tvf_perception.pick_place_messages import action_of
 from tvf_perception.workspace import load_workspace, PickPlace
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.nodes import commanding
+from tvf_planner.nodes.commanding import COMMANDING_TOPICS
 from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, HeightConfig,
                                                LoopConfig, PLAN, PlanningLoop, tip_heights, WAIT)
 from tvf_planner.search.policies import load_policy, NoActionError, POLICY_NAMES
 
-_THROTTLE_S = 2.0
+_THROTTLE_S = commanding.THROTTLE_S
 # While running, what the loop waits for is logged this often.
 _WAIT_LOG_PERIOD_S = 10.0
-# Colour and height images wait this many stamps for their partner.
-_PAIRING_DEPTH = 4
 STATUS_WAITING = 'waiting for goal'
 STATUS_GOAL = 'goal captured'
 STATUS_STOPPED = 'stopped'
@@ -118,12 +116,8 @@ class PlannerNode(Node):
         goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.0))
         goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
         workspace_file = str(declare('workspace_file', ''))
-        topics = {name: str(declare(name, default)) for name, default in (
-            ('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC),
-            ('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
-            ('executor_status_topic', ros_interfaces.EXECUTOR_STATUS_TOPIC),
+        topics = {name: str(declare(name, default)) for name, default in COMMANDING_TOPICS + (
             ('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC),
-            ('pick_place_topic', ros_interfaces.PICK_PLACE_TOPIC),
             ('imagined_color_topic', ros_interfaces.IMAGINED_COLOR_TOPIC),
             ('imagined_height_topic', ros_interfaces.IMAGINED_HEIGHT_TOPIC),
             ('goal_color_topic', ros_interfaces.GOAL_COLOR_TOPIC),
@@ -131,8 +125,7 @@ class PlannerNode(Node):
             ('status_topic', ros_interfaces.PLANNER_STATUS_TOPIC),
             ('capture_goal_service', ros_interfaces.CAPTURE_GOAL_SERVICE),
             ('start_service', ros_interfaces.START_SERVICE),
-            ('stop_service', ros_interfaces.STOP_SERVICE),
-            ('executor_stop_service', ros_interfaces.EXECUTOR_STOP_SERVICE))}
+            ('stop_service', ros_interfaces.STOP_SERVICE))}
 
         if self.policy_name not in POLICY_NAMES:
             raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
@@ -162,10 +155,6 @@ class PlannerNode(Node):
                 raise ValueError(str(error)) from error
         self._topics = topics
         self._lock = threading.Lock()
-        self._maps = HeightmapPairs(
-            self.workspace.shape, _PAIRING_DEPTH,
-            now_ns=lambda: self.get_clock().now().nanoseconds,
-            max_height_m=self.workspace.z_max - self.workspace.z_min)
         self._oracle_condition = threading.Condition()
         self._oracle: Optional[PoseArray] = None
         self._oracle_received_ns = 0
@@ -184,21 +173,16 @@ class PlannerNode(Node):
     def _connect(self, topics) -> None:
         """Create the publishers, subscriptions, services and the executor-stop client on the
         resolved `topics`."""
+        link = commanding.connect(self, topics, self.workspace, self._on_map,
+                                  self._on_executor_status)
+        self._maps, self._command_pub = link.maps, link.command_pub
+        self._status_pub, self._executor_stop = link.status_pub, link.executor_stop
         latched = ros_interfaces.LATCHED_QOS
-        self._command_pub = self.create_publisher(PoseArray, topics['pick_place_topic'],
-                                                  ros_interfaces.COMMAND_QOS)
         self._imagined_pubs = (
             self.create_publisher(Image, topics['imagined_color_topic'], latched),
             self.create_publisher(Image, topics['imagined_height_topic'], latched))
         self._goal_pubs = (self.create_publisher(Image, topics['goal_color_topic'], latched),
                            self.create_publisher(Image, topics['goal_height_topic'], latched))
-        self._status_pub = self.create_publisher(String, topics['status_topic'], latched)
-        self.create_subscription(Image, topics['heightmap_color_topic'],
-                                 lambda message: self._on_map('color', message), latched)
-        self.create_subscription(Image, topics['heightmap_height_topic'],
-                                 lambda message: self._on_map('height', message), latched)
-        self.create_subscription(DiagnosticArray, topics['executor_status_topic'],
-                                 self._on_executor_status, ros_interfaces.EXECUTOR_STATUS_QOS)
         if self.policy_name == 'oracle':
             self.create_subscription(PoseArray, topics['oracle_action_topic'],
                                      self._on_oracle_action, latched)
@@ -208,7 +192,6 @@ class PlannerNode(Node):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, topics['start_service'], self._on_start)
         self.create_service(Trigger, topics['stop_service'], self._on_stop)
-        self._executor_stop = ExecutorStopClient(self, topics['executor_stop_service'])
 
     # --- status -------------------------------------------------------------------------
     def _now_ns(self) -> int:
@@ -243,11 +226,8 @@ class PlannerNode(Node):
                 self.loop.observe(observation, stamp)
 
     def _on_executor_status(self, message: DiagnosticArray) -> None:
-        try:
-            report = executor_report(message)
-        except ValueError as error:
-            self.get_logger().error(f'ignoring an executor status: {error}',
-                                    throttle_duration_sec=_THROTTLE_S)
+        report = commanding.executor_report_or_log(self, message)
+        if report is None:
             return
         with self._lock:
             concluded = self.loop.report(report)
@@ -374,20 +354,16 @@ class PlannerNode(Node):
                 self.loop.finish()
                 self._set_status(finish_reason)
                 return
-            now = self.get_clock().now()
-            message = pick_place_message(command.action, command.pick_height_m,
-                                         command.place_height_m, self.workspace.frame_id,
-                                         now.to_msg())
-            self._command_pub.publish(message)
-            self._last_sent_ns = now.nanoseconds
-            step = self.loop.command_sent(run_id, now.nanoseconds, now.nanoseconds)
+            message, now_ns = commanding.send_command(
+                self, self._command_pub, command.action, command.pick_height_m,
+                command.place_height_m, self.workspace.frame_id)
+            self._last_sent_ns = now_ns
+            step = self.loop.command_sent(run_id, now_ns, now_ns)
             if command.imagined is not None:
                 self._publish_pair(self._imagined_pubs, command.imagined, message.header.stamp)
-        pick, place = command.action.pick, command.action.place
         self.get_logger().info(
-            f'step {step} ({planning_s:.2f} s): pick ({pick.x:.3f}, {pick.y:.3f}) z '
-            f'{command.pick_height_m:.3f}, place ({place.x:.3f}, {place.y:.3f}) yaw '
-            f'{math.degrees(place.yaw):.1f} deg z {command.place_height_m:.3f}'
+            commanding.describe_command(f'step {step} ({planning_s:.2f} s)', command.action,
+                                        command.pick_height_m, command.place_height_m)
             + (f', value {command.info["value"]:.4f}' if 'value' in command.info else ''))
 
     def _policy_command(self, observation: Observation, goal: Observation) -> PlannedCommand:

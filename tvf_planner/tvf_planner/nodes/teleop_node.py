@@ -23,29 +23,27 @@ import math
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Point, PointStamped, PoseArray
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from geometry_msgs.msg import Point, PointStamped
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
-from tvf_executor.status_messages import executor_report
-from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
-from tvf_perception.image_messages import HeightmapPairs
-from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
-from tvf_perception.pick_place_messages import pick_place_message
+from tvf_perception.node_main import (declare_dataclass_parameters, read_only_parameters,
+                                      refuse_bad_parameter_changes, run_node)
 from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_path, write_episode
+from tvf_planner.nodes import commanding
+from tvf_planner.nodes.commanding import COMMANDING_TOPICS
 from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
                                         remove_stale_temp_files, TeleopCommand, TeleopConfig,
                                         TeleopRejected, TeleopSession)
 
-_THROTTLE_S = 2.0
-_PAIRING_DEPTH = 4
+_THROTTLE_S = commanding.THROTTLE_S
 # The command acknowledgement timeout is checked this often.
 _TIMER_PERIOD_S = 0.5
 # A temporary episode file untouched this long has no live writer (a write takes < 1 s).
@@ -68,18 +66,13 @@ class TeleopNode(Node):
         ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
         heights = declare_dataclass_parameters(self, HeightConfig())
         workspace_file = str(declare('workspace_file', ''))
-        topics = {name: str(declare(name, default)) for name, default in (
-            ('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC),
-            ('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
+        topics = {name: str(declare(name, default)) for name, default in COMMANDING_TOPICS + (
             ('pixel_click_topic', ''),
             ('clicked_point_topic', ros_interfaces.CLICKED_POINT_TOPIC),
             ('place_yaw_topic', ros_interfaces.TELEOP_PLACE_YAW_TOPIC),
-            ('executor_status_topic', ros_interfaces.EXECUTOR_STATUS_TOPIC),
-            ('pick_place_topic', ros_interfaces.PICK_PLACE_TOPIC),
             ('status_topic', ros_interfaces.TELEOP_STATUS_TOPIC),
             ('finish_service', ros_interfaces.TELEOP_FINISH_SERVICE),
             ('abort_service', ros_interfaces.TELEOP_ABORT_SERVICE),
-            ('executor_stop_service', ros_interfaces.EXECUTOR_STOP_SERVICE),
             ('undo_service', ros_interfaces.TELEOP_UNDO_SERVICE),
             ('mark_random_service', ros_interfaces.TELEOP_MARK_RANDOM_SERVICE))}
         if not topics['pixel_click_topic']:
@@ -111,32 +104,21 @@ class TeleopNode(Node):
         self.session = TeleopSession(self.workspace, config, seed)
         self.session.set_place_yaw(math.radians(float(place_yaw_deg)))
         self._topics = topics
-        self._maps = HeightmapPairs(
-            self.workspace.shape, _PAIRING_DEPTH,
-            now_ns=lambda: self.get_clock().now().nanoseconds,
-            max_height_m=self.workspace.z_max - self.workspace.z_min)
         self._status = ''
 
-        latched = ros_interfaces.LATCHED_QOS
-        self._command_pub = self.create_publisher(PoseArray, topics['pick_place_topic'],
-                                                  ros_interfaces.COMMAND_QOS)
-        self._status_pub = self.create_publisher(String, topics['status_topic'], latched)
-        self.create_subscription(Image, topics['heightmap_color_topic'],
-                                 lambda message: self._on_map('color', message), latched)
-        self.create_subscription(Image, topics['heightmap_height_topic'],
-                                 lambda message: self._on_map('height', message), latched)
-        self.create_subscription(DiagnosticArray, topics['executor_status_topic'],
-                                 self._on_executor_status, ros_interfaces.EXECUTOR_STATUS_QOS)
+        link = commanding.connect(self, topics, self.workspace, self._on_map,
+                                  self._on_executor_status)
+        self._maps, self._command_pub = link.maps, link.command_pub
+        self._status_pub, self._executor_stop = link.status_pub, link.executor_stop
         self.create_subscription(PointStamped, topics['clicked_point_topic'],
                                  self._on_clicked_point, 10)
         self.create_subscription(Point, topics['pixel_click_topic'], self._on_pixel_click, 10)
         self.create_subscription(Float64, topics['place_yaw_topic'], self._on_place_yaw, 10)
         self.create_service(Trigger, topics['finish_service'], self._on_finish)
         self.create_service(Trigger, topics['abort_service'], self._on_abort)
-        self._executor_stop = ExecutorStopClient(self, topics['executor_stop_service'])
         self.create_service(Trigger, topics['undo_service'], self._on_undo)
         self.create_service(SetBool, topics['mark_random_service'], self._on_mark_random)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        refuse_bad_parameter_changes(self, self._dynamic_problem)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self.create_timer(_TIMER_PERIOD_S, self._on_timer)
         self._publish_status()
@@ -166,20 +148,14 @@ class TeleopNode(Node):
     # --- parameters ---------------------------------------------------------------------
     @staticmethod
     def _dynamic_problem(name: str, value) -> str:
+        if name not in _DYNAMIC:
+            return ''
         if isinstance(value, bool) or not isinstance(value, (int, float)) \
                 or not math.isfinite(value):
             return f'parameter {name} must be a finite number, got {value!r}'
         if name == 'max_image_age_s' and value <= 0:
             return f'parameter {name} must be positive, got {value!r}'
         return ''
-
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        for parameter in parameters:
-            if parameter.name in _DYNAMIC:
-                problem = self._dynamic_problem(parameter.name, parameter.value)
-                if problem:
-                    return SetParametersResult(successful=False, reason=problem)
-        return SetParametersResult(successful=True)
 
     def _after_set_parameters(self, parameters) -> None:
         for parameter in parameters:
@@ -209,11 +185,8 @@ class TeleopNode(Node):
         self._publish_status()
 
     def _on_executor_status(self, message: DiagnosticArray) -> None:
-        try:
-            report = executor_report(message)
-        except ValueError as error:
-            self.get_logger().error(f'ignoring an executor status: {error}',
-                                    throttle_duration_sec=_THROTTLE_S)
+        report = commanding.executor_report_or_log(self, message)
+        if report is None:
             return
         outcome = self.session.report(report)
         if outcome is not None:
@@ -252,17 +225,13 @@ class TeleopNode(Node):
         self._publish_status()
 
     def _send(self, command: TeleopCommand) -> None:
-        now = self.get_clock().now()
-        message = pick_place_message(command.action, command.heights.pick_m,
-                                     command.heights.place_m, self.workspace.frame_id,
-                                     now.to_msg())
-        self._command_pub.publish(message)
-        self.session.command_sent(command, now.nanoseconds, now.nanoseconds)
-        pick, place = command.action.pick, command.action.place
+        _, now_ns = commanding.send_command(self, self._command_pub, command.action,
+                                            command.heights.pick_m, command.heights.place_m,
+                                            self.workspace.frame_id)
+        self.session.command_sent(command, now_ns, now_ns)
         self.get_logger().info(
-            f'step {command.step}: pick ({pick.x:.3f}, {pick.y:.3f}) z '
-            f'{command.heights.pick_m:.3f}, place ({place.x:.3f}, {place.y:.3f}) yaw '
-            f'{math.degrees(place.yaw):.1f} deg z {command.heights.place_m:.3f}'
+            commanding.describe_command(f'step {command.step}', command.action,
+                                        command.heights.pick_m, command.heights.place_m)
             + (' (random)' if command.is_random else ''))
 
     def _on_timer(self) -> None:
