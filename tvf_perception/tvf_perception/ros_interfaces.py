@@ -78,35 +78,32 @@ TELEOP_MARK_RANDOM_SERVICE = 'tvf/teleop/mark_random'
 # effort matches both reliable and best-effort publishers).
 SENSOR_QOS = qos_profile_sensor_data
 
+
+def _reliable(depth: int, durability: DurabilityPolicy) -> QoSProfile:
+    """Every profile below: reliable, keeping the last `depth` messages."""
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+
+
 # What drivers (and the sim bridge standing in for them) publish: reliable, not replayed to
 # late subscribers.
-DRIVER_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+DRIVER_QOS = _reliable(5, DurabilityPolicy.VOLATILE)
 
 # Maps, goals and statuses: a late subscriber (RViz, the planner started after perception)
 # gets the latest message at once.
-LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_QOS = _reliable(1, DurabilityPolicy.TRANSIENT_LOCAL)
 
 # Commands: reliable, not replayed to a node that joins later (a stale command must never
 # move the robot).
-COMMAND_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = _reliable(10, DurabilityPolicy.VOLATILE)
 
 # Images subscribed reliably (perception's parameter reliable_images): best effort drops most
 # megabyte-sized images between processes unless the DDS transport is tuned.
-RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.VOLATILE)
+RELIABLE_SENSOR_QOS = _reliable(5, DurabilityPolicy.VOLATILE)
 
 # Executor statuses as their readers subscribe: reliable and latched like the publisher, deep
 # enough to keep a refusal published right before the status of the command that executes.
-EXECUTOR_STATUS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EXECUTOR_STATUS_QOS = _reliable(10, DurabilityPolicy.TRANSIENT_LOCAL)
 
 NS_PER_S = 1_000_000_000
 
