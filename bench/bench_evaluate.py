@@ -15,7 +15,6 @@ their result files into one evaluation.json and table.
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 import sys
 import time
@@ -24,6 +23,7 @@ from tqdm import tqdm
 
 from tvf_planner.search.policies import POLICY_NAMES, TvfPolicy
 from tvf_sim_bridge.oracle_policy import load_sim_policy
+from tvf_sim_bridge.tools.cli import read_json, refuse
 from tvf_sim_bridge.tools.evaluate import (combine_task_results, DEFAULT_GCTN, DEFAULT_VF,
                                            evaluate_policy, EXECUTIONS, results_markdown,
                                            write_results)
@@ -72,8 +72,7 @@ def main(argv=None) -> int:
     try:
         specs = resolve_tasks(args.tasks)
     except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     started = time.monotonic()
     results = {}
     with SimWorld(with_robot=args.execution == 'arm') as world, tqdm(
@@ -111,18 +110,16 @@ def merge(paths, output_dir: Path, stem: str) -> int:
     results = {}
     for path in paths:
         try:
-            loaded = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as error:
-            print(f'error: cannot read results file {path}: {error}', file=sys.stderr)
-            return 2
+            loaded = read_json(path, 'results file')
+        except ValueError as error:
+            return refuse(error)
         by_policy = {loaded['policy']: loaded} if 'policy' in loaded else loaded
         for name, value in by_policy.items():
             if name in results:
                 try:
                     value = combine_task_results(results[name], value)
                 except ValueError as error:
-                    print(f'error: policy {name} in {path}: {error}', file=sys.stderr)
-                    return 2
+                    return refuse(f'policy {name} in {path}: {error}')
             results[name] = value
     json_path, md_path = write_results(output_dir, results, stem=stem)
     print(results_markdown(results), end='')

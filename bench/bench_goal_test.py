@@ -40,6 +40,7 @@ from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.runtime.planning_loop import goal_difference, GoalTest
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
+from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.generate_demos import resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
@@ -258,13 +259,11 @@ def main(argv=None) -> int:
         write(args.output, payload, payload['seeds_per_task'])
         return 0
     if args.seeds < 1 or args.output.suffix != '.json':
-        print('error: --seeds must be >= 1 and --output a .json file', file=sys.stderr)
-        return 2
+        return refuse('--seeds must be >= 1 and --output a .json file')
     try:
         specs = resolve_tasks(args.tasks)
     except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     started = time.monotonic()
     tasks: Dict[str, List[Dict[str, Any]]] = {}
     with SimWorld(with_robot=False) as world:

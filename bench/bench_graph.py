@@ -47,6 +47,7 @@ from tvf_planner.nodes.planner_node import STATUS_WAITING
 from tvf_planner.search.policies import POLICY_NAMES, TVF_VARIANTS
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.tasks import TaskSpec
+from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.demo import (_child_specs, DemoDriver, DemoError, EpisodeRun,
                                        ExecutorFinal, planner_spec, protocol_limits, PROTOCOLS,
                                        raise_on_sigterm,
@@ -438,8 +439,7 @@ def main(argv=None) -> int:
     try:
         specs = _checked(args)
     except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     started = time.monotonic()
     variant = TVF_VARIANTS.get(args.policy)
     print(f'bench_graph: policy {args.policy}{f" (K, depth = {variant})" if variant else ""}, '

@@ -41,6 +41,7 @@ from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.evaluate import DEFAULT_GCTN, DEFAULT_VF, timing_summary
 from tvf_sim_bridge.world import SimWorld
 
@@ -199,8 +200,7 @@ def main(argv=None) -> int:
               f'episodes; need {args.min_steps} (add tasks or episodes)', file=sys.stderr)
         return 2
     if any(threads < 1 for threads in args.threads):
-        print(f'error: --threads must be >= 1, got {args.threads}', file=sys.stderr)
-        return 2
+        return refuse(f'--threads must be >= 1, got {args.threads}')
     load_before = os.getloadavg()
     by_threads = measure_planning_latency(policies, states, args.threads)
     load_after = os.getloadavg()

@@ -35,6 +35,7 @@ from tvf_planner.search.proposals import argmax_action, propose_actions
 from tvf_planner.search.tree_search import search, SearchConfig
 from tvf_sim_bridge.action_validity import one_step_validity
 from tvf_sim_bridge.tasks import load_task, task_names
+from tvf_sim_bridge.tools.cli import refuse
 
 
 def main(argv=None) -> int:
@@ -55,8 +56,7 @@ def main(argv=None) -> int:
                                                   workspace=workspace))
         paths = first_episodes_per_task(args.data, 'test', args.episodes_per_task)
     except (OSError, ValueError) as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     gctn = as_action_value_model(model)
     episodes = [e for e in load_episode_arrays(paths, workspace) if e.block_poses is not None]
     settings = list(itertools.product(args.alpha, args.k))

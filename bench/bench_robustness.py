@@ -33,6 +33,7 @@ from tqdm import tqdm
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
 from tvf_planner.search.policies import load_policy
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, sensor_model_profiles
+from tvf_sim_bridge.tools.cli import read_json, refuse
 from tvf_sim_bridge.tools.evaluate import DEFAULT_GCTN, DEFAULT_VF, evaluate_policy
 from tvf_sim_bridge.tools.generate_demos import resolve_tasks
 from tvf_sim_bridge.world import SimWorld
@@ -145,18 +146,16 @@ def merge(paths, output: Path) -> int:
     payload = json.loads(output.read_text()) if output.is_file() else {}
     for path in paths:
         try:
-            part = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as error:
-            print(f'error: cannot read {path}: {error}', file=sys.stderr)
-            return 2
+            part = read_json(path)
+        except ValueError as error:
+            return refuse(error)
         for policy, rows in part.get('results', {}).items():
             target = payload.setdefault('results', {}).setdefault(policy, {})
             for key, row in rows.items():
                 try:
                     target[key] = merge_rows(target[key], row) if key in target else row
                 except ValueError as error:
-                    print(f'error: {path}: {policy} {key}: {error}', file=sys.stderr)
-                    return 2
+                    return refuse(f'{path}: {policy} {key}: {error}')
         for command in part.get('commands', []):
             payload.setdefault('commands', []).append(command)
     with _locked(output):
@@ -198,8 +197,7 @@ def main(argv=None) -> int:
         sensors = {row: None if row == CLEAN else
                    load_sensor_model_config(row, seed=args.sensor_seed) for row in args.rows}
     except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     commit = _commit()
     command = 'bench/bench_robustness.py ' + ' '.join(sys.argv[1:] if argv is None else argv)
     with tqdm(total=len(args.policies) * len(args.rows) * len(specs) * args.episodes,

@@ -63,6 +63,7 @@ from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.search.policies import POLICY_NAMES
 from tvf_sim_bridge.sim_cameras import load_sim_cameras
 from tvf_sim_bridge.tasks import load_task
+from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.evaluate import rollout_picture, timing_summary, write_picture
 
 DEFAULT_TASK = 'stair-2'
@@ -646,8 +647,7 @@ def main(argv=None) -> int:
         check_output_dir(args.output, '--output')
         check_output_file(args.output / 'summary.json', '--output summary')
     except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     domain_id, env = ros_environment(args.domain_id)
     args.output.mkdir(parents=True, exist_ok=True)
     print(f'tvf-demo: policy {args.policy}, task {args.task} ({spec.num_blocks} blocks, '

@@ -46,6 +46,7 @@ from tvf_sim_bridge.oracle_rollout import run_oracle_episode
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sensor_model import add_sensor_model_arguments, sensor_model_from_arguments
 from tvf_sim_bridge.tasks import SPLITS, TaskSpec
+from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.generate_demos import MAX_CONSECUTIVE_REJECTIONS, resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
@@ -445,8 +446,7 @@ def main(argv=None) -> int:
         specs = resolve_tasks(args.tasks)
         sensor_model = sensor_model_from_arguments(args)
     except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     for path in remove_stale_temp_files(args.output, recursive=True):
         print(f'removed {path}, left by a run that was killed', file=sys.stderr)
     with SimWorld(with_robot=args.execution == 'arm', sensor_model=sensor_model) as world:
@@ -454,8 +454,7 @@ def main(argv=None) -> int:
             policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf,
                                      k=args.k, depth=args.depth)
         except (FileNotFoundError, ValueError) as error:
-            print(f'error: {" ".join(str(error).split())}', file=sys.stderr)
-            return 2
+            return refuse(' '.join(str(error).split()))
         pictures = args.output / 'pictures' if args.pictures else None
         with tqdm(total=args.episodes * len(specs), unit='episode', desc=args.policy,
                   file=sys.stderr) as progress:

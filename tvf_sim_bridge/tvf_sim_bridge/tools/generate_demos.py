@@ -24,6 +24,7 @@ from tvf_sim_bridge.oracle_rollout import RANDOM_ACTIONS_PER_TRAINING_DEMO, run_
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sensor_model import add_sensor_model_arguments, sensor_model_from_arguments
 from tvf_sim_bridge.tasks import load_task, task_names, TaskSpec
+from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.world import SimWorld
 
 # A task whose oracle fails this many seeds in a row is broken, not unlucky.
@@ -150,16 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.episodes < 1 or args.seed < 0:
-        print('error: --episodes must be >= 1 and --seed >= 0', file=sys.stderr)
-        return 2
+        return refuse('--episodes must be >= 1 and --seed >= 0')
     try:
         specs = resolve_tasks(args.tasks)
         check_output_dir(args.output, '--output')
         check_output_file(args.output / args.split / 'summary.json', '--output summary')
         sensor_model = sensor_model_from_arguments(args)
     except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
+        return refuse(error)
     for path in remove_stale_temp_files(args.output, recursive=True):
         print(f'removed {path}, left by a run that was killed', file=sys.stderr)
     started = time.monotonic()
@@ -174,8 +173,7 @@ def main(argv=None) -> int:
                 summary['tasks'][spec.name] = generate_task_demos(
                     world, spec, args.episodes, args.split, args.seed, args.output, progress)
             except ValueError as error:
-                print(f'error: {error}', file=sys.stderr)
-                return 2
+                return refuse(error)
     summary['wall_time_s'] = round(time.monotonic() - started, 2)
     summary['rejected_total'] = sum(t['rejected_now'] + t['rejected_before']
                                     for t in summary['tasks'].values())
