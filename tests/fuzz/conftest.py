@@ -6,8 +6,9 @@ single-line message naming the input, or a result that passes the format's check
 """
 
 import copy
+from pathlib import Path
 import time
-from typing import Any, Callable, List
+from typing import Any, Callable, Dict, List, Optional, Type
 
 import numpy as np
 import pytest
@@ -88,6 +89,18 @@ def single_line_naming(error: BaseException, name: str) -> None:
     text = str(error)
     assert '\n' not in text, f'multi-line error: {text!r}'
     assert name in text, f'error does not name {name}: {text!r}'
+
+
+def read_or_refused(read: Callable[[Path], Any], path: Path, refusal: Type[BaseException],
+                    outcomes: Dict[str, int]) -> Optional[Any]:
+    """read(path); or None when it raised `refusal`, after checking that the error is one
+    line naming `path` and counting it in outcomes['refused']."""
+    try:
+        return read(path)
+    except refusal as error:
+        single_line_naming(error, str(path))
+        outcomes['refused'] += 1
+        return None
 
 
 @pytest.fixture

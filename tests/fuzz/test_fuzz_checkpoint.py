@@ -8,7 +8,7 @@ import io
 import numpy as np
 import torch
 
-from tests.fuzz.conftest import hostile_value, mutate_bytes, single_line_naming
+from tests.fuzz.conftest import hostile_value, mutate_bytes, read_or_refused
 from tvf_planner.models import ForesightConfig, VisualForesight
 from tvf_planner.models.checkpoint import (CheckpointError, contents_digest, load_model,
                                            save_checkpoint)
@@ -71,11 +71,8 @@ def test_load_model_fuzz(tmp_path, run_cases):
             buffer = io.BytesIO()
             torch.save(contents, buffer)
             path.write_bytes(buffer.getvalue())
-        try:
-            loaded = load_model(path)
-        except CheckpointError as error:
-            single_line_naming(error, str(path))
-            outcomes['refused'] += 1
+        loaded = read_or_refused(load_model, path, CheckpointError, outcomes)
+        if loaded is None:
             return
         outcomes['loaded'] += 1
         for name, value in loaded.state_dict().items():

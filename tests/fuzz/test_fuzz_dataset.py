@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from tests.fuzz.conftest import hostile_value, mutate_bytes, mutate_tree, single_line_naming
+from tests.fuzz.conftest import hostile_value, mutate_bytes, mutate_tree, read_or_refused
 from tests.tvf_planner.conftest import make_episode
 from tvf_planner.learning.dataset import DatasetError, read_episode, write_episode
 
@@ -98,11 +98,8 @@ def test_read_episode_fuzz(tmp_path, workspace, run_cases):
         else:
             data = mutate_bytes(plain_bytes, rng)
         path.write_bytes(data)
-        try:
-            loaded = read_episode(path)
-        except DatasetError as error:
-            single_line_naming(error, str(path))
-            outcomes['refused'] += 1
+        loaded = read_or_refused(read_episode, path, DatasetError, outcomes)
+        if loaded is None:
             return
         _check_episode(loaded, path, workspace)
         outcomes['read'] += 1

@@ -5,7 +5,7 @@ workspace (height, scatter area) and is named after its file."""
 import numpy as np
 import yaml
 
-from tests.fuzz.conftest import mutate_tree, single_line_naming
+from tests.fuzz.conftest import mutate_tree, read_or_refused
 from tvf_perception.config_files import package_config_dir
 from tvf_perception.workspace import BLOCK_SIZE_M
 from tvf_sim_bridge.tasks import load_task_spec, max_scatter_blocks, task_names, TILE_SIZE_M
@@ -65,11 +65,9 @@ def test_load_task_spec_fuzz(tmp_path, workspace, run_cases):
             text = _mutated_text(text, rng)
         path = tmp_path / f'fuzz{index}.yaml'
         path.write_text(text)
-        try:
-            spec = load_task_spec(path, workspace)
-        except ValueError as error:
-            single_line_naming(error, str(path))
-            outcomes['refused'] += 1
+        spec = read_or_refused(lambda file: load_task_spec(file, workspace), path, ValueError,
+                               outcomes)
+        if spec is None:
             return
         outcomes['loaded'] += 1
         assert spec.name == path.stem and 1 <= spec.num_blocks <= limit
