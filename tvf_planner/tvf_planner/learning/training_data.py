@@ -11,7 +11,7 @@ Episodes are small (80 x 80 x 4 per frame) and are loaded once, normalised.
 from dataclasses import dataclass
 import hashlib
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -99,7 +99,13 @@ def episode_list_hash(paths: Sequence[Path], root: Path) -> str:
     return digest.hexdigest()
 
 
-def _stack(batch: Dict[str, list]) -> Dict[str, torch.Tensor]:
+def _collate(examples: Iterable[Dict[str, np.ndarray]]) -> Dict[str, torch.Tensor]:
+    """One batch of `examples` (dicts with the same keys): each key's arrays stacked into
+    one tensor, float64 as float32."""
+    batch: Dict[str, list] = {}
+    for example in examples:
+        for name, value in example.items():
+            batch.setdefault(name, []).append(value)
     out = {}
     for name, values in batch.items():
         array = np.stack(values)
@@ -136,20 +142,15 @@ class GCTNSampler:
 
     def sample(self, batch_size: int) -> Dict[str, torch.Tensor]:
         """obs, goal (B, 4, H, W); pick, place (B, 2) long; rotation (B,) long."""
-        batch: Dict[str, list] = {}
-        for index in self.rng.integers(len(self.items), size=batch_size):
-            for name, value in self.example(*self.items[index], self.augment_examples).items():
-                batch.setdefault(name, []).append(value)
-        return _stack(batch)
+        indices = self.rng.integers(len(self.items), size=batch_size)
+        return _collate(self.example(*self.items[index], self.augment_examples)
+                        for index in indices)
 
     def all_examples(self, batch_size: int) -> Iterator[Dict[str, torch.Tensor]]:
         """Every oracle step once, in order, not augmented (for validation)."""
         for start in range(0, len(self.items), batch_size):
-            batch: Dict[str, list] = {}
-            for item in self.items[start:start + batch_size]:
-                for name, value in self.example(*item, augmented=False).items():
-                    batch.setdefault(name, []).append(value)
-            yield _stack(batch)
+            yield _collate(self.example(*item, augmented=False)
+                           for item in self.items[start:start + batch_size])
 
 
 class ForesightSampler:
@@ -186,23 +187,16 @@ class ForesightSampler:
 
     def sample(self, batch_size: int) -> Dict[str, torch.Tensor]:
         """obs, next_obs (B, 4, H, W); pick, place (B, 2) long; dtheta (B,) float."""
-        batch: Dict[str, list] = {}
         indices = self.rng.integers(len(self.items), size=batch_size)
         identities = self.rng.random(batch_size) < self.identity_fraction
-        for index, identity in zip(indices, identities):
-            example = self.example(*self.items[index], bool(identity), self.augment_examples)
-            for name, value in example.items():
-                batch.setdefault(name, []).append(value)
-        return _stack(batch)
+        return _collate(self.example(*self.items[index], bool(identity), self.augment_examples)
+                        for index, identity in zip(indices, identities))
 
     def all_examples(self, batch_size: int) -> Iterator[Dict[str, torch.Tensor]]:
         """Every real step once, in order, not augmented (for validation)."""
         for start in range(0, len(self.items), batch_size):
-            batch: Dict[str, list] = {}
-            for item in self.items[start:start + batch_size]:
-                for name, value in self.example(*item, identity=False, augmented=False).items():
-                    batch.setdefault(name, []).append(value)
-            yield _stack(batch)
+            yield _collate(self.example(*item, identity=False, augmented=False)
+                           for item in self.items[start:start + batch_size])
 
 
 def batch_to(batch: Dict[str, torch.Tensor], device: torch.device) -> Dict[str, torch.Tensor]:
