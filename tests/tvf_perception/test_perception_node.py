@@ -107,6 +107,22 @@ def _heightmap_logs(ros):
                           ros_interfaces.LATCHED_QOS))
 
 
+def _fed_perception(ros, views, **parameters):
+    """(perception node, a CameraFeed of the views' cameras, the colour and the height map
+    logs)."""
+    node = _perception(ros, **parameters)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    return (node, feed) + _heightmap_logs(ros)
+
+
+def _send_corrupted(feed, node, views, corrupt):
+    """The views' camera_infos and images of one stamp, after corrupt(infos, images)."""
+    infos, images = _infos(views, _stamp()), _images(views, _stamp())
+    corrupt(infos, images)
+    feed.send_infos(node, infos)
+    feed.send_images(images)
+
+
 def _assert_map_equals(color_log, height_log, expected, stamp_ns):
     workspace = load_workspace()
     color_message, height_message = color_log.latest, height_log.latest
@@ -121,9 +137,7 @@ def _assert_map_equals(color_log, height_log, expected, stamp_ns):
 
 
 def test_the_heightmap_is_the_fusion_of_the_synchronised_views(ros, views):
-    node = _perception(ros)
-    feed = CameraFeed(ros, [view.camera.name for view in views])
-    color_log, height_log = _heightmap_logs(ros)
+    node, feed, color_log, height_log = _fed_perception(ros, views)
     feed.send_infos(node, _infos(views, _stamp()))
     # Cameras a few milliseconds apart, as unsynchronised hardware stamps them.
     images = {}
@@ -139,9 +153,7 @@ def test_the_heightmap_is_the_fusion_of_the_synchronised_views(ros, views):
 
 
 def test_bgr8_colour_and_16uc1_millimetre_depth_subscribed_reliably(ros, views):
-    node = _perception(ros, reliable_images=True)
-    feed = CameraFeed(ros, [view.camera.name for view in views])
-    color_log, height_log = _heightmap_logs(ros)
+    node, feed, color_log, height_log = _fed_perception(ros, views, reliable_images=True)
     feed.send_infos(node, _infos(views, _stamp()))
     feed.send_images(_images(views, _stamp(), 'bgr8', '16UC1'))
     assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
@@ -190,13 +202,8 @@ def _little_endian_flagged_big(infos, images):
     (_little_endian_flagged_big, '32FC1 image flagged is_bigendian=1'),
 ])
 def test_a_bad_set_is_refused_with_an_error_and_no_map(ros, views, capfd, corrupt, error):
-    node = _perception(ros, camera_info_grace_s=0.0)
-    feed = CameraFeed(ros, [view.camera.name for view in views])
-    color_log, height_log = _heightmap_logs(ros)
-    infos, images = _infos(views, _stamp()), _images(views, _stamp())
-    corrupt(infos, images)
-    feed.send_infos(node, infos)
-    feed.send_images(images)
+    node, feed, color_log, height_log = _fed_perception(ros, views, camera_info_grace_s=0.0)
+    _send_corrupted(feed, node, views, corrupt)
     assert ros.spin_until(lambda: node.rejected_count > 0, timeout_s=5.0)
     assert error in node.last_error
     ros.spin_for(0.2)
@@ -210,9 +217,7 @@ def test_a_bad_set_is_refused_with_an_error_and_no_map(ros, views, capfd, corrup
 
 
 def test_a_missing_camera_info_is_waited_for_just_after_start(ros, views):
-    node = _perception(ros, camera_info_grace_s=30.0)
-    feed = CameraFeed(ros, [view.camera.name for view in views])
-    color_log, height_log = _heightmap_logs(ros)
+    node, feed, color_log, height_log = _fed_perception(ros, views, camera_info_grace_s=30.0)
     infos = _infos(views, _stamp())
     del infos['left']
     feed.send_infos(node, infos)
@@ -308,13 +313,9 @@ def test_the_sim_bridge_feeds_perception_in_one_executor(ros):
 
 
 def test_a_camera_without_valid_depth_is_left_out_and_named(ros, views, capfd):
-    node = _perception(ros, camera_info_grace_s=0.0, self_check_on_start=False)
-    feed = CameraFeed(ros, [view.camera.name for view in views])
-    color_log, height_log = _heightmap_logs(ros)
-    infos, images = _infos(views, _stamp()), _images(views, _stamp())
-    _all_nan_depth(infos, images)
-    feed.send_infos(node, infos)
-    feed.send_images(images)
+    node, feed, color_log, height_log = _fed_perception(ros, views, camera_info_grace_s=0.0,
+                                                        self_check_on_start=False)
+    _send_corrupted(feed, node, views, _all_nan_depth)
     assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
     blind = [CameraView(views[0].camera, views[0].color,
                         np.full_like(views[0].depth_m, np.nan))] + list(views[1:])
