@@ -2,6 +2,7 @@
 action, cameras and silent mode."""
 
 import json
+import time
 
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import PoseArray
@@ -327,3 +328,41 @@ def test_an_unknown_sensor_model_is_refused_by_name():
     with RosHarness() as ros, pytest.raises(ValueError, match="unknown sensor model profile 'x'"):
         SimBridgeNode(context=ros.context, parameter_overrides=[
             Parameter('camera_rate_hz', value=0.0), Parameter('sensor_model', value='x')])
+
+
+def test_a_suction_request_is_answered_between_the_renders_of_a_slow_capture():
+    # Each camera takes slow_render_s to render, as on a loaded machine. The cameras render
+    # one per callback, so a request that arrives as a capture begins is served before
+    # the capture's last camera renders, not after the whole capture; which callback ran
+    # when is the bridge's own record. The capture is then published whole.
+    slow_render_s = 0.6
+    with RosHarness() as ros:
+        node = ros.add_node(SimBridgeNode(context=ros.context, parameter_overrides=[
+            Parameter('camera_rate_hz', value=1.0), Parameter('max_camera_duty', value=1.0),
+            Parameter('joint_state_rate_hz', value=20.0)]))
+        cameras = len(node.world.cameras)
+        assert cameras >= 3
+        client = ros.probe.create_client(SetBool, ros_interfaces.SUCTION_SERVICE)
+        assert ros.spin_until(client.service_is_ready)
+        infos = ros.subscribe(CameraInfo, ros_interfaces.CAMERA_INFO_TOPIC.format(
+            camera=node.world.cameras[-1].name), ros_interfaces.SENSOR_QOS)
+        render = node.world.render_view
+        sent = []
+
+        def slow_render(index, *args, **kwargs):
+            if index == 0 and not sent:  # the request goes out as a capture begins
+                sent.append(client.call_async(SetBool.Request(data=False)))
+            time.sleep(slow_render_s)
+            return render(index, *args, **kwargs)
+        node.world.render_view = slow_render
+        assert ros.spin_until(lambda: sent and sent[0].done() and len(infos) >= 1,
+                              timeout_s=15.0)
+        assert sent[0].result().success
+        records = list(node.callback_times)
+        served = next(began for name, began, _ in records if name == 'suction')
+        renders = [began for name, began, _ in records if name == 'render']
+        assert len(renders) >= cameras
+        assert renders[0] < served, 'the request was served before the capture began'
+        assert served < renders[cameras - 1], \
+            f'served {served - renders[0]:.2f} s after the first render, after the last'
+        assert node.busy_before(time.monotonic(), window_s=60.0, min_s=slow_render_s)

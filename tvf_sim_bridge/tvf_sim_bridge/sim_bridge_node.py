@@ -9,8 +9,8 @@ Robot interface (what a ros2_control Panda with a suction gripper offers):
 - publishes sensor_msgs/JointState on `joint_states_topic` (the arm joint names of
   tvf_executor's description of `robot`, fer_joint* or fr3_joint*, mapped onto the pybullet
   Panda's joints; positions, and velocities as the mean over the last
-  tick), stamped with the physics time. While the cameras render (about 0.15 s, see
-  below) physics and joint states pause and then catch up;
+  tick), stamped with the physics time. While the cameras of a capture render (about
+  0.15 s, see below) physics and joint states pause and then catch up;
 - follows trajectory_msgs/JointTrajectory on `trajectory_topic` like a
   JointTrajectoryController (see trajectory_follower.py): time_from_start counts from
   header.stamp, or from receipt when the stamp is 0 or already past (a late trajectory
@@ -26,19 +26,22 @@ Robot interface (what a ros2_control Panda with a suction gripper offers):
 
 Cameras: every camera of the calibration (default tvf_sim_bridge's sim_cameras.yaml) is
 rendered at `camera_rate_hz` (only the pixels that see the workspace; the rest is colour 0
-and no depth) and published, all with the physics time of the capture as stamp, on the
-`{camera}` topic templates: colour rgb8, depth 32FC1 metres (NaN = no data) or 16UC1
-millimetres (0 = no data) as `depth_encoding` says, and camera_info (K, P, size,
-frame_id = the camera's frame_id). Rendering three cameras takes about 0.15 s, during which
-physics waits and then catches up; on a loaded machine it can take longer than the camera
-period, and the node would do little else (services answered a second late, physics
-behind): a tick is skipped while the renders would take more than `max_camera_duty` of the
-node's time (default 0.5), so the camera rate drops instead. `sensor_model` names a
-profile of config/sensor_model.yaml (tvf_sim_bridge.sensor_model; default 'off', exact
-images) and `sensor_seed` its seed (-1: the profile's): the cameras then render from their
-mounted poses (calibration plus the profile's calibration errors) and publish a real
-camera's noise, holes and quantisation, while camera_info and the calibration stay as they
-were.
+and no depth) and published, all with one stamp, on the `{camera}` topic templates: colour
+rgb8, depth 32FC1 metres (NaN = no data) or 16UC1 millimetres (0 = no data) as
+`depth_encoding` says, and camera_info (K, P, size, frame_id = the camera's frame_id). The
+stamp is when the scene was captured: a capture first brings physics up to now, then holds
+it while the cameras render, one camera per callback of the node's single-threaded
+executor, so that a suction request or a trajectory waits for at most about two renders
+of one camera (tens of milliseconds, a few tenths of a second on a loaded machine), never
+for the whole capture; each suction request logs the callbacks that kept the node busy
+before it (`callback_times`). Rendering three cameras takes about 0.15 s; on a loaded
+machine it can take longer than the camera period: a capture is skipped while the renders
+would take more than `max_camera_duty` of the node's time (default 0.5), so the camera rate
+drops instead. `sensor_model` names a profile of config/sensor_model.yaml
+(tvf_sim_bridge.sensor_model; default 'off', exact images) and `sensor_seed` its seed (-1:
+the profile's): the cameras then render from their mounted poses (calibration plus the
+profile's calibration errors) and publish a real camera's noise, holes and quantisation,
+while camera_info and the calibration stay as they were.
 
 Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
 and `seed`: set them first, e.g. with rclpy's AsyncParameterClient). `task` takes only the
@@ -69,10 +72,12 @@ with the executor, frame_id = the workspace frame):
   block between pick and place (the PickPlace action semantics of tvf_sim_bridge.oracle).
 """
 
+import collections
+from dataclasses import dataclass, field
 import json
 import math
 import time
-from typing import Optional, Tuple
+from typing import Deque, Optional, Tuple
 
 from geometry_msgs.msg import PoseArray
 import numpy as np
@@ -112,8 +117,25 @@ SETTLE_MIN_DELAY_S = 0.1
 SETTLE_TIMEOUT_S = 3.0
 _STEPS_PER_S = round(1.0 / TIME_STEP_S)
 _THROTTLE_S = 2.0
-# A camera tick longer than this is logged: physics and services wait for it.
+# A capture longer than this is logged: physics holds while it renders.
 _SLOW_CAMERA_TICK_S = 0.5
+# Each suction request logs the callbacks of at least _BUSY_MIN_S in the _BUSY_WINDOW_S before.
+_BUSY_WINDOW_S = 3.0
+_BUSY_MIN_S = 0.03
+# Between two cameras of a capture, the executor serves what is waiting (services first).
+_CAPTURE_CHUNK_PERIOD_S = 0.001
+
+
+@dataclass
+class _Capture:
+    """A capture in progress: its stamp, depth encoding, when it began (monotonic s), the
+    views rendered so far and the seconds spent rendering them."""
+
+    stamp: object
+    encoding: str
+    began_s: float
+    views: list = field(default_factory=list)
+    render_s: float = 0.0
 
 
 def command_from_message(message: JointTrajectory) -> JointTrajectoryCommand:
@@ -245,10 +267,13 @@ class SimBridgeNode(Node):
         self._physics_epoch_ns = self._origin_ns
         self._physics_steps = 0
         self._camera_not_before_s = 0.0
+        self._capture: Optional[_Capture] = None
         self._last_q: Optional[np.ndarray] = None
         self._grasped_published: Optional[bool] = None
         self._settle_since_ns: Optional[int] = None
         self._last_block_poses: Optional[np.ndarray] = None
+        # (callback name, start, end) in monotonic seconds, the latest first out.
+        self.callback_times: Deque[Tuple[str, float, float]] = collections.deque(maxlen=600)
         try:
             self._new_scene()
         except BaseException:
@@ -287,21 +312,48 @@ class SimBridgeNode(Node):
              self.create_publisher(Image, names['depth'].format(camera=camera.name),
                                    DRIVER_QOS))
             for camera in self.world.cameras]
-        self.create_subscription(JointTrajectory, names['trajectory'], self._on_trajectory,
+        timed = self._timed
+        self.create_subscription(JointTrajectory, names['trajectory'],
+                                 timed('trajectory', self._on_trajectory),
                                  ros_interfaces.COMMAND_QOS)
-        self.create_service(SetBool, names['suction'], self._on_suction)
-        self.create_service(Trigger, names['reset_service'], self._on_reset)
-        self.create_service(Trigger, names['show_goal_service'], self._on_show_goal)
-        self.create_service(Trigger, names['evaluate_service'], self._on_evaluate)
+        self.create_service(SetBool, names['suction'], timed('suction', self._on_suction))
+        self.create_service(Trigger, names['reset_service'], timed('reset', self._on_reset))
+        self.create_service(Trigger, names['show_goal_service'],
+                            timed('show_goal', self._on_show_goal))
+        self.create_service(Trigger, names['evaluate_service'],
+                            timed('evaluate', self._on_evaluate))
         self.create_service(SetBool, names['set_silent_service'], self._on_set_silent)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
 
-        self.create_timer(1.0 / joint_state_rate_hz, self._on_physics_tick)
+        self.create_timer(1.0 / joint_state_rate_hz, timed('physics', self._on_physics_tick))
         if camera_rate_hz > 0:
-            self.create_timer(1.0 / camera_rate_hz, self._on_camera_tick)
+            self.create_timer(1.0 / camera_rate_hz, timed('camera', self._on_camera_tick))
+        # Renders the next camera of a capture in progress; started by the camera tick.
+        self._capture_timer = self.create_timer(_CAPTURE_CHUNK_PERIOD_S,
+                                                timed('render', self._on_capture_chunk))
+        self._capture_timer.cancel()
         if suction_rate_hz > 0:
             self.create_timer(1.0 / suction_rate_hz, self._publish_grasped)
+
+    def _timed(self, name: str, callback):
+        """`callback` recording (name, start, end) in `callback_times` (monotonic s): what
+        kept the node's one thread busy, logged with each suction request."""
+        def timed(*args):
+            began = time.monotonic()
+            try:
+                return callback(*args)
+            finally:
+                self.callback_times.append((name, began, time.monotonic()))
+        return timed
+
+    def busy_before(self, now_s: float, window_s: float = _BUSY_WINDOW_S,
+                    min_s: float = _BUSY_MIN_S) -> list:
+        """(name, began s before now_s, took s) of each callback of the last window_s that
+        took min_s or more."""
+        return [(name, round(now_s - began, 3), round(end - began, 3))
+                for name, began, end in self.callback_times
+                if now_s - began <= window_s and end - began >= min_s]
 
     # --- parameters ---------------------------------------------------------------------
     @staticmethod
@@ -361,6 +413,8 @@ class SimBridgeNode(Node):
         return (stamp_ns - self._origin_ns) * 1e-9
 
     def _on_physics_tick(self) -> None:
+        if self._capture is not None:
+            return  # the scene holds while the cameras of a capture render; caught up after
         now_ns = self.get_clock().now().nanoseconds
         due = (now_ns - self._physics_ns()) * _STEPS_PER_S // ros_interfaces.NS_PER_S
         max_steps = max(1, int(self._max_catch_up_s * _STEPS_PER_S))
@@ -433,7 +487,10 @@ class SimBridgeNode(Node):
             self._error(f'rejected joint trajectory: {error}')
 
     def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
-        self.get_logger().info(f'suction {"on" if request.data else "off"} requested')
+        busy = self.busy_before(time.monotonic())
+        self.get_logger().info(f'suction {"on" if request.data else "off"} requested; callbacks '
+                               f'of {_BUSY_MIN_S:.2f} s or more in the last {_BUSY_WINDOW_S} s '
+                               f'(name, began s ago, took s): {busy}')
         world = self.world
         if request.data:
             if world.suction_holding():
@@ -485,23 +542,48 @@ class SimBridgeNode(Node):
 
     # --- cameras ------------------------------------------------------------------------
     def _on_camera_tick(self) -> None:
-        began = time.monotonic()
-        if began < self._camera_not_before_s:
+        """Start a capture: physics catches up to now, then holds while the cameras render
+        one per `_on_capture_chunk` callback, so that services and trajectories are served
+        between two renders instead of waiting for all of them."""
+        if self._capture is not None:
+            return  # the previous capture is still rendering
+        if time.monotonic() < self._camera_not_before_s:
             return  # rendering would take more than max_camera_duty of the node's time
-        stamp = Time(nanoseconds=self._physics_ns()).to_msg()
-        encoding = self._depth_encoding
-        views = self.world.render_views(workspace_only=True)
-        rendered = time.monotonic()
-        for (camera, info_pub, color_pub, depth_pub), view in zip(self._camera_pubs, views):
-            depth = view.depth_m if encoding == '32FC1' else depth_to_millimetres(view.depth_m)
+        # The stamp is when the scene is captured: the physics state rendered is that of now
+        # (not of the last physics tick, which may be a catch-up behind).
+        self._on_physics_tick()
+        self._capture = _Capture(stamp=Time(nanoseconds=self._physics_ns()).to_msg(),
+                                 encoding=self._depth_encoding, began_s=time.monotonic())
+        self._capture_timer.reset()
+
+    def _on_capture_chunk(self) -> None:
+        capture = self._capture
+        if capture is None:
+            self._capture_timer.cancel()
+            return
+        began = time.monotonic()
+        capture.views.append(self.world.render_view(len(capture.views), workspace_only=True))
+        capture.render_s += time.monotonic() - began
+        if len(capture.views) < len(self.world.cameras):
+            return
+        self._capture_timer.cancel()
+        self._capture = None
+        published = time.monotonic()
+        stamp = capture.stamp
+        for (camera, info_pub, color_pub, depth_pub), view in zip(self._camera_pubs,
+                                                                  capture.views):
+            depth = view.depth_m if capture.encoding == '32FC1' \
+                else depth_to_millimetres(view.depth_m)
             info_pub.publish(camera_info_message(camera, stamp))
             color_pub.publish(array_to_image(view.color, 'rgb8', stamp, camera.frame_id))
-            depth_pub.publish(array_to_image(depth, encoding, stamp, camera.frame_id))
+            depth_pub.publish(array_to_image(depth, capture.encoding, stamp, camera.frame_id))
         done = time.monotonic()
-        self._camera_not_before_s = began + (done - began) / self._max_camera_duty
-        if done - began > _SLOW_CAMERA_TICK_S:
-            self.get_logger().warn(f'camera tick took {done - began:.2f} s (render '
-                                   f'{rendered - began:.2f} s, publish {done - rendered:.2f} s)')
+        busy_s = capture.render_s + (done - published)
+        self._camera_not_before_s = capture.began_s + busy_s / self._max_camera_duty
+        if done - capture.began_s > _SLOW_CAMERA_TICK_S:
+            self.get_logger().warn(f'camera capture took {done - capture.began_s:.2f} s '
+                                   f'(render {capture.render_s:.2f} s, publish '
+                                   f'{done - published:.2f} s)')
 
     # --- simulation services ------------------------------------------------------------
     def _spec(self) -> TaskSpec:
@@ -515,7 +597,9 @@ class SimBridgeNode(Node):
         self._after_world_change()
 
     def _after_world_change(self) -> None:
-        """The world was reset or rearranged: the arm holds home, nothing waits to settle."""
+        """The world was reset or rearranged: the arm holds home, nothing waits to settle,
+        a capture of the old scene is dropped."""
+        self._capture = None
         self._follower.hold(self.world.robot.home_joint_positions)
         self._settle_since_ns = None
         self._last_block_poses = None

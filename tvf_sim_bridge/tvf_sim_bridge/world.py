@@ -346,32 +346,36 @@ class SimWorld:
         rest (one render, the sensor's faults drawn anew per frame) through the temporal
         filter of the perception config, as the perception node does with a live camera.
         """
+        return [self.render_view(index, workspace_only, frames)
+                for index in range(len(self.cameras))]
+
+    def render_view(self, index: int, workspace_only: bool = False,
+                    frames: int = 1) -> CameraView:
+        """The capture of camera `index` alone (render_views); rendering the cameras one
+        by one in order gives what render_views gives for a scene that did not change."""
         if self._robot_id is not None:
             self._sync_robot_visuals()
-        views = []
-        for camera, parent in zip(self.cameras, self._camera_parents):
-            # The sensor model's mounting error moves the pose the camera renders from;
-            # the view still carries the calibration's camera, as on a real cell.
-            mounted = camera if self.sensor is None else self.sensor.render_camera(camera)
-            if parent is not None:
-                state = p.getLinkState(self._robot_id, parent, computeForwardKinematics=True,
-                                       physicsClientId=self.client_id)
-                parent_in_base = np.eye(4)
-                parent_in_base[:3, :3] = np.reshape(
-                    p.getMatrixFromQuaternion(state[5]), (3, 3))
-                parent_in_base[:3, 3] = state[4]
-                camera = camera.with_parent_pose(parent_in_base, self.workspace.frame_id)
-                mounted = mounted.with_parent_pose(parent_in_base, self.workspace.frame_id)
-            window = workspace_window(mounted, self.workspace) if workspace_only else None
-            color, depth_m = render_rgbd(self.client_id, mounted, window)
-            if self.sensor is not None:
-                exact_color, exact_depth = color, depth_m
-                temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
-                for _ in range(frames):
-                    color, depth_m = temporal.update(*self.sensor.apply(
-                        exact_color, exact_depth, camera.depth_range_m), camera.depth_range_m)
-            views.append(CameraView(camera=camera, color=color, depth_m=depth_m))
-        return views
+        camera, parent = self.cameras[index], self._camera_parents[index]
+        # The sensor model's mounting error moves the pose the camera renders from;
+        # the view still carries the calibration's camera, as on a real cell.
+        mounted = camera if self.sensor is None else self.sensor.render_camera(camera)
+        if parent is not None:
+            state = p.getLinkState(self._robot_id, parent, computeForwardKinematics=True,
+                                   physicsClientId=self.client_id)
+            parent_in_base = np.eye(4)
+            parent_in_base[:3, :3] = np.reshape(p.getMatrixFromQuaternion(state[5]), (3, 3))
+            parent_in_base[:3, 3] = state[4]
+            camera = camera.with_parent_pose(parent_in_base, self.workspace.frame_id)
+            mounted = mounted.with_parent_pose(parent_in_base, self.workspace.frame_id)
+        window = workspace_window(mounted, self.workspace) if workspace_only else None
+        color, depth_m = render_rgbd(self.client_id, mounted, window)
+        if self.sensor is not None:
+            exact_color, exact_depth = color, depth_m
+            temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
+            for _ in range(frames):
+                color, depth_m = temporal.update(*self.sensor.apply(
+                    exact_color, exact_depth, camera.depth_range_m), camera.depth_range_m)
+        return CameraView(camera=camera, color=color, depth_m=depth_m)
 
     def observe(self) -> FusedHeightmap:
         """The fused top-down observation, through the same fusion and background filter as
