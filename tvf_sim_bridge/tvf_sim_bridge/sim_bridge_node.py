@@ -78,6 +78,7 @@ import json
 import math
 import time
 from typing import Deque, Optional, Tuple
+import warnings
 
 from geometry_msgs.msg import PoseArray
 import numpy as np
@@ -676,6 +677,9 @@ class SimBridgeNode(Node):
 
 
 def main(args=None):
+    # rclpy drops a service response the middleware could not send (the client's reader not
+    # matched in time) with a RuntimeWarning, shown once per process by default: show each.
+    warnings.filterwarnings('always', message='failed to send response')
     run_node(SimBridgeNode, args, name='sim_bridge')
 
 
