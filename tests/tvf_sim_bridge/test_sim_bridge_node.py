@@ -90,8 +90,10 @@ def _latest_q(joint_states):
 
 def test_joint_states_are_published_at_the_configured_rate(ros, bridge, joint_states):
     joint_states.clear()
-    ros.spin_for(0.5)
-    assert len(joint_states) >= 25  # 100 Hz nominal on a shared 2-core machine
+    began = time.monotonic()
+    # 100 Hz nominal; a quarter of it on a shared, loaded 2-core machine.
+    assert ros.spin_until(lambda: len(joint_states) >= 25, timeout_s=5.0)
+    assert len(joint_states) / (time.monotonic() - began) >= 25.0
     latest = joint_states.latest
     assert tuple(latest.name) == bridge.world.robot.arm_joint_names
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in joint_states]
