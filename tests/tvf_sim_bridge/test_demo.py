@@ -3,6 +3,9 @@ also when the planner has no map yet or only an older one (its driver and a real
 planner_node in-process, a probe node standing in for perception), and the protocols'
 step limits."""
 
+import os
+from xml.etree import ElementTree
+
 import numpy as np
 import pytest
 import rclpy
@@ -13,7 +16,9 @@ from sensor_msgs.msg import Image
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image
 from tvf_planner.nodes.planner_node import PlannerNode
-from tvf_sim_bridge.tools.demo import capture_goal, DemoDriver, DemoError, protocol_limits
+from tvf_sim_bridge.tools.demo import (capture_goal, DemoDriver, DemoError,
+                                       FASTDDS_PROFILE_VARIABLE, protocol_limits,
+                                       ros_environment)
 
 pytestmark = pytest.mark.ros
 
@@ -128,3 +133,20 @@ def test_demo_refuses_an_output_it_cannot_write_before_starting_anything(tmp_pat
     error = capsys.readouterr().err.strip()
     assert error.startswith('error: --output') and 'existing file' in error
     assert '\n' not in error and not (tmp_path / 'a_file' / 'logs').exists()
+
+
+def test_the_graph_environment_names_a_shared_memory_profile_for_whole_images(monkeypatch):
+    variable = FASTDDS_PROFILE_VARIABLE
+    monkeypatch.delenv(variable, raising=False)
+    monkeypatch.setenv('ROS_DOMAIN_ID', '0')  # restored after the test, as are the others
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
+    _, env = ros_environment(7)
+    assert env['ROS_DOMAIN_ID'] == '7' and env[variable] == os.environ[variable]
+    root = ElementTree.parse(env[variable]).getroot()
+    segments = [int(element.text) for element in root.iter() if element.tag.endswith(
+        'segment_size')]
+    # Three 640 x 480 cameras' colour and depth (32FC1) fit in one segment at once.
+    assert segments and min(segments) >= 3 * 640 * 480 * (3 + 4)
+    monkeypatch.setenv(variable, '/my/profile.xml')  # the user's own profile is kept
+    assert ros_environment(7)[1][variable] == '/my/profile.xml'
+    assert variable not in ros_environment(7, large_images=False)[1]

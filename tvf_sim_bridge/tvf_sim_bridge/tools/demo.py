@@ -4,11 +4,13 @@
 
 Starts, as a launch file would, sim_bridge_node, perception_node (with the sim camera
 calibration), executor_node and planner_node as subprocesses of their console scripts, on
-a private random ROS_DOMAIN_ID with discovery kept on this host; their logs go to
-OUTPUT/logs. An in-process driver node then sets the bridge's task and seed, shows the
-goal (the oracle builds it), captures it as the planner's goal from a heightmap taken
-after that (`capture_goal`), resets the scene, starts the planner, prints every
-pick-and-place it sends, waits for it to finish, and asks the bridge to score the
+a private random ROS_DOMAIN_ID with discovery kept on this host and Fast DDS's shared
+memory sized for whole camera images (tvf_perception's fastdds_large_images.xml, unless
+FASTRTPS_DEFAULT_PROFILES_FILE is set); their logs go to OUTPUT/logs. An in-process
+driver node then sets the bridge's task and seed, shows the goal (the oracle builds it),
+captures it as the planner's goal from a heightmap taken after that (`capture_goal`),
+resets the scene, starts the planner, prints every pick-and-place it sends, waits for it
+to finish, and asks the bridge to score the
 structure. It writes OUTPUT/rollout.png
 (the goal, the observation before each action with the action drawn on it, and under each
 real observation the one TVF imagined for it) and OUTPUT/summary.json, both atomically.
@@ -76,6 +78,8 @@ SERVICE_TIMEOUT_S = 30.0
 FRESH_MAP_TIMEOUT_S = 15.0
 STOP_GRACE_S = 5.0
 _SPIN_SLICE_S = 0.02
+FASTDDS_PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+FASTDDS_LARGE_IMAGES_PROFILE = 'fastdds_large_images.xml'
 
 
 class DemoError(RuntimeError):
@@ -591,12 +595,22 @@ def planner_spec(specs: Sequence[ChildSpec], max_steps: int, max_moves: int = 0
                                    max_moves=max_moves))
 
 
-def ros_environment(domain_id: Optional[int]) -> Tuple[int, Dict[str, str]]:
+def ros_environment(domain_id: Optional[int], large_images: bool = True
+                    ) -> Tuple[int, Dict[str, str]]:
     """A private ROS_DOMAIN_ID (random in 1..101 when None) with discovery kept on this
-    host, set in this process's environment; returns it and the children's environment."""
+    host, set in this process's environment; returns it and the children's environment.
+    With `large_images`, Fast DDS takes tvf_perception's fastdds_large_images.xml (shared
+    memory that carries whole camera images) unless FASTRTPS_DEFAULT_PROFILES_FILE names
+    a profile already; without, no profile file. Fast DDS reads it once per process, when
+    the process's first participant is created."""
     domain_id = domain_id if domain_id is not None else random.randint(1, 101)
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if large_images:
+        os.environ.setdefault(FASTDDS_PROFILE_VARIABLE, str(package_config_path(
+            'tvf_perception', FASTDDS_LARGE_IMAGES_PROFILE)))
+    else:
+        os.environ.pop(FASTDDS_PROFILE_VARIABLE, None)
     return domain_id, dict(os.environ, PYTHONUNBUFFERED='1')
 
 
