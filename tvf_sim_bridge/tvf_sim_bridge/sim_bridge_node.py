@@ -267,14 +267,10 @@ class SimBridgeNode(Node):
         self._origin_ns = self.get_clock().now().nanoseconds
         self._physics_epoch_ns = self._origin_ns
         self._physics_steps = 0
-        self._camera_not_before_s = 0.0
-        self._capture: Optional[_Capture] = None
         self._last_q: Optional[np.ndarray] = None
         self._grasped_published: Optional[bool] = None
         self._settle_since_ns: Optional[int] = None
         self._last_block_poses: Optional[np.ndarray] = None
-        # (callback name, start, end) in monotonic seconds, the latest first out.
-        self.callback_times: Deque[Tuple[str, float, float]] = collections.deque(maxlen=600)
         try:
             self._new_scene()
         except BaseException:
@@ -298,6 +294,10 @@ class SimBridgeNode(Node):
                  suction_rate_hz: float) -> None:
         """Create the publishers, subscriptions, services, parameter callbacks and timers on
         the resolved topic and service `names`."""
+        # (callback name, start, end) in monotonic seconds of the latest callbacks (_timed).
+        self.callback_times: Deque[Tuple[str, float, float]] = collections.deque(maxlen=600)
+        self._camera_not_before_s = 0.0
+        self._capture: Optional[_Capture] = None
         self._joint_state_pub = self.create_publisher(JointState, names['joint_states'],
                                                       DRIVER_QOS)
         self._grasped_pub = self.create_publisher(Bool, names['grasped'],
