@@ -23,7 +23,8 @@ from torch import nn
 
 from tvf_planner.models.config import (ModelConfig, require_odd_int, require_positive_float,
                                        require_positive_int)
-from tvf_planner.models.layers import ResidualFCN, rigid_move, square_mask, table_centred
+from tvf_planner.models.layers import (ConfiguredModel, ResidualFCN, rigid_move, square_mask,
+                                       table_centred)
 from tvf_planner.models.normalization import BACKGROUND, COLOR_CHANNELS, HEIGHT_CHANNEL
 
 
@@ -121,16 +122,12 @@ def action_images(obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
     return torch.cat([pick_mask, moved], 1)  # (B, 5, H, W)
 
 
-class VisualForesight(nn.Module):
+class VisualForesight(ConfiguredModel):
     kind = 'vf'
     config_class = ForesightConfig
 
     def __init__(self, config: ForesightConfig):
-        super().__init__()
-        if not isinstance(config, ForesightConfig):
-            raise ValueError(f'VisualForesight needs a ForesightConfig, got '
-                             f'{type(config).__name__}')
-        self.config = config
+        super().__init__(config)
         self.fcn = ResidualFCN(9, config.width, OUTPUT_MODES[config.output_mode],
                                config.dilations)
         if config.output_mode != 'direct':

@@ -22,14 +22,13 @@ from typing import Dict, Tuple
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
 
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_planner.models.config import ModelConfig, require_odd_int, require_positive_int
-from tvf_planner.models.layers import (correlate, correlate_inference, ResidualFCN,
-                                       rotated_patches, table_centred)
+from tvf_planner.models.layers import (ConfiguredModel, correlate, correlate_inference,
+                                       ResidualFCN, rotated_patches, table_centred)
 from tvf_planner.models.normalization import observation_to_tensor
 
 
@@ -136,15 +135,12 @@ def flat_argmax_pixels(logits: torch.Tensor) -> torch.Tensor:
     return torch.stack([flat // width, flat % width], -1)
 
 
-class GCTN(nn.Module):
+class GCTN(ConfiguredModel):
     kind = 'gctn'
     config_class = GCTNConfig
 
     def __init__(self, config: GCTNConfig):
-        super().__init__()
-        if not isinstance(config, GCTNConfig):
-            raise ValueError(f'GCTN needs a GCTNConfig, got {type(config).__name__}')
-        self.config = config
+        super().__init__(config)
         self.attention = ResidualFCN(8, config.attention_width, 1, config.dilations)
         features = config.feature_channels
         self.key = ResidualFCN(4, config.transport_width, features, config.dilations)

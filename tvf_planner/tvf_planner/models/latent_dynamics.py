@@ -18,7 +18,8 @@ import torch.nn.functional as F
 
 from tvf_planner.models.config import ModelConfig, require_positive_float, require_positive_int
 from tvf_planner.models.foresight import check_action_batch, foresight_l1
-from tvf_planner.models.layers import ResidualBlock, table_centred, to_channels_last
+from tvf_planner.models.layers import (ConfiguredModel, ResidualBlock, table_centred,
+                                       to_channels_last)
 
 ACTION_FEATURES = 6
 
@@ -64,16 +65,12 @@ def action_features(pick: torch.Tensor, place: torch.Tensor, dtheta: torch.Tenso
     return torch.cat([pick, place, torch.sin(dtheta)[:, None], torch.cos(dtheta)[:, None]], 1)
 
 
-class LatentDynamics(nn.Module):
+class LatentDynamics(ConfiguredModel):
     kind = 'latent'
     config_class = LatentDynamicsConfig
 
     def __init__(self, config: LatentDynamicsConfig):
-        super().__init__()
-        if not isinstance(config, LatentDynamicsConfig):
-            raise ValueError(f'LatentDynamics needs a LatentDynamicsConfig, got '
-                             f'{type(config).__name__}')
-        self.config = config
+        super().__init__(config)
         width, latent = config.width, config.latent_channels
         self.encoder = nn.Sequential(
             nn.Conv2d(4, width, 3, padding=1), nn.ReLU(), ResidualBlock(width, 1),

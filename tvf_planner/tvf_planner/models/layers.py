@@ -24,6 +24,21 @@ import torch.nn.functional as F
 from tvf_planner.models.normalization import BACKGROUND
 
 
+class ConfiguredModel(nn.Module):
+    """Base of the models: built from an instance of its `config_class` (kept as
+    `config`); `kind` is its name in checkpoints and on the training command line."""
+
+    kind = ''
+    config_class: type = object
+
+    def __init__(self, config):
+        super().__init__()
+        if not isinstance(config, self.config_class):
+            raise ValueError(f'{type(self).__name__} needs a {self.config_class.__name__}, '
+                             f'got {type(config).__name__}')
+        self.config = config
+
+
 class ResidualBlock(nn.Module):
     """x + conv(relu(conv(x))), then ReLU; no normalisation layer (batch statistics would make
     a prediction depend on the rest of the batch). The second conv starts at zero, so each
