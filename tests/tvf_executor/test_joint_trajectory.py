@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from tvf_executor.kinematics import PandaKinematics, UnreachableError
-from tvf_executor.robot import load_robot_description, ROBOTS
+from tvf_executor.kinematics import UnreachableError
 from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, line_deviation_m,
                                      plan_cartesian_line, plan_joint_motion, TrajectoryError)
 
@@ -12,18 +11,6 @@ from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, line_
 @pytest.fixture(scope='module')
 def limits(robot):
     return robot.joint_limits
-
-
-# Every limit check runs for each shipped robot description.
-@pytest.fixture(scope='module', params=ROBOTS)
-def robot(request):
-    return load_robot_description(robot=request.param)
-
-
-@pytest.fixture(scope='module')
-def kinematics(robot):
-    with PandaKinematics(robot) as arm:
-        yield arm
 
 
 def random_configurations(limits, rng, count):

@@ -3,26 +3,13 @@
 import numpy as np
 import pytest
 
-from tvf_executor.kinematics import PandaKinematics, tip_yaw_of
+from tvf_executor.kinematics import tip_yaw_of
 from tvf_executor.motion import MotionRejected, plan_pick_place
-from tvf_executor.robot import load_robot_description, ROBOTS
 from tvf_executor.trajectory import check_limits, JointTrajectorySamples
 from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, wrap_angle
 
 PHASES = ('approach', 'descend_to_pick', 'lift', 'transfer', 'descend_to_place', 'retreat',
           'home')
-
-
-# Every limit check runs for each shipped robot description.
-@pytest.fixture(scope='module', params=ROBOTS)
-def robot(request):
-    return load_robot_description(robot=request.param)
-
-
-@pytest.fixture(scope='module')
-def kinematics(robot):
-    with PandaKinematics(robot) as arm:
-        yield arm
 
 
 @pytest.fixture(scope='module')

@@ -7,9 +7,7 @@ import numpy as np
 import pytest
 
 from tvf_executor.execution import command_from_poses, ExecutorConfig, plan_command
-from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.parameter_files import executor_config, executor_parameters
-from tvf_executor.robot import load_robot_description, ROBOTS
 from tvf_executor.trajectory import check_limits, tip_speeds
 from tvf_perception.workspace import load_workspace
 
@@ -22,12 +20,6 @@ COMMANDS = [  # (pick x, y, z), (place x, y, z, yaw)
     ((0.30, 0.22, 0.02), (0.72, -0.22, 0.085, -2.5)),
     ((0.70, 0.20, 0.125), (0.35, -0.20, 0.045, 3.0)),
 ]
-
-
-@pytest.fixture(scope='module', params=ROBOTS)
-def kinematics(request):
-    with PandaKinematics(load_robot_description(robot=request.param)) as arm:
-        yield arm
 
 
 def test_the_shipped_parameter_file_is_the_documented_defaults():
