@@ -13,6 +13,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 import yaml
 
+from tests.heightmap_truth import check_block_tops
 from tests.ros_fixtures import RosHarness
 from tvf_perception import ros_interfaces
 from tvf_perception.config_files import package_config_path
@@ -22,7 +23,6 @@ from tvf_perception.image_messages import array_to_image, depth_to_metres, image
 from tvf_perception.perception_node import PerceptionNode
 from tvf_perception.workspace import load_workspace
 from tvf_sim_bridge.oracle import oracle_action
-from tvf_sim_bridge.scene import block_tops_in_cell
 from tvf_sim_bridge.sim_bridge_node import (camera_info_message, depth_to_millimetres, DRIVER_QOS,
                                             SimBridgeNode)
 from tvf_sim_bridge.tasks import load_task
@@ -298,17 +298,8 @@ def test_the_sim_bridge_feeds_perception_in_one_executor(ros):
             Time.from_msg(height_log.latest.header.stamp).nanoseconds >= built_ns
     assert ros.spin_until(fresh_map, timeout_s=6.0)
     height, _ = image_to_array(height_log.latest)
-    workspace = node.workspace
     poses = bridge.world.block_poses()
-    clean = 0
-    for x, y, _, _ in poses:
-        row, col = workspace.world_to_pixel(x, y)
-        low, high = block_tops_in_cell(poses, workspace, row, col)
-        assert low - 0.003 <= height[row, col] <= high + 0.003
-        if low == high:  # the cell lies on one top face
-            clean += 1
-            assert height[row, col] == pytest.approx(high, abs=0.003)
-    assert clean >= len(poses) - 1
+    assert check_block_tops(height, poses, node.workspace) >= len(poses) - 1
     assert node.rejected_count == 0
 
 

@@ -6,11 +6,12 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from tests.heightmap_truth import check_block_tops
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
 from tvf_sim_bridge.oracle import oracle_action
-from tvf_sim_bridge.scene import (block_footprint, block_tops_in_cell, footprint_inside,
-                                  footprints_overlap, sample_scene, SCENE_CLEARANCE_M,
-                                  SCENE_MARGIN_M, tile_footprints)
+from tvf_sim_bridge.scene import (block_footprint, footprint_inside, footprints_overlap,
+                                  sample_scene, SCENE_CLEARANCE_M, SCENE_MARGIN_M,
+                                  tile_footprints)
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld
 
@@ -213,16 +214,10 @@ def test_heightmap_matches_the_true_block_tops(world):
     assert fused.valid.mean() >= 0.99
     ws = world.workspace
     poses = world.block_poses()
-    clean = 0
+    assert check_block_tops(height, poses, ws) >= 4
     for x, y, _, _ in poses:
         row, col = ws.world_to_pixel(x, y)
-        low, high = block_tops_in_cell(poses, ws, row, col)
-        assert low - 0.003 <= height[row, col] <= high + 0.003
-        if low == high:  # the cell lies on one top face
-            clean += 1
-            assert height[row, col] == pytest.approx(high, abs=0.003)
         assert fused.observation.color[row, col, 0] > 150  # red
-    assert clean >= 4
     # The background filter leaves the empty table at 0.
     x, y = _free_point(world, np.random.default_rng(2))
     assert height[ws.world_to_pixel(x, y)] == 0.0
