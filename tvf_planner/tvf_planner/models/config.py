@@ -60,6 +60,22 @@ class ModelConfig:
         object.__setattr__(self, name, value)
         return value
 
+    def _require_dilations(self) -> None:
+        """The field `dilations`: a non-empty sequence of positive ints, made a tuple."""
+        dilations = self._tuple_field('dilations')
+        if not dilations:
+            raise ValueError(f'dilations must name at least one block, got {dilations!r}')
+        for value in dilations:
+            require_positive_int('dilations entries', value)
+
+    def _require_odd_window(self, name: str) -> None:
+        """The field `name`: an odd window size >= 3, smaller than the image."""
+        value = getattr(self, name)
+        require_odd_int(name, value, minimum=3)
+        if value >= min(self.image_shape):
+            raise ValueError(f'{name} must be smaller than the image {self.image_shape}, '
+                             f'got {value}')
+
     def to_dict(self) -> Dict[str, Any]:
         """Plain types only (tuples become lists) for a weights_only checkpoint."""
         data = {}

@@ -21,8 +21,7 @@ from typing import Dict, Tuple
 import torch
 from torch import nn
 
-from tvf_planner.models.config import (ModelConfig, require_odd_int, require_positive_float,
-                                       require_positive_int)
+from tvf_planner.models.config import ModelConfig, require_positive_float, require_positive_int
 from tvf_planner.models.layers import (ConfiguredModel, ResidualFCN, rigid_move, square_mask,
                                        table_centred)
 from tvf_planner.models.normalization import BACKGROUND, COLOR_CHANNELS, HEIGHT_CHANNEL
@@ -85,16 +84,9 @@ class ForesightConfig(ModelConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        require_odd_int('mask_size', self.mask_size, minimum=3)
-        if self.mask_size >= min(self.image_shape):
-            raise ValueError(f'mask_size must be smaller than the image {self.image_shape}, '
-                             f'got {self.mask_size}')
+        self._require_odd_window('mask_size')
         require_positive_int('width', self.width)
-        dilations = self._tuple_field('dilations')
-        if not dilations:
-            raise ValueError(f'dilations must name at least one block, got {dilations!r}')
-        for value in dilations:
-            require_positive_int('dilations entries', value)
+        self._require_dilations()
         if self.output_mode not in OUTPUT_MODES:
             raise ValueError(f'output_mode must be one of {sorted(OUTPUT_MODES)}, got '
                              f'{self.output_mode!r}')
@@ -122,7 +114,31 @@ def action_images(obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
     return torch.cat([pick_mask, moved], 1)  # (B, 5, H, W)
 
 
-class VisualForesight(ConfiguredModel):
+class ForesightNetwork(ConfiguredModel):
+    """Base of the foresight models: a subclass defines forward_images(obs, pick, place,
+    dtheta) -> the predicted next observations (with gradients); the training loss and the
+    inference follow from it. Its config has `height_loss_weight`."""
+
+    def forward_images(self, obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
+                       dtheta: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def forward(self, batch: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
+        """Training loss. batch: obs, next_obs (B, 4, H, W); pick, place (B, 2);
+        dtheta (B,). Returns (loss, {'l1_color', 'l1_height'})."""
+        prediction = self.forward_images(batch['obs'], batch['pick'], batch['place'],
+                                         batch['dtheta'])
+        return foresight_l1(prediction, batch['next_obs'], self.config.height_loss_weight)
+
+    @torch.no_grad()
+    def predict(self, obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
+                dtheta: torch.Tensor) -> torch.Tensor:
+        """Batched inference: (B, 4, H, W) obs, (B, 2) pick / place pixels, (B,) radians ->
+        predicted next observations (B, 4, H, W) in normalised units."""
+        return self.forward_images(obs, pick, place, dtheta)
+
+
+class VisualForesight(ForesightNetwork):
     kind = 'vf'
     config_class = ForesightConfig
 
@@ -152,17 +168,3 @@ class VisualForesight(ConfiguredModel):
                                                        self.config.image_shape, obs.dtype))
         copy, uncover, residual = out[:, :1], out[:, 1:2], out[:, 2:]
         return obs + gate * (copy * (pasted - centred) - uncover * centred + residual)
-
-    def forward(self, batch: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
-        """Training loss. batch: obs, next_obs (B, 4, H, W); pick, place (B, 2);
-        dtheta (B,). Returns (loss, {'l1_color', 'l1_height'})."""
-        prediction = self.forward_images(batch['obs'], batch['pick'], batch['place'],
-                                         batch['dtheta'])
-        return foresight_l1(prediction, batch['next_obs'], self.config.height_loss_weight)
-
-    @torch.no_grad()
-    def predict(self, obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
-                dtheta: torch.Tensor) -> torch.Tensor:
-        """Batched inference: (B, 4, H, W) obs, (B, 2) pick / place pixels, (B,) radians ->
-        predicted next observations (B, 4, H, W) in normalised units."""
-        return self.forward_images(obs, pick, place, dtheta)

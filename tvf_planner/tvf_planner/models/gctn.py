@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
-from tvf_planner.models.config import ModelConfig, require_odd_int, require_positive_int
+from tvf_planner.models.config import ModelConfig, require_positive_int
 from tvf_planner.models.layers import (ConfiguredModel, correlate, correlate_inference,
                                        ResidualFCN, rotated_patches, table_centred)
 from tvf_planner.models.normalization import observation_to_tensor
@@ -62,15 +62,8 @@ class GCTNConfig(ModelConfig):
         require_positive_int('attention_width', self.attention_width)
         require_positive_int('transport_width', self.transport_width)
         require_positive_int('feature_channels', self.feature_channels)
-        dilations = self._tuple_field('dilations')
-        if not dilations:
-            raise ValueError(f'dilations must name at least one block, got {dilations!r}')
-        for value in dilations:
-            require_positive_int('dilations entries', value)
-        require_odd_int('crop_size', self.crop_size, minimum=3)
-        if self.crop_size >= min(self.image_shape):
-            raise ValueError(f'crop_size must be smaller than the image {self.image_shape}, '
-                             f'got {self.crop_size}')
+        self._require_dilations()
+        self._require_odd_window('crop_size')
         require_positive_int('num_rotations', self.num_rotations)
 
 

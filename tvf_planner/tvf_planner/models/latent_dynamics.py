@@ -10,16 +10,15 @@ the VF model.
 """
 
 from dataclasses import dataclass
-from typing import Dict, Tuple
+from typing import Tuple
 
 import torch
 from torch import nn
 import torch.nn.functional as F
 
 from tvf_planner.models.config import ModelConfig, require_positive_float, require_positive_int
-from tvf_planner.models.foresight import check_action_batch, foresight_l1
-from tvf_planner.models.layers import (ConfiguredModel, ResidualBlock, table_centred,
-                                       to_channels_last)
+from tvf_planner.models.foresight import check_action_batch, ForesightNetwork
+from tvf_planner.models.layers import ResidualBlock, table_centred, to_channels_last
 
 ACTION_FEATURES = 6
 
@@ -65,7 +64,7 @@ def action_features(pick: torch.Tensor, place: torch.Tensor, dtheta: torch.Tenso
     return torch.cat([pick, place, torch.sin(dtheta)[:, None], torch.cos(dtheta)[:, None]], 1)
 
 
-class LatentDynamics(ConfiguredModel):
+class LatentDynamics(ForesightNetwork):
     kind = 'latent'
     config_class = LatentDynamicsConfig
 
@@ -93,15 +92,3 @@ class LatentDynamics(ConfiguredModel):
         fused = F.relu(self.fuse(torch.cat([latent, tiled], 1)))  # (B, 64, H/2, W/2)
         # The decoder speaks table-centred units too (0 is the empty table).
         return self.decoder(fused) + (obs - table_centred(obs))  # (B, 4, H, W)
-
-    def forward(self, batch: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
-        """Training loss; the same batch and loss terms as VisualForesight.forward."""
-        prediction = self.forward_images(batch['obs'], batch['pick'], batch['place'],
-                                         batch['dtheta'])
-        return foresight_l1(prediction, batch['next_obs'], self.config.height_loss_weight)
-
-    @torch.no_grad()
-    def predict(self, obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
-                dtheta: torch.Tensor) -> torch.Tensor:
-        """Same signature and output as VisualForesight.predict."""
-        return self.forward_images(obs, pick, place, dtheta)
