@@ -69,26 +69,26 @@ def _candidates(package: str, relative: str):
         return
 
 
-def package_config_path(package: str, relative: str) -> Path:
-    """Return the path of the file `config/<relative>` of `package`."""
+def _first_existing(package: str, relative: str, kind: str) -> Path:
+    """The first of `_candidates` that is a `kind` ('file' or 'folder')."""
+    exists = Path.is_file if kind == 'file' else Path.is_dir
     tried = []
     for candidate in _candidates(package, relative):
-        if candidate.is_file():
+        if exists(candidate):
             return candidate
         tried.append(str(candidate))
     raise FileNotFoundError(
-        f'config file {relative!r} of package {package!r} not found (looked in {tried})')
+        f'config {kind} {relative!r} of package {package!r} not found (looked in {tried})')
+
+
+def package_config_path(package: str, relative: str) -> Path:
+    """Return the path of the file `config/<relative>` of `package`."""
+    return _first_existing(package, relative, 'file')
 
 
 def package_config_dir(package: str, relative: str) -> Path:
     """Return the path of the folder `config/<relative>` of `package`."""
-    tried = []
-    for candidate in _candidates(package, relative):
-        if candidate.is_dir():
-            return candidate
-        tried.append(str(candidate))
-    raise FileNotFoundError(
-        f'config folder {relative!r} of package {package!r} not found (looked in {tried})')
+    return _first_existing(package, relative, 'folder')
 
 
 def load_parameter_file(path: Union[str, Path], node_name: str) -> Dict[str, Any]:

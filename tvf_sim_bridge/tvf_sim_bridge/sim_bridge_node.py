@@ -409,6 +409,12 @@ class SimBridgeNode(Node):
         self.last_error = message
         self.get_logger().error(message, throttle_duration_sec=_THROTTLE_S)
 
+    def _refuse(self, response: Trigger.Response, service: str, error: Exception):
+        """`response` refusing a call of `service` for `error` (logged, kept as last_error)."""
+        self._error(f'{service} failed: {error}')
+        response.success, response.message = False, str(error)
+        return response
+
     def _on_trajectory(self, message: JointTrajectory) -> None:
         if self._silent:
             self.get_logger().warn('silent: ignoring a joint trajectory',
@@ -522,9 +528,7 @@ class SimBridgeNode(Node):
         try:
             self._new_scene()
         except ValueError as error:
-            self._error(f'reset failed: {error}')
-            response.success, response.message = False, str(error)
-            return response
+            return self._refuse(response, 'reset', error)
         self._publish_grasped()
         self._publish_oracle_action()
         response.success = True
@@ -538,9 +542,7 @@ class SimBridgeNode(Node):
             rollout = run_oracle_episode(self.world, spec, scene_rng(spec.name, self._seed),
                                          observe=False)
         except ValueError as error:
-            self._error(f'show_goal failed: {error}')
-            response.success, response.message = False, str(error)
-            return response
+            return self._refuse(response, 'show_goal', error)
         self._after_world_change()
         self._publish_grasped()
         self._publish_oracle_action()
