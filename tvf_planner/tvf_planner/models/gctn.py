@@ -22,14 +22,13 @@ from typing import Dict, Tuple
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
 
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
-from tvf_planner.models.config import ModelConfig, require_odd_int, require_positive_int
-from tvf_planner.models.layers import (correlate, correlate_inference, ResidualFCN,
-                                       rotated_patches, table_centred)
+from tvf_planner.models.config import ModelConfig, require_positive_int
+from tvf_planner.models.layers import (ConfiguredModel, correlate, correlate_inference,
+                                       ResidualFCN, rotated_patches, table_centred)
 from tvf_planner.models.normalization import observation_to_tensor
 
 
@@ -63,15 +62,8 @@ class GCTNConfig(ModelConfig):
         require_positive_int('attention_width', self.attention_width)
         require_positive_int('transport_width', self.transport_width)
         require_positive_int('feature_channels', self.feature_channels)
-        dilations = self._tuple_field('dilations')
-        if not dilations:
-            raise ValueError(f'dilations must name at least one block, got {dilations!r}')
-        for value in dilations:
-            require_positive_int('dilations entries', value)
-        require_odd_int('crop_size', self.crop_size, minimum=3)
-        if self.crop_size >= min(self.image_shape):
-            raise ValueError(f'crop_size must be smaller than the image {self.image_shape}, '
-                             f'got {self.crop_size}')
+        self._require_dilations()
+        self._require_odd_window('crop_size')
         require_positive_int('num_rotations', self.num_rotations)
 
 
@@ -136,15 +128,12 @@ def flat_argmax_pixels(logits: torch.Tensor) -> torch.Tensor:
     return torch.stack([flat // width, flat % width], -1)
 
 
-class GCTN(nn.Module):
+class GCTN(ConfiguredModel):
     kind = 'gctn'
     config_class = GCTNConfig
 
     def __init__(self, config: GCTNConfig):
-        super().__init__()
-        if not isinstance(config, GCTNConfig):
-            raise ValueError(f'GCTN needs a GCTNConfig, got {type(config).__name__}')
-        self.config = config
+        super().__init__(config)
         self.attention = ResidualFCN(8, config.attention_width, 1, config.dilations)
         features = config.feature_channels
         self.key = ResidualFCN(4, config.transport_width, features, config.dilations)
