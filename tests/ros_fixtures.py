@@ -163,3 +163,10 @@ class RosHarness:
                               for name, value in values.items()]
         name = f'{node_name.rstrip("/")}/set_parameters'
         return list(self.call(SetParameters, name, request, timeout_s).results)
+
+
+def statuses_named(log: MessageLog, name: str) -> list:
+    """Every diagnostic_msgs/DiagnosticStatus called `name` in a log of DiagnosticArrays
+    (a node's health on /diagnostics is named by its fully qualified name), oldest first."""
+    return [status for array in list(log.messages) for status in array.status
+            if status.name == name]

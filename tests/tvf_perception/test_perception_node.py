@@ -13,7 +13,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 import yaml
 
-from tests.ros_fixtures import RosHarness
+from tests.ros_fixtures import RosHarness, statuses_named
 from tvf_perception import ros_interfaces
 from tvf_perception.config_files import package_config_path
 from tvf_perception.fusion import (CameraView, fuse_views, load_background_filter,
@@ -209,6 +209,32 @@ def test_a_bad_set_is_refused_with_an_error_and_no_map(ros, views, capfd, corrup
     assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
 
 
+def test_health_on_diagnostics_warns_before_a_map_errs_on_a_refused_set(ros, views):
+    diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
+    node = _perception(ros, camera_info_grace_s=0.0, diagnostics_period_s=0.2)
+
+    def latest():
+        statuses = statuses_named(diagnostics, '/perception')
+        return statuses[-1] if statuses else None
+
+    assert ros.spin_until(lambda: latest() is not None, timeout_s=5.0)
+    assert latest().level == DiagnosticStatus.WARN and 'no heightmap yet' in latest().message
+    assert latest().hardware_id == 'front,left,right'
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    infos, images = _infos(views, _stamp()), _images(views, _stamp())
+    _wrong_size(infos, images)
+    feed.send_infos(node, infos)
+    feed.send_images(images)
+    assert ros.spin_until(lambda: latest().level == DiagnosticStatus.ERROR, timeout_s=5.0)
+    values = {item.key: item.value for item in latest().values}
+    assert "camera 'left': colour image is 320 x 240" in latest().message
+    assert values['sets_refused'] == '1' and values['heightmaps_published'] == '0'
+    feed.send_images(_images(views, _stamp(1_000_000_000)))
+    assert ros.spin_until(lambda: latest().level == DiagnosticStatus.OK, timeout_s=5.0)
+    values = {item.key: item.value for item in latest().values}
+    assert values['heightmaps_published'] == '1' and float(values['heightmap_age_s']) < 5.0
+
+
 def test_a_missing_camera_info_is_waited_for_just_after_start(ros, views):
     node = _perception(ros, camera_info_grace_s=30.0)
     feed = CameraFeed(ros, [view.camera.name for view in views])
@@ -354,9 +380,17 @@ def test_self_check_names_the_camera_and_refinement_relevels_it(ros, views, tmp_
     feed = CameraFeed(ros, [view.camera.name for view in views])
     feed.send_infos(node, _infos(views, _stamp()))
     feed.send_images(_images(views, _stamp()))
-    # The start-up check runs on the first set.
-    assert ros.spin_until(lambda: len(diagnostics) > 0, timeout_s=5.0)
-    levels = {status.hardware_id: status.level for status in diagnostics.latest.status}
+    # The start-up check runs on the first set; its statuses follow the node's own (OK once
+    # that set's map is out).
+    assert ros.spin_until(lambda: len(diagnostics) > 0
+                          and len(diagnostics.latest.status) == 4
+                          and diagnostics.latest.status[0].level == DiagnosticStatus.OK,
+                          timeout_s=5.0)
+    node_status, *checks = diagnostics.latest.status
+    assert node_status.name == '/perception'
+    assert [status.name for status in checks] == [
+        f'/perception: camera {name} calibration' for name in ('front', 'left', 'right')]
+    levels = {status.hardware_id: status.level for status in checks}
     assert levels == {'front': DiagnosticStatus.OK, 'left': DiagnosticStatus.WARN,
                       'right': DiagnosticStatus.OK}
     response = ros.call(Trigger, ros_interfaces.CALIBRATION_CHECK_SERVICE, Trigger.Request())

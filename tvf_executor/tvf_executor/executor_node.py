@@ -20,7 +20,9 @@ sends trajectory_msgs/JointTrajectory (every 10 ms sample, as a ros2_control
 JointTrajectoryController takes it), switches the suction through std_srvs/SetBool and reads
 the grasp from std_msgs/Bool. Reports a diagnostic_msgs/DiagnosticArray status (latched, on
 every change and at 1 Hz) stamped with the command it refers to, and publishes the pose of the
-tool mount link for every joint-state message (wrist cameras are located from it).
+tool mount link for every joint-state message (wrist cameras are located from it). Its health
+(tvf_executor.status.executor_health: state, last failure, joint-state age, trajectory
+subscribers) goes to /diagnostics every `diagnostics_period_s` and on change.
 
 Threads: a command is checked and planned in its callback; a worker thread then runs it
 while the executor keeps serving joint states, the grasp topic and the service responses.
@@ -55,15 +57,20 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tvf_executor.execution import (command_from_poses, CommandRejected, ExecutorConfig,
-                                    hand_pose_from_tip, joint_positions_by_name, JointReading,
-                                    PickPlaceRun, plan_command, Stamp, StatusBoard, SuctionReply)
+                                    ExecutorStatus, hand_pose_from_tip, joint_positions_by_name,
+                                    JointReading, PickPlaceRun, plan_command, Stamp, StatusBoard,
+                                    SuctionReply)
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.motion import MotionRejected, plan_put_down
 from tvf_executor.put_down import nearest_free_spot, NoFreeSpot
 from tvf_executor.robot import DEFAULT_ROBOT, load_robot_description, ROBOTS
+from tvf_executor.status import (executor_health, STATE_FAILED, STATE_REJECTED,
+                                 STATE_STOPPED)
 from tvf_executor.status_messages import status_message
 from tvf_executor.trajectory import JointTrajectorySamples
 from tvf_perception.image_messages import image_to_array
+from tvf_perception.node_health import NodeHealth
+from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import STARTUP_ERRORS
 from tvf_perception.pick_place_messages import message_arrays
 from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_PUT_DOWN_SERVICE,
@@ -132,6 +139,7 @@ class ExecutorNode(Node):
             ('put_down_service', EXECUTOR_PUT_DOWN_SERVICE),
             ('heightmap_height_topic', HEIGHTMAP_HEIGHT_TOPIC))}
         status_period_s = float(self.declare_parameter('status_period_s', 1.0).value)
+        diagnostics_period_s = float(self.declare_parameter('diagnostics_period_s', 1.0).value)
         robot = str(self.declare_parameter('robot', DEFAULT_ROBOT).value)
         workspace_file = self.declare_parameter('workspace_file', '').value
         robot_file = self.declare_parameter('robot_description_file', '').value
@@ -193,8 +201,13 @@ class ExecutorNode(Node):
         self._heightmap_subscription = self.create_subscription(
             Image, topic['heightmap_height_topic'], self._on_heightmap, LATCHED_QOS,
             callback_group=callbacks)
-        self.board = StatusBoard(lambda status: self._status_publisher.publish(
-            status_message(status)))
+        # What the health report reads: the board's status as last published (the board
+        # calls back under its lock, so the report must not ask the board).
+        self._current_status = ExecutorStatus()
+        self._last_failure = ''
+        self.health = NodeHealthPublisher(self, self._health_report, robot,
+                                          diagnostics_period_s)
+        self.board = StatusBoard(self._publish_status)
         self.board.republish()
         self.create_timer(status_period_s, self.board.republish, callback_group=callbacks)
         self._link = _RosRobotLink(self)
@@ -203,6 +216,21 @@ class ExecutorNode(Node):
             f'trajectories on {self.trajectory_topic}, joint states on '
             f'{self.joint_states_topic}, suction {topic["suction_service"]}, stop '
             f'{topic["stop_service"]}')
+
+    def _publish_status(self, status: ExecutorStatus) -> None:
+        self._status_publisher.publish(status_message(status))
+        self._current_status = status
+        if status.state in (STATE_FAILED, STATE_REJECTED, STATE_STOPPED):
+            self._last_failure = status.message
+        self.health.refresh()
+
+    def _health_report(self) -> NodeHealth:
+        reading = self.latest_joint_reading()
+        age = None if reading is None else time.monotonic() - reading.received_s
+        return executor_health(self._current_status, self._last_failure, age,
+                               self.config.joint_state_timeout_s,
+                               self._trajectory_publisher.get_subscription_count(),
+                               self.trajectory_topic, self.joint_states_topic)
 
     @property
     def trajectory_topic(self) -> str:

@@ -2,11 +2,16 @@
 
 The executor publishes one status per change (tvf_executor.status_messages encodes it as a
 diagnostic_msgs/DiagnosticArray); the planner, teleop and the demo read it back as an
-`ExecutorReport`. Every state name and key is defined here once.
+`ExecutorReport`. Every state name and key is defined here once. `executor_health` is the
+executor node's report on /diagnostics (tvf_perception.node_health), a separate contract.
 """
 
 from dataclasses import dataclass
 from typing import Optional
+
+# diagnostic_msgs/DiagnosticStatus levels, as plain numbers (re-exported for the executor).
+from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK,  # noqa: F401
+                                        LEVEL_WARN, NodeHealth)
 
 NS_PER_S = 1_000_000_000
 
@@ -35,10 +40,6 @@ KEY_COMMAND_STAMP = 'command_stamp'
 KEY_COMPLETION_TIME = 'completion_time'
 KEY_REASON = 'reason'
 
-# diagnostic_msgs/DiagnosticStatus levels, as plain numbers (no ROS import).
-LEVEL_OK = 0
-LEVEL_WARN = 1
-LEVEL_ERROR = 2
 
 # The name of the executor's DiagnosticStatus.
 STATUS_NAME = 'tvf_executor'
@@ -103,3 +104,32 @@ class ExecutorReport:
     @property
     def done(self) -> bool:
         return self.state in DONE_STATES
+
+
+def executor_health(status, last_failure: str, joint_states_age_s: Optional[float],
+                    joint_state_timeout_s: float, trajectory_subscribers: int,
+                    trajectory_topic: str, joint_states_topic: str) -> NodeHealth:
+    """The executor node's health from its current status (an execution.ExecutorStatus:
+    state, phase, message, level) and its link to the robot.
+
+    ERROR while a command would be refused before moving: nothing subscribes to the
+    trajectory topic, or the joint states are missing or older than
+    `joint_state_timeout_s`. Otherwise the status's own level (a failed command ERROR, a
+    rejected or stopped one WARN) with its message; OK when idle, executing or succeeded.
+    `last_failure` is the message of the latest command that failed, was rejected or was
+    stopped ('' for none)."""
+    problems = []
+    if trajectory_subscribers == 0:
+        problems.append(f'nothing subscribes to {trajectory_topic}')
+    if joint_states_age_s is None:
+        problems.append(f'no joint states on {joint_states_topic}')
+    elif joint_states_age_s > joint_state_timeout_s:
+        problems.append(f'joint states on {joint_states_topic} are stale')
+    if problems:
+        level, message = LEVEL_ERROR, 'not ready: ' + '; '.join(problems)
+    else:
+        level, message = status.level, status.message
+    return NodeHealth.of(level, message, state=status.state, phase=status.phase,
+                         last_failure=last_failure,
+                         joint_states_age_s=format_age(joint_states_age_s),
+                         trajectory_subscribers=trajectory_subscribers)

@@ -8,12 +8,10 @@ DiagnosticStatus (name `status.STATUS_NAME`) carries the message and the key val
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from tvf_executor.status import (ExecutorReport, KEY_COMPLETION_TIME, KEY_STATE, LEVEL_ERROR,
-                                 LEVEL_OK, LEVEL_WARN, stamp_text_to_ns, STATUS_NAME)
+from tvf_executor.status import (ExecutorReport, KEY_COMPLETION_TIME, KEY_STATE,
+                                 stamp_text_to_ns, STATUS_NAME)
+from tvf_perception.node_health_messages import DIAGNOSTIC_LEVELS
 from tvf_perception.ros_interfaces import stamp_to_ns
-
-_LEVELS = {LEVEL_OK: DiagnosticStatus.OK, LEVEL_WARN: DiagnosticStatus.WARN,
-           LEVEL_ERROR: DiagnosticStatus.ERROR}
 
 
 def status_message(status) -> DiagnosticArray:
@@ -22,7 +20,7 @@ def status_message(status) -> DiagnosticArray:
     array.header.stamp = Time(sec=status.command_stamp.sec,
                               nanosec=status.command_stamp.nanosec)
     array.status.append(DiagnosticStatus(
-        level=_LEVELS[status.level], name=STATUS_NAME, message=status.message,
+        level=DIAGNOSTIC_LEVELS[status.level], name=STATUS_NAME, message=status.message,
         values=[KeyValue(key=key, value=value) for key, value in status.key_values()]))
     return array
 

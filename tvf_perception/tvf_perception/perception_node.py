@@ -51,11 +51,15 @@ per camera go to the log (a warning past `self_check_max_tilt_deg` /
 on `diagnostics_topic`. A Trigger call of `refine_service` re-levels every camera that
 warns to its table, writes the calibration file with the refined poses atomically (the old
 one kept beside it as `<file>.<UTC time>.bak`) and fuses with them from then on.
+
+Health (tvf_perception.node_health_messages, on `diagnostics_topic` every
+`diagnostics_period_s` and on change): one status named after the node (`perception_health`:
+ERROR while the latest set was refused, WARN before the first map or when the latest is
+older than STALE_HEIGHTMAP_S), followed by the latest calibration check of each camera.
 """
 
 from typing import Dict, List, Optional
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rclpy.node import Node
@@ -72,6 +76,9 @@ from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, Fus
                                    load_background_filter, load_robust_fusion, RobustFusionConfig)
 from tvf_perception.image_messages import (array_to_image, color_to_rgb, depth_to_metres,
                                            image_to_array, ImageEncodingError)
+from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN,
+                                        NodeHealth)
+from tvf_perception.node_health_messages import diagnostic_status, NodeHealthPublisher
 from tvf_perception.node_main import read_only_parameters, run_node
 from tvf_perception.workspace import load_workspace
 
@@ -79,6 +86,31 @@ from tvf_perception.workspace import load_workspace
 K_TOLERANCE_PX = 1e-3
 _THROTTLE_S = 2.0
 _COLOR, _DEPTH = 'color', 'depth'
+# A heightmap older than this is reported (WARN): the planner's default
+# max_observation_age_s, beyond which it would not plan on it.
+STALE_HEIGHTMAP_S = 5.0
+_CHECK_LEVELS = {OK: LEVEL_OK, ERROR: LEVEL_ERROR}
+
+
+def perception_health(published_count: int, rejected_count: int, last_error: str,
+                      last_set_refused: bool, heightmap_age_s: Optional[float],
+                      cameras: List[str], cameras_with_info: List[str]) -> NodeHealth:
+    """The perception node's health (module docstring)."""
+    if last_set_refused:
+        level, message = LEVEL_ERROR, last_error
+    elif heightmap_age_s is None:
+        missing = sorted(set(cameras) - set(cameras_with_info))
+        level, message = LEVEL_WARN, 'no heightmap yet' + (
+            f' (no camera_info from {missing})' if missing else '')
+    elif heightmap_age_s > STALE_HEIGHTMAP_S:
+        level, message = LEVEL_WARN, f'the latest heightmap is {heightmap_age_s:.1f} s old'
+    else:
+        level, message = LEVEL_OK, f'fusing {len(cameras)} cameras'
+    return NodeHealth.of(level, message, heightmaps_published=published_count,
+                         sets_refused=rejected_count, last_error=last_error,
+                         heightmap_age_s=format_age(heightmap_age_s),
+                         cameras=','.join(cameras),
+                         cameras_with_info=','.join(cameras_with_info))
 
 
 class FrameSetError(ValueError):
@@ -120,6 +152,7 @@ class PerceptionNode(Node):
         check_service = declare('check_service', ros_interfaces.CALIBRATION_CHECK_SERVICE)
         refine_service = declare('refine_service', ros_interfaces.CALIBRATION_REFINE_SERVICE)
         diagnostics_topic = declare('diagnostics_topic', ros_interfaces.DIAGNOSTICS_TOPIC)
+        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
 
         if not calibration_file:
             raise ValueError('parameter calibration_file is required: the camera calibration '
@@ -162,10 +195,14 @@ class PerceptionNode(Node):
         self.published_count = 0
         self.rejected_count = 0
         self.last_error = ''
+        self._last_set_refused = False
+        self._published_ns: Optional[int] = None
 
         self._color_pub = self.create_publisher(Image, color_out, ros_interfaces.LATCHED_QOS)
         self._height_pub = self.create_publisher(Image, height_out, ros_interfaces.LATCHED_QOS)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, diagnostics_topic, 10)
+        self.health = NodeHealthPublisher(self, self._health_report, ','.join(
+            c.name for c in self.cameras), diagnostics_period_s, diagnostics_topic,
+            extra=self._check_statuses)
         self.create_service(Trigger, check_service, self._on_check)
         self.create_service(Trigger, refine_service, self._on_refine)
         self._subscribe_cameras(color_topic, depth_topic, reliable_images)
@@ -227,6 +264,19 @@ class PerceptionNode(Node):
         self.last_error = message
         self.get_logger().error(message, throttle_duration_sec=_THROTTLE_S)
 
+    def _refused(self, message: str) -> None:
+        """A synchronised set refused: no map from it."""
+        self._reject(message)
+        self._last_set_refused = True
+        self.health.refresh()
+
+    def _health_report(self) -> NodeHealth:
+        age = None if self._published_ns is None else \
+            (self.get_clock().now().nanoseconds - self._published_ns) / ros_interfaces.NS_PER_S
+        return perception_health(self.published_count, self.rejected_count, self.last_error,
+                                 self._last_set_refused, age, [c.name for c in self.cameras],
+                                 self.cameras_with_info)
+
     def _process(self, synced: SyncedSet) -> None:
         missing = [c.name for c in self.cameras if c.name not in self._infos]
         if missing and self.get_clock().now().nanoseconds - self._started_ns \
@@ -238,7 +288,7 @@ class PerceptionNode(Node):
         try:
             fused = self.fuse(synced)
         except (FrameSetError, ImageEncodingError) as error:
-            self._reject(f'heightmap skipped: {error}')
+            self._refused(f'heightmap skipped: {error}')
             return
         for report in fused.skipped:
             self.get_logger().warning(f'camera {report.camera!r} left out of the map: '
@@ -252,6 +302,9 @@ class PerceptionNode(Node):
         self._color_pub.publish(array_to_image(observation.color, 'rgb8', stamp, frame))
         self._height_pub.publish(array_to_image(observation.height_m, '32FC1', stamp, frame))
         self.published_count += 1
+        self._published_ns = self.get_clock().now().nanoseconds
+        self._last_set_refused = False
+        self.health.refresh()
 
     def fuse(self, synced: SyncedSet) -> FusedHeightmap:
         """The heightmap of a synchronised set; FrameSetError when it must not be fused."""
@@ -274,20 +327,7 @@ class PerceptionNode(Node):
             return []
         checks = check_views(self._last_views, self.workspace, self.self_check_config)
         self.last_checks = checks
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
         for check in checks:
-            status = DiagnosticStatus()
-            status.name = f'perception: camera {check.camera} calibration'
-            status.hardware_id = check.camera
-            status.level = {OK: DiagnosticStatus.OK, ERROR: DiagnosticStatus.ERROR}.get(
-                check.level, DiagnosticStatus.WARN)
-            status.message = check.message
-            status.values = [KeyValue(key=key, value='' if value is None else f'{value:.6g}')
-                             for key, value in (('tilt_deg', check.tilt_deg),
-                                                ('height_offset_m', check.height_offset_m),
-                                                ('residual_m', check.residual_m))]
-            array.status.append(status)
             # One call site per severity: rclpy's logger refuses to change it at one site.
             text = f'calibration self-check: {check.message}'
             if check.level == OK:
@@ -296,8 +336,17 @@ class PerceptionNode(Node):
                 self.get_logger().error(text)
             else:
                 self.get_logger().warning(text)
-        self._diagnostics_pub.publish(array)
+        self.health.publish()
         return checks
+
+    def _check_statuses(self, node_name: str) -> list:
+        """The DiagnosticStatus of each camera's latest calibration check."""
+        return [diagnostic_status(
+            NodeHealth.of(_CHECK_LEVELS.get(check.level, LEVEL_WARN), check.message,
+                          tilt_deg=check.tilt_deg, height_offset_m=check.height_offset_m,
+                          residual_m=check.residual_m),
+            f'{node_name}: camera {check.camera} calibration', check.camera)
+            for check in self.last_checks]
 
     def _on_check(self, request, response):
         checks = self.run_self_check()

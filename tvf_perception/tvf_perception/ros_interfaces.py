@@ -32,6 +32,8 @@ IMAGINED_HEIGHT_TOPIC = 'tvf/planner/imagined/height'
 GOAL_COLOR_TOPIC = 'tvf/planner/goal/color'
 GOAL_HEIGHT_TOPIC = 'tvf/planner/goal/height'
 PLANNER_STATUS_TOPIC = 'tvf/planner/status'
+# visualization_msgs/MarkerArray: the planned pick and place and the other proposals.
+PLANNER_MARKERS_TOPIC = 'tvf/planner/markers'
 CAPTURE_GOAL_SERVICE = 'tvf/planner/capture_goal'
 START_SERVICE = 'tvf/planner/start'
 STOP_SERVICE = 'tvf/planner/stop'
@@ -101,6 +103,12 @@ COMMAND_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
 RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.VOLATILE)
+
+# /diagnostics, as diagnostic_aggregator and rqt_robot_monitor subscribe: reliable, volatile
+# (every node republishes its status periodically, so nothing needs replaying).
+DIAGNOSTICS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
 
 # Executor statuses as their readers subscribe: reliable and latched like the publisher, deep
 # enough to keep a refusal published right before the status of the command that executes.
