@@ -25,14 +25,15 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 import yaml
 
-from tests.ros_fixtures import RosHarness
+from tests.ros_fixtures import RosHarness, statuses_named
 from tests.tvf_executor.fake_robot import FakePanda, samples_from_trajectory
 from tvf_executor.executor_node import ExecutorNode
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.robot import load_robot_description
 from tvf_executor.trajectory import check_limits
 from tvf_perception.image_messages import array_to_image
-from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_PUT_DOWN_SERVICE,
+from tvf_perception.ros_interfaces import (COMMAND_QOS, DIAGNOSTICS_TOPIC,
+                                           EXECUTOR_PUT_DOWN_SERVICE,
                                            EXECUTOR_RELEASE_SERVICE, EXECUTOR_STATUS_TOPIC,
                                            EXECUTOR_STOP_SERVICE, HAND_POSE_TOPIC,
                                            HEIGHTMAP_HEIGHT_TOPIC, LATCHED_QOS, PICK_PLACE_TOPIC)
@@ -448,6 +449,33 @@ def test_command_without_a_trajectory_subscriber_is_refused_naming_the_topic(rig
     assert values['state'] == 'rejected'
     assert 'nothing subscribes to /nobody/joint_trajectory' in text, text
     assert harness.robot.events == []
+
+
+def test_health_on_diagnostics_is_ok_when_connected_and_an_error_when_the_robot_is_silent(
+        rig, ros):
+    diagnostics = ros.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC)
+    harness = rig(parameters={'joint_state_timeout_s': 0.3, 'diagnostics_period_s': 0.2})
+
+    def latest():
+        statuses = statuses_named(diagnostics, '/executor_node')
+        return statuses[-1] if statuses else None
+
+    harness.wait(lambda: latest() is not None and latest().level == DiagnosticStatus.OK, 5.0,
+                 'a healthy executor')
+    values = {item.key: item.value for item in latest().values}
+    assert latest().hardware_id == harness.node.get_parameter('robot').value
+    assert (latest().message, values['state'], values['trajectory_subscribers']) == \
+        ('idle', 'idle', '1')
+    assert float(values['joint_states_age_s']) < 0.3 and values['last_failure'] == ''
+    harness.robot.go_silent()
+    harness.wait(lambda: latest().level == DiagnosticStatus.ERROR, 5.0, 'the silent robot')
+    assert latest().message == 'not ready: joint states on /joint_states are stale'
+    # A refused command is the last failure.
+    harness.send(pick_place(903))
+    harness.wait_final(903, 10.0)
+    harness.wait(lambda: 'rejected: joint states' in latest().values[2].value, 5.0,
+                 'the refusal as last failure')
+    assert latest().values[2].key == 'last_failure'
 
 
 def test_command_with_stale_joint_states_is_refused_naming_the_topic(rig):

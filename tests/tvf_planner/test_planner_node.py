@@ -6,6 +6,7 @@ import math
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseArray
 import numpy as np
 import pytest
@@ -15,8 +16,9 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 import torch
+from visualization_msgs.msg import Marker, MarkerArray
 
-from tests.ros_fixtures import RosHarness
+from tests.ros_fixtures import RosHarness, statuses_named
 from tvf_executor.execution import ExecutorStatus, Stamp
 from tvf_executor.status_messages import status_message
 from tvf_perception import ros_interfaces
@@ -294,6 +296,68 @@ class SlowPolicy:
         self.release.wait(self.seconds)
         return PlanStep(PickPlace(Pose2D(0.35, -0.15), Pose2D(0.6, 0.1, 0.2)),
                         imagined_next=goal, info={'value': 0.5})
+
+
+class ProposingPolicy:
+    """Answers a fixed action among three proposals, as TVF reports them."""
+
+    name = 'proposing'
+    PLANNED = PickPlace(Pose2D(0.35, -0.15), Pose2D(0.6, 0.1, 0.2))
+    PROPOSALS = (PickPlace(Pose2D(0.35, -0.15), Pose2D(0.5, 0.0, 0.0)), PLANNED,
+                 PickPlace(Pose2D(0.35, -0.15), Pose2D(0.4, 0.2, 1.0)))
+
+    def select_action(self, observation, goal):
+        return PlanStep(self.PLANNED, imagined_next=goal, proposals=self.PROPOSALS)
+
+
+def test_markers_and_health_follow_the_run(ros, workspace, gctn_checkpoint):
+    diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
+    markers = ros.subscribe(MarkerArray, ros_interfaces.PLANNER_MARKERS_TOPIC,
+                            ros_interfaces.LATCHED_QOS)
+    graph = Graph(ros, workspace, policy='gctn', gctn_checkpoint=str(gctn_checkpoint),
+                  diagnostics_period_s=0.2)
+    graph.node.policy = ProposingPolicy()
+
+    def health():
+        statuses = statuses_named(diagnostics, '/planner')
+        return statuses[-1] if statuses else None
+
+    assert ros.spin_until(lambda: health() is not None)
+    assert (health().level, health().message) == (DiagnosticStatus.WARN,
+                                                  'waiting for goal; no heightmap yet')
+    assert health().hardware_id == 'policy gctn'
+    graph.publish_map(blocks_map(workspace, GOAL))
+    assert graph.call(ros_interfaces.CAPTURE_GOAL_SERVICE).success
+    assert ros.spin_until(lambda: health().message == 'goal captured')
+    assert health().level == DiagnosticStatus.OK
+    graph.executor('idle')
+    assert graph.call(ros_interfaces.START_SERVICE).success
+    graph.publish_map(blocks_map(workspace, START))
+    command = graph.wait_command(1)
+    # The plan's markers: a DELETEALL, the planned step, the two other proposals.
+    assert ros.spin_until(lambda: len(markers) and len(markers.latest.markers) > 1)
+    drawn = markers.latest.markers
+    assert drawn[0].action == Marker.DELETEALL
+    assert all(m.header.frame_id == workspace.frame_id for m in drawn)
+    assert all(m.header.stamp == command.header.stamp for m in drawn)
+    planned = [m for m in drawn if m.ns == 'planned']
+    assert planned[-1].text == 'step 1'
+    others = [m for m in drawn if m.ns == 'proposals' and m.type == Marker.CUBE]
+    assert sorted((round(m.pose.position.x, 3), round(m.pose.position.y, 3))
+                  for m in others) == [(0.4, 0.2), (0.5, 0.0)]
+
+    def values():
+        return {item.key: item.value for item in health().values}
+    # Key values change without a change of level or message: the periodic report has them.
+    assert ros.spin_until(lambda: values()['steps'] == '1', timeout_s=5.0)
+    assert values()['has_goal'] == 'true' and float(values()['last_plan_s']) >= 0.0
+    # A failed command ends the run: an error on /diagnostics; stop clears the markers.
+    graph.executor('failed', command, completed=True, reason='motion timeout')
+    assert ros.spin_until(lambda: health().level == DiagnosticStatus.ERROR)
+    assert health().message == 'error: step 1: executor failed: motion timeout'
+    assert graph.call(ros_interfaces.STOP_SERVICE).success
+    assert ros.spin_until(lambda: len(markers.latest.markers) == 1)
+    assert markers.latest.markers[0].action == Marker.DELETEALL
 
 
 def test_services_answer_while_planning_and_stop_drops_the_plan(ros, workspace,

@@ -97,6 +97,7 @@ def test_gctn_policy_takes_the_gctn_favourite():
     assert step.imagined_next is None
     assert step.info['place_px'] == list(FAVOURITE)
     assert (step.info['gctn_evaluations'], step.info['vf_evaluations']) == (1, 0)
+    assert step.proposals == (step.action,)
 
 
 @pytest.mark.parametrize('name', ['tvf-small', 'tvf-large'])
@@ -117,6 +118,11 @@ def test_tvf_policy_takes_the_action_whose_foresight_matches_the_goal(name):
     assert step.info['value'] == pytest.approx(1.0 + prior, abs=1e-4)
     expected = {'tvf-small': (1, 2), 'tvf-large': (13, 39)}[name]
     assert (step.info['gctn_evaluations'], step.info['vf_evaluations']) == expected
+    # The depth-1 proposals it compared (K of them), GCTN's favourite first, the chosen one
+    # among them.
+    places = [WORKSPACE.pose_to_pixel(p.place) for p in step.proposals]
+    assert len(places) == policy.config.k and places[0] == FAVOURITE and RIGHT in places
+    assert step.action in step.proposals
 
 
 def test_make_policy_builds_the_named_variants():

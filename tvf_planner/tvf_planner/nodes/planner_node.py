@@ -32,13 +32,19 @@ The predicted next observation (TVF) goes out on the imagined topics with the co
 stamp. std_msgs/String statuses on `status_topic` (latched): 'waiting for goal', 'goal
 captured', 'running step i', 'finished: goal reached', 'finished: step limit', 'finished:
 the oracle has nothing left to do', 'stopped', 'error: ...'.
+
+Operator view: with each command, visualization_msgs/MarkerArray on `markers_topic`
+(latched; tvf_planner.runtime.plan_markers): the planned pick and place and the other
+actions the policy compared, in the workspace frame; cleared (DELETEALL) when a goal is
+captured, a run starts and on stop. Health on /diagnostics (planning_loop.planner_health)
+every `diagnostics_period_s` and on change.
 """
 
 from dataclasses import dataclass, field
 import math
 import threading
 import time
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
@@ -48,19 +54,25 @@ from rclpy.time import Time
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from tvf_executor.status import ExecutorReport, STATE_SUCCEEDED
 from tvf_executor.status_messages import executor_report
 from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, HeightmapPairs, ImageEncodingError
+from tvf_perception.node_health import NodeHealth
+from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
 from tvf_perception.observation import Observation
 from tvf_perception.pick_place_messages import action_of, pick_place_message
 from tvf_perception.workspace import load_workspace, PickPlace
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.runtime.plan_markers import (alternatives_of, clear_markers, MarkedAction,
+                                              plan_markers)
 from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, HeightConfig,
-                                               LoopConfig, PLAN, PlanningLoop, tip_heights, WAIT)
+                                               LoopConfig, PLAN, planner_health, PlanningLoop,
+                                               tip_heights, TipHeights, WAIT)
 from tvf_planner.search.policies import load_policy, NoActionError, POLICY_NAMES
 
 _THROTTLE_S = 2.0
@@ -84,13 +96,22 @@ class _NextTurn:
 
 @dataclass(frozen=True)
 class PlannedCommand:
-    """A finished plan: the action, both tip heights, the imagined next observation."""
+    """A finished plan: the action, its tip heights, the imagined next observation and
+    the other actions the policy compared (with their tip heights, for the markers)."""
 
     action: PickPlace
-    pick_height_m: float
-    place_height_m: float
+    heights: TipHeights
     imagined: Optional[Observation] = None
     info: Dict[str, Any] = field(default_factory=dict)
+    alternatives: Tuple[MarkedAction, ...] = ()
+
+    @property
+    def pick_height_m(self) -> float:
+        return self.heights.pick_m
+
+    @property
+    def place_height_m(self) -> float:
+        return self.heights.place_m
 
 
 class PlannerNode(Node):
@@ -114,6 +135,7 @@ class PlannerNode(Node):
         max_moves = int(declare('max_moves', 0))
         self._oracle_timeout_s = float(declare('oracle_timeout_s', 5.0))
         decide_period_s = float(declare('decide_period_s', 0.05))
+        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
         heights = declare_dataclass_parameters(self, HeightConfig())
         goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.0))
         goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
@@ -129,6 +151,7 @@ class PlannerNode(Node):
             ('goal_color_topic', ros_interfaces.GOAL_COLOR_TOPIC),
             ('goal_height_topic', ros_interfaces.GOAL_HEIGHT_TOPIC),
             ('status_topic', ros_interfaces.PLANNER_STATUS_TOPIC),
+            ('markers_topic', ros_interfaces.PLANNER_MARKERS_TOPIC),
             ('capture_goal_service', ros_interfaces.CAPTURE_GOAL_SERVICE),
             ('start_service', ros_interfaces.START_SERVICE),
             ('stop_service', ros_interfaces.STOP_SERVICE),
@@ -173,8 +196,11 @@ class PlannerNode(Node):
         self._worker: Optional[threading.Thread] = None
         self._status = ''
         self.last_error = ''
+        self.last_plan_s: Optional[float] = None
 
         self._connect(topics)
+        self.health = NodeHealthPublisher(self, self._health_report, f'policy {self.policy_name}',
+                                          diagnostics_period_s)
         self.create_timer(decide_period_s, self._on_decide)
         self._set_status(STATUS_WAITING)
         self.get_logger().info(
@@ -193,6 +219,7 @@ class PlannerNode(Node):
         self._goal_pubs = (self.create_publisher(Image, topics['goal_color_topic'], latched),
                            self.create_publisher(Image, topics['goal_height_topic'], latched))
         self._status_pub = self.create_publisher(String, topics['status_topic'], latched)
+        self._markers_pub = self.create_publisher(MarkerArray, topics['markers_topic'], latched)
         self.create_subscription(Image, topics['heightmap_color_topic'],
                                  lambda message: self._on_map('color', message), latched)
         self.create_subscription(Image, topics['heightmap_height_topic'],
@@ -224,6 +251,17 @@ class PlannerNode(Node):
             self.get_logger().error(text)
         else:
             self.get_logger().info(f'status: {text}')
+        self.health.refresh()
+
+    def _health_report(self) -> NodeHealth:
+        # Reads the loop without the lock: callers may hold it, and each field read is
+        # atomic (a report mixing two moments is still right at one of them).
+        return planner_health(self.loop, self._status, self._now_ns(), self._max_age_s,
+                              self.last_plan_s, self.last_error, self.policy_name)
+
+    def _clear_markers(self) -> None:
+        self._markers_pub.publish(clear_markers(self.workspace.frame_id,
+                                                self.get_clock().now().to_msg()))
 
     @property
     def status(self) -> str:
@@ -241,6 +279,7 @@ class PlannerNode(Node):
             stamp, observation = paired
             with self._lock:
                 self.loop.observe(observation, stamp)
+            self.health.refresh()
 
     def _on_executor_status(self, message: DiagnosticArray) -> None:
         try:
@@ -301,6 +340,7 @@ class PlannerNode(Node):
             return
         stamp = Time(nanoseconds=loop.observation_stamp_ns).to_msg()
         self._publish_pair(self._goal_pubs, loop.goal, stamp)
+        self._clear_markers()
         self._set_status(STATUS_GOAL)
         response.success = True
         response.message = f'goal captured from the observation of {age:.2f} s ago'
@@ -312,6 +352,7 @@ class PlannerNode(Node):
             except ValueError as error:
                 response.success, response.message = False, str(error)
             else:
+                self._clear_markers()
                 self._set_status('running step 1')
                 response.success = True
                 response.message = (f'started: policy {self.policy_name}, at most '
@@ -323,6 +364,7 @@ class PlannerNode(Node):
             was_running = self.loop.stop()
             if was_running:
                 self._set_status(STATUS_STOPPED)
+            self._clear_markers()
         # Whatever the loop's state, a command may still be moving the arm.
         stopping = self._executor_stop.request('planner stop', self.get_logger().info)
         response.success = True
@@ -365,6 +407,7 @@ class PlannerNode(Node):
             command, finish_reason = None, f'error: planning step {decision.step} failed: ' \
                                            f'{error}'
         planning_s = time.perf_counter() - started
+        self.last_plan_s = planning_s
         with self._lock:
             if not self.loop.plan_is_current(run_id):
                 self.get_logger().info(f'dropping the plan of step {decision.step}: the run '
@@ -383,6 +426,9 @@ class PlannerNode(Node):
             step = self.loop.command_sent(run_id, now.nanoseconds, now.nanoseconds)
             if command.imagined is not None:
                 self._publish_pair(self._imagined_pubs, command.imagined, message.header.stamp)
+            self._markers_pub.publish(plan_markers(
+                MarkedAction(command.action, command.heights), command.alternatives,
+                self.workspace.frame_id, message.header.stamp, label=f'step {step}'))
         pick, place = command.action.pick, command.action.place
         self.get_logger().info(
             f'step {step} ({planning_s:.2f} s): pick ({pick.x:.3f}, {pick.y:.3f}) z '
@@ -393,8 +439,12 @@ class PlannerNode(Node):
     def _policy_command(self, observation: Observation, goal: Observation) -> PlannedCommand:
         plan = self.policy.select_action(observation, goal)
         heights = tip_heights(observation.height_m, plan.action, self.workspace, self.heights)
-        return PlannedCommand(plan.action, heights.pick_m, heights.place_m, plan.imagined_next,
-                              plan.info)
+        alternatives = tuple(
+            MarkedAction(other, tip_heights(observation.height_m, other, self.workspace,
+                                            self.heights))
+            for other in alternatives_of(plan.action, plan.proposals))
+        return PlannedCommand(plan.action, heights, plan.imagined_next, plan.info,
+                              alternatives)
 
     def _oracle_command(self, observation: Observation,
                         last_outcome: Optional[ExecutorReport]) -> PlannedCommand:
@@ -418,7 +468,7 @@ class PlannerNode(Node):
         except ValueError as error:
             raise RuntimeError(f'oracle action: {error}') from error
         heights = tip_heights(observation.height_m, action, self.workspace, self.heights)
-        return PlannedCommand(action, heights.pick_m, heights.place_m)
+        return PlannedCommand(action, heights)
 
     def _publish_pair(self, publishers, observation: Observation, stamp) -> None:
         frame = self.workspace.frame_id

@@ -24,6 +24,8 @@ retries do not eat the per-block budget: the paper's protocol is max_steps = the
 of blocks, the product's max_moves = the number of blocks with max_steps above it. Times
 are integer nanoseconds of the ROS clock (message stamps).
 
+`planner_health` is the planner node's report on /diagnostics (tvf_perception.node_health).
+
 Heights (the executor's command convention, see tvf_executor.execution): the pick height is
 the block top, the largest height in a small window at the pick pixel; the place height is
 where the tip must be to release the held block `release_clearance_m` above the surface
@@ -41,6 +43,7 @@ from scipy import ndimage
 
 from tvf_executor.status import (DONE_STATES, ExecutorReport, NS_PER_S, REASON_NO_GRASP,
                                  STATE_FAILED, STATE_REJECTED)
+from tvf_perception.node_health import format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, NodeHealth
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Workspace
 
@@ -411,3 +414,25 @@ class PlanningLoop:
         self.running = False
         self.planning = False
         self.run_id += 1
+
+
+# --- health --------------------------------------------------------------------------------
+def planner_health(loop: PlanningLoop, status: str, now_ns: int, max_observation_age_s: float,
+                   last_plan_s: Optional[float], last_error: str, policy: str) -> NodeHealth:
+    """The planner node's health: ERROR while its status is an error (the run ended on a
+    fault), WARN while it has no heightmap or the latest is older than
+    `max_observation_age_s` (it would not plan on it), else OK; the message is the status
+    (with the heightmap's problem after it)."""
+    age_s = loop.observation_age_s(now_ns)
+    if status.startswith('error'):
+        level, message = LEVEL_ERROR, status
+    elif age_s is None:
+        level, message = LEVEL_WARN, f'{status}; no heightmap yet'
+    elif age_s > max_observation_age_s:
+        level, message = LEVEL_WARN, f'{status}; the latest heightmap is {age_s:.1f} s old'
+    else:
+        level, message = LEVEL_OK, status
+    return NodeHealth.of(level, message, policy=policy, running=loop.running,
+                         has_goal=loop.goal is not None, has_map=age_s is not None,
+                         map_age_s=format_age(age_s), steps=loop.steps, moves=loop.moves,
+                         last_plan_s=format_age(last_plan_s), last_error=last_error)

@@ -4,8 +4,10 @@
     step = policy.select_action(observation, goal)   # Observation, Observation -> PlanStep
 
 `PlanStep.action` is a world-frame `PickPlace` (pick yaw 0; the place yaw is the block's
-turn), `imagined_next` the predicted next observation (TVF only) and `info` plain,
-JSON-ready details (pixels, values, model-call counts).
+turn), `imagined_next` the predicted next observation (TVF only), `proposals` the actions
+the policy compared for this step (world frame, the chosen one among them; TVF: the
+depth-1 proposals of the search, GCTN: its one action) and `info` plain, JSON-ready details
+(pixels, values, model-call counts).
 
 - `GctnPolicy(gctn)`: GCTN alone, the argmax pick and place.
 - `TvfPolicy(gctn, foresight, k, depth)`: TVF, the foresight tree search (`tree_search.py`).
@@ -58,6 +60,7 @@ class PlanStep:
     action: PickPlace
     imagined_next: Optional[Observation] = None
     info: Dict[str, Any] = field(default_factory=dict)
+    proposals: Tuple[PickPlace, ...] = ()
 
 
 class Policy(abc.ABC):
@@ -219,10 +222,11 @@ class GctnPolicy(_LearnedPolicy):
         q_pick = q_pick[0].detach().cpu().numpy()  # (H, W)
         q_place = q_place[0].detach().cpu().numpy()  # (H, W, R)
         action = argmax_action(q_pick, q_place)
+        chosen = pixel_action_to_pick_place(action, q_place.shape[-1], self.workspace)
         return PlanStep(
-            action=pixel_action_to_pick_place(action, q_place.shape[-1], self.workspace),
-            imagined_next=None,
-            info={**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0})
+            action=chosen, imagined_next=None,
+            info={**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0},
+            proposals=(chosen,))
 
 
 class TvfPolicy(_LearnedPolicy):
@@ -253,7 +257,9 @@ class TvfPolicy(_LearnedPolicy):
         return PlanStep(
             action=pixel_action_to_pick_place(result.action, result.num_rotations,
                                               self.workspace),
-            imagined_next=tensor_to_observation(result.imagined_next), info=info)
+            imagined_next=tensor_to_observation(result.imagined_next), info=info,
+            proposals=tuple(pixel_action_to_pick_place(a, result.num_rotations, self.workspace)
+                            for a in result.root_proposals))
 
 
 def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[int] = None,
