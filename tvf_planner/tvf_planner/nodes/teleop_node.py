@@ -16,7 +16,9 @@ motion; `undo_service` forgets the pending pick; `mark_random_service` (std_srvs
 marks the next step as a deliberate random action. std_msgs/String on `status_topic`
 (latched) says what the node waits for; a refused click or request is logged and published there as
 'rejected: <why> -- <what it waits for>'. At start-up, temporary episode files that a killed
-writer left in the task folder are removed.
+writer left in the task folder are removed. Health on /diagnostics
+(tvf_planner.teleop.session.teleop_health: episode, recorded steps) every
+`diagnostics_period_s` and on change.
 """
 
 import math
@@ -35,14 +37,16 @@ from tvf_executor.status_messages import executor_report
 from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import HeightmapPairs
+from tvf_perception.node_health import NodeHealth
+from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_path, write_episode
 from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
-                                        remove_stale_temp_files, TeleopCommand, TeleopConfig,
-                                        TeleopRejected, TeleopSession)
+                                        remove_stale_temp_files, teleop_health, TeleopCommand,
+                                        TeleopConfig, TeleopRejected, TeleopSession)
 
 _THROTTLE_S = 2.0
 _PAIRING_DEPTH = 4
@@ -68,6 +72,7 @@ class TeleopNode(Node):
         ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
         heights = declare_dataclass_parameters(self, HeightConfig())
         workspace_file = str(declare('workspace_file', ''))
+        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
         topics = {name: str(declare(name, default)) for name, default in (
             ('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC),
             ('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC),
@@ -116,6 +121,9 @@ class TeleopNode(Node):
             now_ns=lambda: self.get_clock().now().nanoseconds,
             max_height_m=self.workspace.z_max - self.workspace.z_min)
         self._status = ''
+        self._lost_command = ''  # why the last command was given up on, until the next one
+        self.health = NodeHealthPublisher(self, self._health_report, 'tvf_teleop',
+                                          diagnostics_period_s)
 
         latched = ros_interfaces.LATCHED_QOS
         self._command_pub = self.create_publisher(PoseArray, topics['pick_place_topic'],
@@ -158,6 +166,10 @@ class TeleopNode(Node):
             return
         self._status = text
         self._status_pub.publish(String(data=text))
+        self.health.refresh()
+
+    def _health_report(self) -> NodeHealth:
+        return teleop_health(self.session, self._status, self._lost_command)
 
     def _reject(self, what: str, reason: str) -> None:
         self.get_logger().warn(f'{what} rejected: {reason}', throttle_duration_sec=_THROTTLE_S)
@@ -258,6 +270,7 @@ class TeleopNode(Node):
                                      now.to_msg())
         self._command_pub.publish(message)
         self.session.command_sent(command, now.nanoseconds, now.nanoseconds)
+        self._lost_command = ''
         pick, place = command.action.pick, command.action.place
         self.get_logger().info(
             f'step {command.step}: pick ({pick.x:.3f}, {pick.y:.3f}) z '
@@ -269,6 +282,8 @@ class TeleopNode(Node):
         lost = self.session.check_ack(self._now_ns())
         if lost:
             self.get_logger().error(lost)
+            self._lost_command = lost
+            self.health.refresh()
         self._publish_status()
 
     # --- services -----------------------------------------------------------------------

@@ -21,6 +21,8 @@ any executor status, and while no observation is newer than the end of the last 
 A pixel click is also refused when the colour map it was made on is older than the end of
 the last command or older than `max_image_age_s`. Times are integer nanoseconds of the ROS
 clock (message stamps).
+
+`teleop_health` is the teleop node's report on /diagnostics (tvf_perception.node_health).
 """
 
 from collections import deque
@@ -33,6 +35,7 @@ import numpy as np
 
 from tvf_executor.status import DONE_STATES, ExecutorReport, NS_PER_S, STATE_SUCCEEDED
 from tvf_perception import atomic_io
+from tvf_perception.node_health import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, NodeHealth
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_planner.learning.dataset import (check_task_name, Episode, episode_path, episode_seed,
@@ -183,6 +186,11 @@ class TeleopSession:
     @property
     def num_frames(self) -> int:
         return len(self._frames)
+
+    @property
+    def failed_steps(self) -> int:
+        """Commands of this episode that were not recorded (failed, rejected, lost)."""
+        return self._failed
 
     @property
     def pending_pick(self) -> Optional[PickStored]:
@@ -431,3 +439,21 @@ class TeleopSession:
             return (f'{head}: waiting for the place click (place yaw '
                     f'{math.degrees(self.place_yaw):.1f} deg{random})')
         return f'{head}: waiting for the pick click ({len(self._steps)} steps recorded{random})'
+
+
+def teleop_health(session: TeleopSession, status: str, lost_command: str = '') -> NodeHealth:
+    """The teleop node's health: ERROR while `lost_command` says the executor reported
+    nothing about the last command, WARN after a refused click or request (`status`
+    'rejected: ...') or while no heightmap has come, else OK; the message is the status (or
+    the lost command)."""
+    if lost_command:
+        level, message = LEVEL_ERROR, lost_command
+    elif status.startswith('rejected') or session.observation is None:
+        level, message = LEVEL_WARN, status
+    else:
+        level, message = LEVEL_OK, status
+    return NodeHealth.of(level, message, task=session.config.task, split=session.config.split,
+                         episode=session.seed, recorded_steps=len(session.steps),
+                         failed_steps=session.failed_steps,
+                         pending_pick=session.pending_pick is not None,
+                         executing=session.executing)
