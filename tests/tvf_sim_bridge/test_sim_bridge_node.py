@@ -4,6 +4,7 @@ action, cameras and silent mode."""
 import json
 
 from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from tests.ros_fixtures import RosHarness
+from tests.ros_fixtures import RosHarness, statuses_named
 from tvf_executor.kinematics import PandaKinematics
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import image_to_array
@@ -265,6 +266,36 @@ def test_silent_mode_stops_joint_states_and_trajectories(ros, bridge, joint_stat
     assert len(joint_states) == 0
     assert ros.set_parameters(BRIDGE, {'silent': False})[0].successful
     assert ros.spin_until(lambda: len(joint_states) >= 3)
+
+
+def test_health_on_diagnostics_names_the_task_and_reports_silence_and_refusals(
+        ros, bridge, trajectory_pub):
+    diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
+
+    def health():
+        statuses = statuses_named(diagnostics, BRIDGE)
+        return statuses[-1] if statuses else None
+
+    _reset(ros, 'pyramid', 3)
+    # At the latest the periodic report (1 s).
+    assert ros.spin_until(lambda: health() is not None and health().level == DiagnosticStatus.OK
+                          and 'pyramid' in health().message, timeout_s=3.0)
+    assert health().message == "simulating task 'pyramid' seed 3"
+    assert health().hardware_id == 'pybullet'
+    values = {item.key: item.value for item in health().values}
+    assert (values['task'], values['seed'], values['silent']) == ('pyramid', '3', 'false')
+    assert 0.0 <= float(values['physics_lag_s']) < 0.25
+    # On change, at once: silent is an error, a refused trajectory a warning until a reset.
+    assert ros.set_parameters(BRIDGE, {'silent': True})[0].successful
+    assert ros.spin_until(lambda: health().level == DiagnosticStatus.ERROR, timeout_s=2.0)
+    assert health().message.startswith('silent')
+    assert ros.set_parameters(BRIDGE, {'silent': False})[0].successful
+    assert ros.spin_until(lambda: health().level == DiagnosticStatus.OK, timeout_s=2.0)
+    trajectory_pub.publish(_trajectory(['nobody'] * 7, [0.3], [[0.0] * 7]))
+    assert ros.spin_until(lambda: health().level == DiagnosticStatus.WARN, timeout_s=2.0)
+    assert health().message.startswith('rejected joint trajectory')
+    _reset(ros)
+    assert ros.spin_until(lambda: health().level == DiagnosticStatus.OK, timeout_s=2.0)
 
 
 def test_cameras_publish_colour_depth_and_info_with_one_stamp():

@@ -67,6 +67,10 @@ with the executor, frame_id = the workspace frame):
   half a block (the tip height at release);
 - orientation: a rotation by yaw about +z. Pick yaw is 0; place yaw is the turn of the
   block between pick and place (the PickPlace action semantics of tvf_sim_bridge.oracle).
+
+Health on /diagnostics (`sim_bridge_health`: task, seed, the last camera tick's duration,
+how far physics was behind real time at the last tick) every `diagnostics_period_s` and on
+change.
 """
 
 import json
@@ -89,6 +93,9 @@ from tvf_executor.robot import ROBOTS
 from tvf_perception import ros_interfaces
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.image_messages import array_to_image
+from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN,
+                                        NodeHealth)
+from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import run_node
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace
@@ -114,6 +121,28 @@ _STEPS_PER_S = round(1.0 / TIME_STEP_S)
 _THROTTLE_S = 2.0
 # A camera tick longer than this is logged: physics and services wait for it.
 _SLOW_CAMERA_TICK_S = 0.5
+
+
+def sim_bridge_health(task: str, seed: int, silent: bool, camera_tick_s: Optional[float],
+                      physics_lag_s: float, max_catch_up_s: float, last_error: str
+                      ) -> NodeHealth:
+    """The sim bridge's health: ERROR while silent (the simulated robot does not answer),
+    WARN after a refused trajectory or a failed reset or show_goal (`last_error`, until the
+    next reset), while a camera tick takes longer than _SLOW_CAMERA_TICK_S or physics is
+    further behind real time than `max_catch_up_s` (it skips ahead), else OK."""
+    if silent:
+        level, message = LEVEL_ERROR, 'silent: no joint states, trajectories ignored'
+    elif last_error:
+        level, message = LEVEL_WARN, last_error
+    elif camera_tick_s is not None and camera_tick_s > _SLOW_CAMERA_TICK_S:
+        level, message = LEVEL_WARN, f'slow cameras: the last tick took {camera_tick_s:.2f} s'
+    elif physics_lag_s > max_catch_up_s:
+        level, message = LEVEL_WARN, f'physics {physics_lag_s:.2f} s behind real time'
+    else:
+        level, message = LEVEL_OK, f'simulating task {task!r} seed {seed}'
+    return NodeHealth.of(level, message, task=task, seed=seed, silent=silent,
+                         camera_tick_s=format_age(camera_tick_s), physics_lag_s=physics_lag_s,
+                         last_error=last_error)
 
 
 def command_from_message(message: JointTrajectory) -> JointTrajectoryCommand:
@@ -207,6 +236,7 @@ class SimBridgeNode(Node):
         oracle_topic = declare('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC,
                                read_only).value
         self._silent = bool(declare('silent', False).value)
+        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0, read_only).value)
 
         for name, value in (('camera_rate_hz', camera_rate_hz),
                             ('joint_state_rate_hz', joint_state_rate_hz),
@@ -249,6 +279,8 @@ class SimBridgeNode(Node):
         self._grasped_published: Optional[bool] = None
         self._settle_since_ns: Optional[int] = None
         self._last_block_poses: Optional[np.ndarray] = None
+        self._camera_tick_s: Optional[float] = None
+        self._physics_lag_s = 0.0
         try:
             self._new_scene()
         except BaseException:
@@ -260,6 +292,8 @@ class SimBridgeNode(Node):
                            depth=depth_topic, trajectory=trajectory_topic,
                            suction=suction_service, **services),
                       joint_state_rate_hz, camera_rate_hz, suction_rate_hz)
+        self.health = NodeHealthPublisher(self, self._health_report, 'pybullet',
+                                          diagnostics_period_s)
         self._publish_grasped()
         self._publish_oracle_action()
         self.get_logger().info(
@@ -352,6 +386,11 @@ class SimBridgeNode(Node):
                 self._apply_silent(bool(parameter.value))
 
     # --- time and physics ---------------------------------------------------------------
+    def _health_report(self) -> NodeHealth:
+        return sim_bridge_health(self.world.spec.name, self._seed, self._silent,
+                                 self._camera_tick_s, self._physics_lag_s,
+                                 self._max_catch_up_s, self.last_error)
+
     def _physics_ns(self) -> int:
         return (self._physics_epoch_ns
                 + self._physics_steps * ros_interfaces.NS_PER_S // _STEPS_PER_S)
@@ -363,6 +402,7 @@ class SimBridgeNode(Node):
     def _on_physics_tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
         due = (now_ns - self._physics_ns()) * _STEPS_PER_S // ros_interfaces.NS_PER_S
+        self._physics_lag_s = max(int(due), 0) * TIME_STEP_S
         max_steps = max(1, int(self._max_catch_up_s * _STEPS_PER_S))
         if due > max_steps:
             self.get_logger().warn(
@@ -415,6 +455,7 @@ class SimBridgeNode(Node):
     def _error(self, message: str) -> None:
         self.last_error = message
         self.get_logger().error(message, throttle_duration_sec=_THROTTLE_S)
+        self.health.refresh()
 
     def _on_trajectory(self, message: JointTrajectory) -> None:
         if self._silent:
@@ -474,6 +515,7 @@ class SimBridgeNode(Node):
         elif not silent and self._silent:
             self.get_logger().info('silent mode off')
         self._silent = silent
+        self.health.refresh()
 
     def _on_set_silent(self, request: SetBool.Request, response: SetBool.Response):
         # Through the parameter, so that it always tells the mode.
@@ -498,6 +540,7 @@ class SimBridgeNode(Node):
             color_pub.publish(array_to_image(view.color, 'rgb8', stamp, camera.frame_id))
             depth_pub.publish(array_to_image(depth, encoding, stamp, camera.frame_id))
         done = time.monotonic()
+        self._camera_tick_s = done - began
         self._camera_not_before_s = began + (done - began) / self._max_camera_duty
         if done - began > _SLOW_CAMERA_TICK_S:
             self.get_logger().warn(f'camera tick took {done - began:.2f} s (render '
@@ -532,6 +575,8 @@ class SimBridgeNode(Node):
             self._error(f'reset failed: {error}')
             response.success, response.message = False, str(error)
             return response
+        self.last_error = ''  # a new scene: earlier refusals are history
+        self.health.refresh()
         self._publish_grasped()
         self._publish_oracle_action()
         response.success = True
