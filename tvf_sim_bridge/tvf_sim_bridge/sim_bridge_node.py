@@ -236,7 +236,6 @@ class SimBridgeNode(Node):
         oracle_topic = declare('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC,
                                read_only).value
         self._silent = bool(declare('silent', False).value)
-        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0, read_only).value)
 
         for name, value in (('camera_rate_hz', camera_rate_hz),
                             ('joint_state_rate_hz', joint_state_rate_hz),
@@ -279,8 +278,6 @@ class SimBridgeNode(Node):
         self._grasped_published: Optional[bool] = None
         self._settle_since_ns: Optional[int] = None
         self._last_block_poses: Optional[np.ndarray] = None
-        self._camera_tick_s: Optional[float] = None
-        self._physics_lag_s = 0.0
         try:
             self._new_scene()
         except BaseException:
@@ -292,8 +289,6 @@ class SimBridgeNode(Node):
                            depth=depth_topic, trajectory=trajectory_topic,
                            suction=suction_service, **services),
                       joint_state_rate_hz, camera_rate_hz, suction_rate_hz)
-        self.health = NodeHealthPublisher(self, self._health_report, 'pybullet',
-                                          diagnostics_period_s)
         self._publish_grasped()
         self._publish_oracle_action()
         self.get_logger().info(
@@ -305,7 +300,13 @@ class SimBridgeNode(Node):
     def _connect(self, names, joint_state_rate_hz: float, camera_rate_hz: float,
                  suction_rate_hz: float) -> None:
         """Create the publishers, subscriptions, services, parameter callbacks and timers on
-        the resolved topic and service `names`."""
+        the resolved topic and service `names`, and the health publisher."""
+        period_s = self.declare_parameter('diagnostics_period_s', 1.0,
+                                          ParameterDescriptor(read_only=True)).value
+        self._camera_tick_s: Optional[float] = None  # the last camera tick's duration
+        self._physics_lag_s = 0.0  # how far physics was behind real time at the last tick
+        self.health = NodeHealthPublisher(self, self._health_report, 'pybullet',
+                                          float(period_s))
         self._joint_state_pub = self.create_publisher(JointState, names['joint_states'],
                                                       DRIVER_QOS)
         self._grasped_pub = self.create_publisher(Bool, names['grasped'],
