@@ -10,7 +10,9 @@ The declared parameters are read from the node itself: its class (the Node subcl
 console script's module) is instantiated in-process with the files' values, which also
 shows that the node accepts them; started in the namespace /cell1, every topic and service
 of the node lies under it. Every parameter file in config/params/ uses the `/**`
-key only and is used by some launch file.
+key only and is used by some launch file. A node of another ROS package (EXTERNAL_NODES:
+rviz2) is checked by name only, takes no parameter files, and starts only when the launch
+argument that enables it, declared with default 'false', says so.
 """
 
 import ast
@@ -30,6 +32,9 @@ from tvf_perception import ros_interfaces
 from tvf_perception.config_files import load_parameter_file
 
 PACKAGES = ('tvf_perception', 'tvf_sim_bridge', 'tvf_executor', 'tvf_planner')
+# (package, executable) of other ROS packages a launch file may start, with the launch
+# argument that enables each.
+EXTERNAL_NODES = {('rviz2', 'rviz2'): 'rviz'}
 LAUNCH_FILES = sorted(REPO_ROOT.glob('tvf_*/launch/*.launch.py'))
 # What the issue asks for: the simulated demo, the real cell and teleop.
 REQUIRED_LAUNCH_FILES = {'tvf_sim_bridge/launch/sim_demo.launch.py',
@@ -133,6 +138,9 @@ def test_launch_file_names_existing_executables_and_files(path):
     uses, references = parse_launch_file(path)
     assert uses, f'{path} starts no node'
     for use in uses:
+        if (use.package, use.executable) in EXTERNAL_NODES:
+            assert not use.parameter_files and not use.parameter_keys, use
+            continue
         assert use.package in PACKAGES, use
         scripts = console_scripts(use.package)
         assert use.executable in scripts, \
@@ -173,10 +181,44 @@ def _graph_names(node) -> Set[str]:
     return names
 
 
+def _declared_arguments(tree) -> dict:
+    """name -> default (None when required) of every DeclareLaunchArgument."""
+    arguments = {}
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and _call_name(call) == 'DeclareLaunchArgument':
+            defaults = [k.value for k in call.keywords if k.arg == 'default_value']
+            arguments[_constant(call.args[0])] = _constant(defaults[0]) if defaults else None
+    return arguments
+
+
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
+def test_other_packages_nodes_start_only_when_their_argument_says_so(path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    arguments = _declared_arguments(tree)
+    for call in ast.walk(tree):
+        if not (isinstance(call, ast.Call) and _call_name(call) == 'Node'):
+            continue
+        keywords = {k.arg: k.value for k in call.keywords}
+        key = (_constant(keywords['package']), _constant(keywords['executable']))
+        if key not in EXTERNAL_NODES:
+            continue
+        argument = EXTERNAL_NODES[key]
+        assert arguments.get(argument) == 'false', \
+            f'{path}: {key} needs the launch argument {argument!r} with default false'
+        condition = keywords.get('condition')
+        assert isinstance(condition, ast.Call) and _call_name(condition) == 'IfCondition', \
+            f'{path}: {key} must start under IfCondition(LaunchConfiguration({argument!r}))'
+        configuration = condition.args[0]
+        assert _call_name(configuration) == 'LaunchConfiguration' and \
+            _constant(configuration.args[0]) == argument, path
+
+
 def _distinct_uses():
     seen, result = set(), []
     for use in ALL_USES:
         key = (use.package, use.executable, tuple(use.parameter_files))
+        if (use.package, use.executable) in EXTERNAL_NODES:
+            continue
         if key not in seen:
             seen.add(key)
             result.append(use)
