@@ -116,6 +116,8 @@ class Graph:
                                        ros_interfaces.LATCHED_QOS)
             self.oracle = self.record(PoseArray, ros_interfaces.SIM_ORACLE_ACTION_TOPIC,
                                       ros_interfaces.LATCHED_QOS)
+            self.diagnostics = self.record(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC,
+                                           ros_interfaces.DIAGNOSTICS_QOS)
             self.commands = self.probe.create_publisher(
                 PoseArray, ros_interfaces.PICK_PLACE_TOPIC, ros_interfaces.COMMAND_QOS)
             self.bridge = self._add(SimBridgeNode(context=self.context, namespace=namespace))

@@ -4,6 +4,7 @@ file's `namespace:=/cell1` puts them) finds the others there, and an episode suc
 Its own module, so that the module-scoped graph of test_graph.py is gone while it runs.
 """
 
+from diagnostic_msgs.msg import DiagnosticStatus
 import pytest
 
 from tests.integration.test_graph import run_planner, SEED
@@ -25,3 +26,11 @@ def test_a_namespaced_cell_builds_a_tower(namespaced_graph):
     for name in (ros_interfaces.CAPTURE_GOAL_SERVICE, ros_interfaces.SUCTION_SERVICE,
                  ros_interfaces.EXECUTOR_STOP_SERVICE):
         assert f'/cell1/{name}' in services, name
+    # /diagnostics stays global; each node's health is named by its namespaced name, and
+    # none is an error after a successful episode.
+    latest = {status.name: status for array in graph.diagnostics.messages()
+              for status in array.status}
+    for node in ('sim_bridge', 'perception', 'executor_node', 'planner'):
+        status = latest[f'/cell1/{node}']
+        assert status.level != DiagnosticStatus.ERROR, (node, status.message)
+    assert {v.key: v.value for v in latest['/cell1/sim_bridge'].values}['task'] == 'tower'
