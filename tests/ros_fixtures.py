@@ -170,3 +170,9 @@ def statuses_named(log: MessageLog, name: str) -> list:
     (a node's health on /diagnostics is named by its fully qualified name), oldest first."""
     return [status for array in list(log.messages) for status in array.status
             if status.name == name]
+
+
+def latest_status_named(log: MessageLog, name: str):
+    """The newest DiagnosticStatus called `name` in a log of DiagnosticArrays, or None."""
+    statuses = statuses_named(log, name)
+    return statuses[-1] if statuses else None

@@ -25,7 +25,7 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 import yaml
 
-from tests.ros_fixtures import RosHarness, statuses_named
+from tests.ros_fixtures import latest_status_named, RosHarness
 from tests.tvf_executor.fake_robot import FakePanda, samples_from_trajectory
 from tvf_executor.executor_node import ExecutorNode
 from tvf_executor.kinematics import PandaKinematics
@@ -457,8 +457,7 @@ def test_health_on_diagnostics_is_ok_when_connected_and_an_error_when_the_robot_
     harness = rig(parameters={'joint_state_timeout_s': 0.3, 'diagnostics_period_s': 0.2})
 
     def latest():
-        statuses = statuses_named(diagnostics, '/executor_node')
-        return statuses[-1] if statuses else None
+        return latest_status_named(diagnostics, '/executor_node')
 
     harness.wait(lambda: latest() is not None and latest().level == DiagnosticStatus.OK, 5.0,
                  'a healthy executor')

@@ -13,7 +13,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 import yaml
 
-from tests.ros_fixtures import RosHarness, statuses_named
+from tests.ros_fixtures import latest_status_named, RosHarness
 from tvf_perception import ros_interfaces
 from tvf_perception.config_files import package_config_path
 from tvf_perception.fusion import (CameraView, fuse_views, load_background_filter,
@@ -214,8 +214,7 @@ def test_health_on_diagnostics_warns_before_a_map_errs_on_a_refused_set(ros, vie
     node = _perception(ros, camera_info_grace_s=0.0, diagnostics_period_s=0.2)
 
     def latest():
-        statuses = statuses_named(diagnostics, '/perception')
-        return statuses[-1] if statuses else None
+        return latest_status_named(diagnostics, '/perception')
 
     assert ros.spin_until(lambda: latest() is not None, timeout_s=5.0)
     assert latest().level == DiagnosticStatus.WARN and 'no heightmap yet' in latest().message

@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 import torch
 from visualization_msgs.msg import Marker, MarkerArray
 
-from tests.ros_fixtures import RosHarness, statuses_named
+from tests.ros_fixtures import latest_status_named, RosHarness
 from tvf_executor.execution import ExecutorStatus, Stamp
 from tvf_executor.status_messages import status_message
 from tvf_perception import ros_interfaces
@@ -319,8 +319,7 @@ def test_markers_and_health_follow_the_run(ros, workspace, gctn_checkpoint):
     graph.node.policy = ProposingPolicy()
 
     def health():
-        statuses = statuses_named(diagnostics, '/planner')
-        return statuses[-1] if statuses else None
+        return latest_status_named(diagnostics, '/planner')
 
     assert ros.spin_until(lambda: health() is not None)
     assert (health().level, health().message) == (DiagnosticStatus.WARN,

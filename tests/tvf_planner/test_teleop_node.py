@@ -10,7 +10,7 @@ from rclpy.parameter import Parameter
 from rclpy.time import Time
 from sensor_msgs.msg import Image
 
-from tests.ros_fixtures import RosHarness, statuses_named
+from tests.ros_fixtures import latest_status_named, RosHarness
 from tvf_executor.execution import ExecutorStatus
 from tvf_executor.status_messages import status_message
 from tvf_perception import ros_interfaces
@@ -42,8 +42,7 @@ def test_health_warns_without_a_map_or_after_a_refusal_and_errs_on_a_lost_comman
         Parameter('diagnostics_period_s', value=0.2)]))
 
     def health():
-        statuses = statuses_named(diagnostics, '/teleop')
-        return statuses[-1] if statuses else None
+        return latest_status_named(diagnostics, '/teleop')
 
     def values():
         return {item.key: item.value for item in health().values}

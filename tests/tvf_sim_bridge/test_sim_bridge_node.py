@@ -14,7 +14,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from tests.ros_fixtures import RosHarness, statuses_named
+from tests.ros_fixtures import latest_status_named, RosHarness
 from tvf_executor.kinematics import PandaKinematics
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import image_to_array
@@ -273,8 +273,7 @@ def test_health_on_diagnostics_names_the_task_and_reports_silence_and_refusals(
     diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
 
     def health():
-        statuses = statuses_named(diagnostics, BRIDGE)
-        return statuses[-1] if statuses else None
+        return latest_status_named(diagnostics, BRIDGE)
 
     _reset(ros, 'pyramid', 3)
     # At the latest the periodic report (1 s).

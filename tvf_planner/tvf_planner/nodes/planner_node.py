@@ -105,14 +105,6 @@ class PlannedCommand:
     info: Dict[str, Any] = field(default_factory=dict)
     alternatives: Tuple[MarkedAction, ...] = ()
 
-    @property
-    def pick_height_m(self) -> float:
-        return self.heights.pick_m
-
-    @property
-    def place_height_m(self) -> float:
-        return self.heights.place_m
-
 
 class PlannerNode(Node):
     """See the module docstring. `loop` (the planning state) is public for tests."""
@@ -418,8 +410,8 @@ class PlannerNode(Node):
                 self._set_status(finish_reason)
                 return
             now = self.get_clock().now()
-            message = pick_place_message(command.action, command.pick_height_m,
-                                         command.place_height_m, self.workspace.frame_id,
+            message = pick_place_message(command.action, command.heights.pick_m,
+                                         command.heights.place_m, self.workspace.frame_id,
                                          now.to_msg())
             self._command_pub.publish(message)
             self._last_sent_ns = now.nanoseconds
@@ -432,8 +424,8 @@ class PlannerNode(Node):
         pick, place = command.action.pick, command.action.place
         self.get_logger().info(
             f'step {step} ({planning_s:.2f} s): pick ({pick.x:.3f}, {pick.y:.3f}) z '
-            f'{command.pick_height_m:.3f}, place ({place.x:.3f}, {place.y:.3f}) yaw '
-            f'{math.degrees(place.yaw):.1f} deg z {command.place_height_m:.3f}'
+            f'{command.heights.pick_m:.3f}, place ({place.x:.3f}, {place.y:.3f}) yaw '
+            f'{math.degrees(place.yaw):.1f} deg z {command.heights.place_m:.3f}'
             + (f', value {command.info["value"]:.4f}' if 'value' in command.info else ''))
 
     def _policy_command(self, observation: Observation, goal: Observation) -> PlannedCommand:
