@@ -22,6 +22,8 @@
     # The put-down service finds a free table spot in perception's latest heightmap.
     heightmap_height_topic: tvf/heightmap/height
     status_period_s: 1.0
+    # Health on /diagnostics: every this many seconds, and on change.
+    diagnostics_period_s: 1.0
     # Empty: tvf_perception's config/workspace.yaml and config/robots/<robot>.yaml.
     workspace_file: ''
     robot_description_file: ''

@@ -31,6 +31,7 @@
     goal_color_topic: tvf/planner/goal/color
     goal_height_topic: tvf/planner/goal/height
     status_topic: tvf/planner/status
+    markers_topic: tvf/planner/markers
     capture_goal_service: tvf/planner/capture_goal
     start_service: tvf/planner/start
     stop_service: tvf/planner/stop
