@@ -504,9 +504,10 @@ def test_a_namespaced_executor_puts_every_name_under_the_namespace(ros):
             '/cell1/suction/grasped', '/cell1/tvf/executor/hand_pose'} <= topics
     assert {'/cell1/tvf/executor/stop', '/cell1/tvf/executor/release'} <= services
     assert '/cell1/suction/set' in clients
+    # /diagnostics (the node's health) is global by ROS convention, as rosout is.
     assert not [name for name in topics | services | clients
                 if not name.startswith('/cell1/') and not name.startswith('/rosout')
-                and not name.startswith('/parameter_events')]
+                and not name.startswith('/parameter_events') and name != DIAGNOSTICS_TOPIC]
 
 
 # --- SIGINT / SIGTERM in a real process -------------------------------------------------
