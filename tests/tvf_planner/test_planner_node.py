@@ -310,12 +310,12 @@ class ProposingPolicy:
         return PlanStep(self.PLANNED, imagined_next=goal, proposals=self.PROPOSALS)
 
 
-def test_markers_and_health_follow_the_run(ros, workspace, gctn_checkpoint):
+def test_markers_and_health_follow_the_run(ros, workspace):
     diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
     markers = ros.subscribe(MarkerArray, ros_interfaces.PLANNER_MARKERS_TOPIC,
                             ros_interfaces.LATCHED_QOS)
-    graph = Graph(ros, workspace, policy='gctn', gctn_checkpoint=str(gctn_checkpoint),
-                  diagnostics_period_s=0.2)
+    # Started as the oracle (no model to load), then given a policy in its place.
+    graph = Graph(ros, workspace, policy='oracle', diagnostics_period_s=0.2)
     graph.node.policy = ProposingPolicy()
 
     def health():
@@ -324,7 +324,7 @@ def test_markers_and_health_follow_the_run(ros, workspace, gctn_checkpoint):
     assert ros.spin_until(lambda: health() is not None)
     assert (health().level, health().message) == (DiagnosticStatus.WARN,
                                                   'waiting for goal; no heightmap yet')
-    assert health().hardware_id == 'policy gctn'
+    assert health().hardware_id == 'policy oracle'
     graph.publish_map(blocks_map(workspace, GOAL))
     assert graph.call(ros_interfaces.CAPTURE_GOAL_SERVICE).success
     assert ros.spin_until(lambda: health().message == 'goal captured')
