@@ -32,6 +32,8 @@ IMAGINED_HEIGHT_TOPIC = 'tvf/planner/imagined/height'
 GOAL_COLOR_TOPIC = 'tvf/planner/goal/color'
 GOAL_HEIGHT_TOPIC = 'tvf/planner/goal/height'
 PLANNER_STATUS_TOPIC = 'tvf/planner/status'
+# visualization_msgs/MarkerArray: the planned pick and place and the other proposals.
+PLANNER_MARKERS_TOPIC = 'tvf/planner/markers'
 CAPTURE_GOAL_SERVICE = 'tvf/planner/capture_goal'
 START_SERVICE = 'tvf/planner/start'
 STOP_SERVICE = 'tvf/planner/stop'
@@ -100,6 +102,12 @@ COMMAND_QOS = _reliable(10, DurabilityPolicy.VOLATILE)
 # Images subscribed reliably (perception's parameter reliable_images): best effort drops most
 # megabyte-sized images between processes unless the DDS transport is tuned.
 RELIABLE_SENSOR_QOS = _reliable(5, DurabilityPolicy.VOLATILE)
+
+# /diagnostics, as diagnostic_aggregator and rqt_robot_monitor subscribe: reliable, volatile
+# (every node republishes its status periodically, so nothing needs replaying).
+DIAGNOSTICS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
 
 # Executor statuses as their readers subscribe: reliable and latched like the publisher, deep
 # enough to keep a refusal published right before the status of the command that executes.

@@ -70,6 +70,10 @@ with the executor, frame_id = the workspace frame):
   half a block (the tip height at release);
 - orientation: a rotation by yaw about +z. Pick yaw is 0; place yaw is the turn of the
   block between pick and place (the PickPlace action semantics of tvf_sim_bridge.oracle).
+
+Health on /diagnostics (`sim_bridge_health`: task, seed, the last camera tick's duration,
+how far physics was behind real time at the last tick) every `diagnostics_period_s` and on
+change.
 """
 
 import collections
@@ -95,6 +99,9 @@ from tvf_executor.robot import ROBOTS
 from tvf_perception import ros_interfaces
 from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.image_messages import array_to_image
+from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN,
+                                        NodeHealth)
+from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import refuse_bad_parameter_changes, run_node
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace
@@ -137,6 +144,28 @@ class _Capture:
     began_s: float
     views: list = field(default_factory=list)
     render_s: float = 0.0
+
+
+def sim_bridge_health(task: str, seed: int, silent: bool, camera_tick_s: Optional[float],
+                      physics_lag_s: float, max_catch_up_s: float, last_error: str
+                      ) -> NodeHealth:
+    """The sim bridge's health: ERROR while silent (the simulated robot does not answer),
+    WARN after a refused trajectory or a failed reset or show_goal (`last_error`, until the
+    next reset), while a camera tick takes longer than _SLOW_CAMERA_TICK_S or physics is
+    further behind real time than `max_catch_up_s` (it skips ahead), else OK."""
+    if silent:
+        level, message = LEVEL_ERROR, 'silent: no joint states, trajectories ignored'
+    elif last_error:
+        level, message = LEVEL_WARN, last_error
+    elif camera_tick_s is not None and camera_tick_s > _SLOW_CAMERA_TICK_S:
+        level, message = LEVEL_WARN, f'slow cameras: the last tick took {camera_tick_s:.2f} s'
+    elif physics_lag_s > max_catch_up_s:
+        level, message = LEVEL_WARN, f'physics {physics_lag_s:.2f} s behind real time'
+    else:
+        level, message = LEVEL_OK, f'simulating task {task!r} seed {seed}'
+    return NodeHealth.of(level, message, task=task, seed=seed, silent=silent,
+                         camera_tick_s=format_age(camera_tick_s), physics_lag_s=physics_lag_s,
+                         last_error=last_error)
 
 
 def command_from_message(message: JointTrajectory) -> JointTrajectoryCommand:
@@ -293,11 +322,17 @@ class SimBridgeNode(Node):
     def _connect(self, names, joint_state_rate_hz: float, camera_rate_hz: float,
                  suction_rate_hz: float) -> None:
         """Create the publishers, subscriptions, services, parameter callbacks and timers on
-        the resolved topic and service `names`."""
+        the resolved topic and service `names`, and the health publisher."""
         # (callback name, start, end) in monotonic seconds of the latest callbacks (_timed).
         self.callback_times: Deque[Tuple[str, float, float]] = collections.deque(maxlen=600)
         self._camera_not_before_s = 0.0
         self._capture: Optional[_Capture] = None
+        period_s = self.declare_parameter('diagnostics_period_s', 1.0,
+                                          ParameterDescriptor(read_only=True)).value
+        self._camera_tick_s: Optional[float] = None  # the last capture's duration
+        self._physics_lag_s = 0.0  # how far physics was behind real time at the last tick
+        self.health = NodeHealthPublisher(self, self._health_report, 'pybullet',
+                                          float(period_s))
         self._joint_state_pub = self.create_publisher(JointState, names['joint_states'],
                                                       DRIVER_QOS)
         self._grasped_pub = self.create_publisher(Bool, names['grasped'],
@@ -398,6 +433,11 @@ class SimBridgeNode(Node):
                 self._apply_silent(bool(parameter.value))
 
     # --- time and physics ---------------------------------------------------------------
+    def _health_report(self) -> NodeHealth:
+        return sim_bridge_health(self.world.spec.name, self._seed, self._silent,
+                                 self._camera_tick_s, self._physics_lag_s,
+                                 self._max_catch_up_s, self.last_error)
+
     def _physics_ns(self) -> int:
         return (self._physics_epoch_ns
                 + self._physics_steps * ros_interfaces.NS_PER_S // _STEPS_PER_S)
@@ -411,6 +451,7 @@ class SimBridgeNode(Node):
             return  # the scene holds while the cameras of a capture render; caught up after
         now_ns = self.get_clock().now().nanoseconds
         due = (now_ns - self._physics_ns()) * _STEPS_PER_S // ros_interfaces.NS_PER_S
+        self._physics_lag_s = max(int(due), 0) * TIME_STEP_S
         max_steps = max(1, int(self._max_catch_up_s * _STEPS_PER_S))
         if due > max_steps:
             self.get_logger().warn(
@@ -463,6 +504,7 @@ class SimBridgeNode(Node):
     def _error(self, message: str) -> None:
         self.last_error = message
         self.get_logger().error(message, throttle_duration_sec=_THROTTLE_S)
+        self.health.refresh()
 
     def _refuse(self, response: Trigger.Response, service: str, error: Exception):
         """`response` refusing a call of `service` for `error` (logged, kept as last_error)."""
@@ -531,6 +573,7 @@ class SimBridgeNode(Node):
         elif not silent and self._silent:
             self.get_logger().info('silent mode off')
         self._silent = silent
+        self.health.refresh()
 
     def _on_set_silent(self, request: SetBool.Request, response: SetBool.Response):
         # Through the parameter, so that it always tells the mode.
@@ -579,6 +622,7 @@ class SimBridgeNode(Node):
             depth_pub.publish(array_to_image(depth, capture.encoding, stamp, camera.frame_id))
         done = time.monotonic()
         busy_s = capture.render_s + (done - published)
+        self._camera_tick_s = done - capture.began_s
         self._camera_not_before_s = capture.began_s + busy_s / self._max_camera_duty
         if done - capture.began_s > _SLOW_CAMERA_TICK_S:
             self.get_logger().warn(f'camera capture took {done - capture.began_s:.2f} s '
@@ -614,6 +658,8 @@ class SimBridgeNode(Node):
             self._new_scene()
         except ValueError as error:
             return self._refuse(response, 'reset', error)
+        self.last_error = ''  # a new scene: earlier refusals are history
+        self.health.refresh()
         self._publish_grasped()
         self._publish_oracle_action()
         response.success = True

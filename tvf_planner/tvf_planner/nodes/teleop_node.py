@@ -16,7 +16,9 @@ motion; `undo_service` forgets the pending pick; `mark_random_service` (std_srvs
 marks the next step as a deliberate random action. std_msgs/String on `status_topic`
 (latched) says what the node waits for; a refused click or request is logged and published there as
 'rejected: <why> -- <what it waits for>'. At start-up, temporary episode files that a killed
-writer left in the task folder are removed.
+writer left in the task folder are removed. Health on /diagnostics
+(tvf_planner.teleop.session.teleop_health: episode, recorded steps) every
+`diagnostics_period_s` and on change.
 """
 
 import math
@@ -32,6 +34,8 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
 from tvf_perception import ros_interfaces
+from tvf_perception.node_health import NodeHealth
+from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import (declare_dataclass_parameters, read_only_parameters,
                                       refuse_bad_parameter_changes, run_node)
 from tvf_perception.workspace import load_workspace
@@ -40,8 +44,8 @@ from tvf_planner.nodes import commanding
 from tvf_planner.nodes.commanding import COMMANDING_TOPICS
 from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
-                                        remove_stale_temp_files, TeleopCommand, TeleopConfig,
-                                        TeleopRejected, TeleopSession)
+                                        remove_stale_temp_files, teleop_health, TeleopCommand,
+                                        TeleopConfig, TeleopRejected, TeleopSession)
 
 _THROTTLE_S = commanding.THROTTLE_S
 # The command acknowledgement timeout is checked this often.
@@ -66,6 +70,7 @@ class TeleopNode(Node):
         ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
         heights = declare_dataclass_parameters(self, HeightConfig())
         workspace_file = str(declare('workspace_file', ''))
+        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
         topics = {name: str(declare(name, default)) for name, default in COMMANDING_TOPICS + (
             ('pixel_click_topic', ''),
             ('clicked_point_topic', ros_interfaces.CLICKED_POINT_TOPIC),
@@ -105,6 +110,9 @@ class TeleopNode(Node):
         self.session.set_place_yaw(math.radians(float(place_yaw_deg)))
         self._topics = topics
         self._status = ''
+        self._lost_command = ''  # why the last command was given up on, until the next one
+        self.health = NodeHealthPublisher(self, self._health_report, 'tvf_teleop',
+                                          diagnostics_period_s)
 
         link = commanding.connect(self, topics, self.workspace, self._on_map,
                                   self._on_executor_status)
@@ -140,6 +148,10 @@ class TeleopNode(Node):
             return
         self._status = text
         self._status_pub.publish(String(data=text))
+        self.health.refresh()
+
+    def _health_report(self) -> NodeHealth:
+        return teleop_health(self.session, self._status, self._lost_command)
 
     def _reject(self, what: str, reason: str) -> None:
         self.get_logger().warn(f'{what} rejected: {reason}', throttle_duration_sec=_THROTTLE_S)
@@ -229,6 +241,7 @@ class TeleopNode(Node):
                                             command.heights.pick_m, command.heights.place_m,
                                             self.workspace.frame_id)
         self.session.command_sent(command, now_ns, now_ns)
+        self._lost_command = ''
         self.get_logger().info(
             commanding.describe_command(f'step {command.step}', command.action,
                                         command.heights.pick_m, command.heights.place_m)
@@ -238,6 +251,8 @@ class TeleopNode(Node):
         lost = self.session.check_ack(self._now_ns())
         if lost:
             self.get_logger().error(lost)
+            self._lost_command = lost
+            self.health.refresh()
         self._publish_status()
 
     # --- services -----------------------------------------------------------------------
