@@ -31,7 +31,7 @@ import time
 from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
-from tvf_planner.search.policies import load_policy
+from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, sensor_model_profiles
 from tvf_sim_bridge.tools.cli import read_json, refuse
 from tvf_sim_bridge.tools.evaluate import DEFAULT_GCTN, DEFAULT_VF, evaluate_policy
@@ -207,8 +207,8 @@ def main(argv=None) -> int:
                 started = time.monotonic()
                 robust = None if args.exact_fusion else 'config'
                 with SimWorld(sensor_model=sensors[row], robust=robust) as world:
-                    policy = load_policy(policy_name, gctn_path=args.gctn, vf_path=args.vf,
-                                         world=world)
+                    policy = load_sim_policy(policy_name, world, gctn_path=args.gctn,
+                                             vf_path=args.vf)
                     progress.set_description(f'{policy_name} {row}')
                     results = evaluate_policy(policy, specs, args.episodes, world,
                                               base_seed=args.seed, progress=progress)
