@@ -34,12 +34,14 @@ robust_fusion:
     max_tilt_deg: 6.0
     max_offset_m: 0.04
 
-# Temporal filter (tvf_perception.temporal_filter): each camera's depth and colour averaged
-# per pixel over up to `frames` frames of the scene at rest; a pixel whose depth jumps by
-# more than reset_m restarts (the scene moved there). 1 = off. Used by SimWorld, which then
-# takes `frames` frames per observation when its sensor model is on; not yet by the
-# perception node. Off by default: its effect on the policies has not been measured yet
-# (docs/perception_robustness.md).
+# Temporal filter (tvf_perception.temporal_filter): each camera's depth is the per-pixel
+# median over the last `frames` frames of the scene at rest (a pixel needs valid depth in
+# min_valid_fraction of them), its colour their mean; 1 = off. A frame in which more than
+# motion_fraction of the pixels differ from the oldest frame held by more than motion_m
+# shows a scene that moved: the perception node then starts the window afresh. SimWorld takes
+# `frames` frames per observation when its sensor model is on.
 temporal_filter:
   frames: 1
-  reset_m: 0.025
+  min_valid_fraction: 0.25
+  motion_m: 0.025
+  motion_fraction: 0.02

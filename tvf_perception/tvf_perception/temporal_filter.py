@@ -1,14 +1,19 @@
-"""Temporal filter of one camera's depth and colour: the mean over recent frames of a static
-scene, restarted per pixel when the scene moves.
+"""Temporal filter of one camera's depth and colour over the frames of a scene at rest.
 
-A stereo camera's depth noise is independent from frame to frame, so the mean of N frames of
-a scene at rest has 1/sqrt(N) of it (a D435's 3.8 mm at 1 m becomes 1.3 mm over 8 frames,
-less than a D415's single frame). Each pixel keeps the running mean of its valid depths
-since its last restart, over at most `frames` frames (then an exponential mean with weight
-1 / frames): a new depth further than `reset_m` from the mean restarts the pixel (something
-moved there), a pixel without valid depth keeps its mean for up to `frames` frames (a
-dropout) and then reads no data. Colour is averaged alongside. This is the RealSense SDK's
-temporal filter in spirit, written here so the node and the simulator share it.
+A stereo camera's depth noise is independent from frame to frame, so combining N frames of
+a static scene cuts it by about sqrt(N) (a D435's 3.8 mm at 1 m becomes about 1.6 mm over 8
+frames with the median, less than a D415's single frame). Each pixel's depth is the median
+of its valid depths over the last `frames` frames: unlike a mean, a median ignores the
+flying pixels and dropouts that come and go at depth edges (a mean averages a flying pixel
+into the table beside a block and lifts it into a ghost). A pixel needs valid depth in at
+least `min_valid_fraction` of the frames, else it reads no data. Colour is the mean over the
+frames (exposure flicker and colour noise average out).
+
+The window slides: a pixel whose scene changed follows within half the window. `moved`
+tells whether a new frame shows a scene that moved against the oldest frame held (more than
+`motion_fraction` of the pixels valid in both differ by more than `motion_m`: the arm in the
+view, a block put down); the owner then resets the filter, so that the next result holds
+only frames of the new scene (tvf_perception.perception_node).
 """
 
 from dataclasses import dataclass
@@ -24,70 +29,129 @@ from tvf_perception.config_files import load_config_section
 
 @dataclass(frozen=True)
 class TemporalFilterConfig:
-    """frames: frames averaged (1 = off). reset_m: a pixel whose new depth differs from its
-    mean by more than this restarts."""
+    """frames: frames combined (1 = off). min_valid_fraction: a pixel needs valid depth in at
+    least this fraction of the frames it holds (at least one frame). motion_m,
+    motion_fraction: a frame in which more than motion_fraction of the pixels differ from
+    the oldest frame held by more than motion_m shows a scene that moved."""
 
     frames: int = 8
-    reset_m: float = 0.025
+    min_valid_fraction: float = 0.25
+    motion_m: float = 0.025
+    motion_fraction: float = 0.02
 
     def __post_init__(self):
         if isinstance(self.frames, bool) or not isinstance(self.frames, numbers.Integral) \
-                or not 1 <= self.frames <= 1000:
-            raise ValueError(f'TemporalFilterConfig.frames must be an integer in 1..1000, got '
+                or not 1 <= self.frames <= 64:
+            raise ValueError(f'TemporalFilterConfig.frames must be an integer in 1..64, got '
                              f'{self.frames!r}')
-        if isinstance(self.reset_m, bool) or not isinstance(self.reset_m, numbers.Real) \
-                or not math.isfinite(self.reset_m) or self.reset_m <= 0:
-            raise ValueError(f'TemporalFilterConfig.reset_m must be a number > 0, got '
-                             f'{self.reset_m!r}')
+        value = self.min_valid_fraction
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+                or not math.isfinite(value) or not 0.0 <= value <= 1.0:
+            raise ValueError(f'TemporalFilterConfig.min_valid_fraction must be a number in '
+                             f'[0, 1], got {value!r}')
+        for name, low, high in (('motion_m', 0.0, 1.0), ('motion_fraction', 0.0, 1.0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+                    or not math.isfinite(value) or not low < value <= high:
+                raise ValueError(f'TemporalFilterConfig.{name} must be a number in '
+                                 f'({low:g}, {high:g}], got {value!r}')
 
 
 class TemporalDepthFilter:
-    """The filter of one camera; `update` takes each new frame and returns the filtered one."""
+    """The filter of one camera: `add` each new frame, `result` for the filtered frame (or
+    `update` for both); `reset` when the scene moved."""
 
     def __init__(self, config: TemporalFilterConfig = TemporalFilterConfig()):
         if not isinstance(config, TemporalFilterConfig):
             raise ValueError(f'TemporalDepthFilter needs a TemporalFilterConfig, got '
                              f'{type(config).__name__}')
         self.config = config
-        self._depth = None
-        self._color = None
-        self._count = None
-        self._missed = None
+        self._depth: Optional[np.ndarray] = None  # (frames, h, w) float32, NaN = no data
+        self._color: Optional[np.ndarray] = None  # (frames, h, w, 3) uint8
+        self._held = 0
+        self._next = 0
 
     def reset(self) -> None:
-        self._depth = None
+        """Forget every frame: the next one starts afresh."""
+        self._held = 0
+        self._next = 0
+
+    @property
+    def frames_held(self) -> int:
+        """Frames the result is made of (0 right after a reset)."""
+        return self._held
+
+    def moved(self, depth_m: np.ndarray, depth_range_m: Tuple[float, float]) -> bool:
+        """Whether this depth frame shows a scene that moved against the oldest frame held
+        (see TemporalFilterConfig); False with no frame held or another image size."""
+        if self._held == 0 or self._depth is None or self._depth.shape[1:] != depth_m.shape:
+            return False
+        near, far = depth_range_m
+        oldest = self._depth[(self._next - self._held) % self.config.frames]
+        with np.errstate(invalid='ignore'):
+            both = np.isfinite(oldest) & (depth_m > near) & (depth_m < far)
+            changed = np.count_nonzero(both & (np.abs(depth_m - oldest) > self.config.motion_m))
+        compared = np.count_nonzero(both)
+        return compared > 0 and changed > self.config.motion_fraction * compared
+
+    def add(self, color: np.ndarray, depth_m: np.ndarray,
+            depth_range_m: Tuple[float, float]) -> None:
+        """Add one frame: (h, w, 3) uint8 colour and (h, w) float32 depth in metres (NaN, 0
+        or outside the open depth range = no data). Inputs are not modified; a frame of
+        another size restarts the filter."""
+        if not isinstance(color, np.ndarray) or not isinstance(depth_m, np.ndarray) \
+                or depth_m.ndim != 2 or color.shape != depth_m.shape + (3,):
+            raise ValueError(f'TemporalDepthFilter.add needs (h, w, 3) colour and (h, w) depth, '
+                             f'got {getattr(color, "shape", color)!r} and '
+                             f'{getattr(depth_m, "shape", depth_m)!r}')
+        near, far = depth_range_m
+        shape = (self.config.frames,) + depth_m.shape
+        if self._depth is None or self._depth.shape != shape:
+            self._depth = np.empty(shape, dtype=np.float32)
+            self._color = np.empty(shape + (3,), dtype=np.uint8)
+            self.reset()
+        with np.errstate(invalid='ignore'):
+            valid = np.isfinite(depth_m) & (depth_m > near) & (depth_m < far)
+        np.copyto(self._depth[self._next], np.where(valid, depth_m, np.float32(np.nan)))
+        np.copyto(self._color[self._next], color)
+        self._next = (self._next + 1) % self.config.frames
+        self._held = min(self._held + 1, self.config.frames)
+
+    def result(self) -> Tuple[np.ndarray, np.ndarray]:
+        """The filtered colour ((h, w, 3) uint8) and depth ((h, w) float32, NaN = no data) of
+        the frames held."""
+        if self._held == 0:
+            raise ValueError('TemporalDepthFilter.result: no frame added since the last reset')
+        held = self._held
+        latest = (self._next - 1) % self.config.frames
+        if held == 1:
+            return self._color[latest].copy(), self._depth[latest].copy()
+        depth = self._depth[:held].reshape(held, -1)
+        finite = np.isfinite(depth)
+        count = finite.sum(axis=0)
+        # Only pixels with data in some frame are worked on (a windowed render, the part of
+        # an image that sees the workspace): the rest read no data.
+        pixels = np.flatnonzero(count >= max(1, math.ceil(self.config.min_valid_fraction
+                                                          * held)))
+        out_depth = np.full(depth.shape[1], np.nan, dtype=np.float32)
+        if len(pixels):
+            ordered = np.sort(depth[:, pixels].T, axis=1)  # NaN sorts last
+            k = count[pixels]
+            rows = np.arange(len(pixels))
+            out_depth[pixels] = 0.5 * (ordered[rows, (k - 1) // 2] + ordered[rows, k // 2])
+        color = self._color[:held].reshape(held, -1, 3)
+        out_color = self._color[latest].reshape(-1, 3).copy()
+        if len(pixels):
+            out_color[pixels] = np.rint(color[:, pixels].mean(axis=0, dtype=np.float32)
+                                        ).astype(np.uint8)
+        shape = self._depth.shape[1:]
+        return out_color.reshape(shape + (3,)), out_depth.reshape(shape)
 
     def update(self, color: np.ndarray, depth_m: np.ndarray,
                depth_range_m: Tuple[float, float]) -> Tuple[np.ndarray, np.ndarray]:
-        """Add one frame ((h, w, 3) uint8, (h, w) float32 metres); returns the filtered colour
-        (uint8) and depth (float32, NaN = no data). Inputs are not modified."""
-        near, far = depth_range_m
-        with np.errstate(invalid='ignore'):
-            valid = np.isfinite(depth_m) & (depth_m > near) & (depth_m < far)
-        if self._depth is None or self._depth.shape != depth_m.shape:
-            self._depth = np.where(valid, depth_m, np.nan).astype(np.float32)
-            self._color = color.astype(np.float32)
-            self._count = valid.astype(np.int32)
-            self._missed = np.zeros(depth_m.shape, dtype=np.int32)
-        else:
-            with np.errstate(invalid='ignore'):
-                restart = valid & ((self._count == 0)
-                                   | ~(np.abs(depth_m - self._depth) <= self.config.reset_m))
-            follow = valid & ~restart
-            self._count[restart] = 1
-            self._count[follow] = np.minimum(self._count[follow] + 1, self.config.frames)
-            weight = np.zeros(depth_m.shape, dtype=np.float32)
-            weight[valid] = 1.0 / self._count[valid]
-            self._depth[restart] = depth_m[restart]
-            self._depth[follow] += weight[follow] * (depth_m[follow] - self._depth[follow])
-            self._color[valid] += weight[valid][:, None] * (color[valid] - self._color[valid])
-            self._missed[valid] = 0
-            self._missed[~valid] += 1
-            stale = self._missed >= self.config.frames
-            self._count[stale] = 0
-            self._depth[stale] = np.nan
-        out_color = np.clip(np.rint(self._color), 0, 255).astype(np.uint8)
-        return out_color, self._depth.copy()
+        """`add` this frame and return `result()`."""
+        self.add(color, depth_m, depth_range_m)
+        return self.result()
 
 
 def load_temporal_filter(path: Optional[Union[str, Path]] = None) -> TemporalFilterConfig:
@@ -97,8 +161,9 @@ def load_temporal_filter(path: Optional[Union[str, Path]] = None) -> TemporalFil
         path, 'tvf_perception', 'perception.yaml', 'temporal_filter', 'perception config')
     if section is None:
         return TemporalFilterConfig(frames=1)
-    if not isinstance(section, dict) or set(section) - {'frames', 'reset_m'}:
-        raise ValueError(f'{path}: temporal_filter takes frames and reset_m, got {section!r}')
+    fields = {'frames', 'min_valid_fraction', 'motion_m', 'motion_fraction'}
+    if not isinstance(section, dict) or set(section) - fields:
+        raise ValueError(f'{path}: temporal_filter takes {sorted(fields)}, got {section!r}')
     try:
         return TemporalFilterConfig(**section)
     except ValueError as error:

@@ -373,8 +373,9 @@ class SimWorld:
             exact_color, exact_depth = color, depth_m
             temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
             for _ in range(frames):
-                color, depth_m = temporal.update(*self.sensor.apply(
-                    exact_color, exact_depth, camera.depth_range_m), camera.depth_range_m)
+                temporal.add(*self.sensor.apply(exact_color, exact_depth,
+                                                camera.depth_range_m), camera.depth_range_m)
+            color, depth_m = temporal.result()
         return CameraView(camera=camera, color=color, depth_m=depth_m)
 
     def observe(self) -> FusedHeightmap:
