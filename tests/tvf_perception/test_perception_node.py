@@ -21,6 +21,8 @@ from tvf_perception.fusion import (CameraView, fuse_views, load_background_filte
                                    load_robust_fusion)
 from tvf_perception.image_messages import array_to_image, depth_to_metres, image_to_array
 from tvf_perception.perception_node import PerceptionNode
+from tvf_perception.temporal_filter import (load_temporal_filter, TemporalDepthFilter,
+                                            TemporalFilterConfig)
 from tvf_perception.workspace import load_workspace
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.sim_bridge_node import (camera_info_message, depth_to_millimetres, DRIVER_QOS,
@@ -418,3 +420,92 @@ def test_self_check_is_quiet_on_the_exact_calibration(ros, views):
     assert response.success, response.message
     response = ros.call(Trigger, ros_interfaces.CALIBRATION_REFINE_SERVICE, Trigger.Request())
     assert response.success and 'nothing refined' in response.message
+
+
+def _noisy(views, seed, arm=False):
+    """The views with 3 mm of depth noise; with `arm`, a block of pixels 0.5 m closer."""
+    rng = np.random.default_rng(seed)
+    noisy = []
+    for view in views:
+        depth = (view.depth_m + rng.normal(0.0, 0.003, view.depth_m.shape)).astype(np.float32)
+        if arm:
+            depth[100:300, 150:450] -= 0.5
+        noisy.append(CameraView(camera=view.camera, color=view.color, depth_m=depth))
+    return noisy
+
+
+def _expected_median_map(frames_of_views):
+    """fuse_views of each camera's temporal filter result over these sets."""
+    config = TemporalFilterConfig(**{**load_temporal_filter().__dict__,
+                                     'frames': len(frames_of_views)})
+    filtered = []
+    for index, view in enumerate(frames_of_views[0]):
+        temporal = TemporalDepthFilter(config)
+        for views in frames_of_views:
+            temporal.add(views[index].color, views[index].depth_m, view.camera.depth_range_m)
+        color, depth = temporal.result()
+        filtered.append(CameraView(camera=view.camera, color=color, depth_m=depth))
+    return fuse_views(filtered, load_workspace(), load_background_filter(), load_robust_fusion())
+
+
+def _send_set(ros, node, feed, views, offset_ns):
+    before = node.accepted_sets
+    feed.send_images(_images(views, _stamp(offset_ns)))
+    assert ros.spin_until(lambda: node.accepted_sets > before, timeout_s=30.0)
+
+
+def test_temporal_frames_publish_the_median_of_a_full_window_with_its_oldest_stamp(ros, views):
+    node = _perception(ros, temporal_frames=3)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    color_log, height_log = _heightmap_logs(ros)
+    feed.send_infos(node, _infos(views, _stamp()))
+    sets = [_noisy(views, seed) for seed in range(6)]
+    period = 100_000_000
+    for index in range(2):
+        _send_set(ros, node, feed, sets[index], index * period)
+    ros.spin_for(0.2)
+    assert node.published_count == 0 and len(height_log) == 0  # the window fills
+    _send_set(ros, node, feed, sets[2], 2 * period)
+    assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=30.0)
+    first = _expected_median_map(sets[:3])
+    _assert_map_equals(color_log, height_log, first, STAMP_NS)  # the window's oldest set
+    single = fuse_views(sets[2], load_workspace(), load_background_filter(),
+                        load_robust_fusion())
+    assert not np.array_equal(first.observation.height_m, single.observation.height_m)
+    # The next map comes from the next three sets only (disjoint windows).
+    for index in (3, 4):
+        _send_set(ros, node, feed, sets[index], index * period)
+    assert node.published_count == 1
+    _send_set(ros, node, feed, sets[5], 5 * period)
+    assert ros.spin_until(lambda: len(height_log) >= 2, timeout_s=30.0)
+    _assert_map_equals(color_log, height_log, _expected_median_map(sets[3:]),
+                       STAMP_NS + 3 * period)
+    assert node.rejected_count == 0
+
+
+def test_a_motion_restarts_the_window_so_the_next_map_is_of_the_scene_at_rest(ros, views):
+    node = _perception(ros, temporal_frames=3)
+    feed = CameraFeed(ros, [view.camera.name for view in views])
+    color_log, height_log = _heightmap_logs(ros)
+    feed.send_infos(node, _infos(views, _stamp()))
+    period = 100_000_000
+    for index in range(3):
+        _send_set(ros, node, feed, _noisy(views, index), index * period)
+    assert ros.spin_until(lambda: len(height_log) == 1, timeout_s=30.0)
+    # The arm passes through the view for three sets, then the scene is at rest again.
+    for index in range(3, 6):
+        _send_set(ros, node, feed, _noisy(views, index, arm=index % 2 == 1), index * period)
+        assert node.frames_in_window == 1  # every set differs from the one before
+    ros.spin_for(0.2)
+    assert node.published_count == 1  # nothing while the scene moves
+    rest = [_noisy(views, index) for index in range(6, 8)]
+    _send_set(ros, node, feed, rest[0], 6 * period)  # the scene moved back: a restart
+    assert node.frames_in_window == 1
+    _send_set(ros, node, feed, rest[1], 7 * period)
+    assert node.published_count == 1
+    last = _noisy(views, 8)
+    _send_set(ros, node, feed, last, 8 * period)
+    assert ros.spin_until(lambda: len(height_log) == 2, timeout_s=30.0)
+    # Only frames of the scene at rest, stamped with the first of them.
+    _assert_map_equals(color_log, height_log, _expected_median_map(rest + [last]),
+                       STAMP_NS + 6 * period)

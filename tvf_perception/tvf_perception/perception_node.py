@@ -43,6 +43,19 @@ With the robust fusion, a camera that sees no table (no valid depth, a covered l
 at one value) is left out of the map with a throttled warning naming it; the others still
 fuse. A set in which no camera is usable is refused.
 
+Temporal filter (`temporal_frames`, default the `temporal_filter` section of
+config/perception.yaml; 1 = off, every set is fused and published): each camera's frames go
+through tvf_perception.temporal_filter (the per-pixel median over the last `temporal_frames`
+frames of the scene at rest). When any camera's new frame shows a scene that moved (the arm
+in the view, a block put down; TemporalDepthFilter.moved), or a wrist camera's parent pose
+changed by more than 1 mm or 0.1 deg, every camera's window starts afresh with that set. A
+map is published only from a full window, once per `temporal_frames` sets (disjoint
+windows), stamped with the oldest set of the window: every frame in it was taken at or
+after that stamp, so the planner, which waits for a map stamped after the motion it
+commanded ended, gets one made only of frames of the scene at rest, within two windows of
+the end of the motion (about 0.5 s at 8 frames and 30 fps). While the scene moves, nothing
+is published and the last map stays latched.
+
 Calibration self-check (tvf_perception.calibration_check): on the first fused set after
 start (`self_check_on_start`) and on a std_srvs/Trigger call of `check_service`, each
 camera's table plane is compared with its calibration: tilt, height offset and residual
@@ -58,7 +71,8 @@ ERROR while the latest set was refused, WARN before the first map or when the la
 older than STALE_HEIGHTMAP_S), followed by the latest calibration check of each camera.
 """
 
-from typing import Dict, List, Optional
+from collections import deque
+from typing import Deque, Dict, List, Optional
 
 from geometry_msgs.msg import PoseStamped
 import numpy as np
@@ -80,6 +94,8 @@ from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK, LEVEL
                                         NodeHealth)
 from tvf_perception.node_health_messages import diagnostic_status, NodeHealthPublisher
 from tvf_perception.node_main import read_only_parameters, run_node
+from tvf_perception.temporal_filter import (load_temporal_filter, TemporalDepthFilter,
+                                            TemporalFilterConfig)
 from tvf_perception.workspace import load_workspace
 
 # camera_info's K may differ from the calibration's by float rounding only.
@@ -111,6 +127,9 @@ def perception_health(published_count: int, rejected_count: int, last_error: str
                          heightmap_age_s=format_age(heightmap_age_s),
                          cameras=','.join(cameras),
                          cameras_with_info=','.join(cameras_with_info))
+# A wrist camera whose parent moved by more than this since the window began restarts it.
+_WRIST_MOTION_M = 0.001
+_WRIST_MOTION_RAD = np.radians(0.1)
 
 
 class FrameSetError(ValueError):
@@ -118,14 +137,15 @@ class FrameSetError(ValueError):
 
 
 class PerceptionNode(Node):
-    """See the module docstring. `published_count`, `rejected_count` and `last_error` are
-    public for tests and diagnostics."""
+    """See the module docstring. `published_count`, `rejected_count`, `accepted_sets` (sets
+    that passed the checks) and `last_error` are public for tests and diagnostics."""
 
     def __init__(self, **kwargs):
         super().__init__('perception', **kwargs)
         default_filter = load_background_filter()
         default_robust = load_robust_fusion()
         default_check = SelfCheckConfig()
+        default_temporal = load_temporal_filter()
 
         declare = read_only_parameters(self)
 
@@ -153,6 +173,7 @@ class PerceptionNode(Node):
         refine_service = declare('refine_service', ros_interfaces.CALIBRATION_REFINE_SERVICE)
         diagnostics_topic = declare('diagnostics_topic', ros_interfaces.DIAGNOSTICS_TOPIC)
         diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
+        temporal_frames = declare('temporal_frames', default_temporal.frames)
 
         if not calibration_file:
             raise ValueError('parameter calibration_file is required: the camera calibration '
@@ -168,6 +189,17 @@ class PerceptionNode(Node):
                             ('camera_info_grace_s', info_grace_s)):
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f'parameter {name} must be a finite number >= 0, got {value}')
+        if isinstance(temporal_frames, bool) or not isinstance(temporal_frames, int):
+            raise ValueError(f'parameter temporal_frames must be an integer, got '
+                             f'{temporal_frames!r}')
+        self.temporal: TemporalFilterConfig = TemporalFilterConfig(
+            **{**default_temporal.__dict__, 'frames': temporal_frames})
+        self._filters: Dict[str, TemporalDepthFilter] = {}
+        self._window_stamps: Deque[int] = deque(maxlen=self.temporal.frames)
+        self._window_poses: Dict[str, np.ndarray] = {}
+        self._sets_since_map = 0
+        self.map_stamp_ns: Optional[int] = None
+        self.accepted_sets = 0
         self.calibration_file = calibration_file
         self.cameras: List[CameraModel] = load_calibration(calibration_file)
         self.robust = (default_robust or RobustFusionConfig()) if robust_fusion else None
@@ -207,6 +239,7 @@ class PerceptionNode(Node):
         self.create_service(Trigger, refine_service, self._on_refine)
         self._subscribe_cameras(color_topic, depth_topic, reliable_images)
         self._hand_parent: Optional[str] = wrist_parents[0] if wrist_parents else None
+        self._wrist_cameras = {c.name for c in self.cameras if c.parent_frame != base}
         if self._hand_parent is not None:
             self.create_subscription(PoseStamped, hand_pose_topic, self._on_hand_pose,
                                      ros_interfaces.SENSOR_QOS)
@@ -290,13 +323,15 @@ class PerceptionNode(Node):
         except (FrameSetError, ImageEncodingError) as error:
             self._refused(f'heightmap skipped: {error}')
             return
+        if fused is None:
+            return
         for report in fused.skipped:
             self.get_logger().warning(f'camera {report.camera!r} left out of the map: '
                                       f'{report.message}', throttle_duration_sec=_THROTTLE_S)
         if self._check_pending:
             self._check_pending = False
             self.run_self_check()
-        stamp = Time(nanoseconds=synced.stamp_ns).to_msg()
+        stamp = Time(nanoseconds=self.map_stamp_ns).to_msg()
         frame = self.workspace.frame_id
         observation = fused.observation
         self._color_pub.publish(array_to_image(observation.color, 'rgb8', stamp, frame))
@@ -306,9 +341,17 @@ class PerceptionNode(Node):
         self._last_set_refused = False
         self.health.refresh()
 
-    def fuse(self, synced: SyncedSet) -> FusedHeightmap:
-        """The heightmap of a synchronised set; FrameSetError when it must not be fused."""
+    def fuse(self, synced: SyncedSet) -> Optional[FusedHeightmap]:
+        """The heightmap of a synchronised set, or None while the temporal filter's window
+        fills (module docstring); FrameSetError when the set must not be fused. The map's
+        stamp is `map_stamp_ns`."""
         views = [self._view(camera, synced) for camera in self.cameras]
+        self.accepted_sets += 1
+        self.map_stamp_ns = synced.stamp_ns
+        if self.temporal.frames > 1:
+            views = self._filtered(views, synced.stamp_ns)
+            if views is None:
+                return None
         try:
             fused = fuse_views(views, self.workspace, self.background, self.robust)
         except ValueError as error:
@@ -318,6 +361,56 @@ class PerceptionNode(Node):
                 f'camera {report.camera!r}: {report.message}' for report in fused.skipped))
         self._last_views = views
         return fused
+
+    # --- temporal filter ----------------------------------------------------------------
+    def _wrist_moved(self, view: CameraView) -> bool:
+        previous = self._window_poses.get(view.camera.name)
+        if previous is None:
+            return False
+        current = view.camera.optical_in_base()
+        turn = np.clip((np.trace(previous[:3, :3].T @ current[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+        return bool(np.linalg.norm(current[:3, 3] - previous[:3, 3]) > _WRIST_MOTION_M
+                    or np.arccos(turn) > _WRIST_MOTION_RAD)
+
+    @property
+    def frames_in_window(self) -> int:
+        """Sets in the temporal filter's window (0 with the filter off or just reset)."""
+        return len(self._window_stamps)
+
+    def reset_temporal_filter(self) -> None:
+        """Start every camera's window afresh (the scene moved)."""
+        for temporal in self._filters.values():
+            temporal.reset()
+        self._window_stamps.clear()
+        self._window_poses.clear()
+        self._sets_since_map = 0
+
+    def _filtered(self, views: List[CameraView], stamp_ns: int) -> Optional[List[CameraView]]:
+        """Add a set to the windows; the filtered views when a map is due, else None."""
+        for view in views:
+            if view.camera.name not in self._filters:
+                self._filters[view.camera.name] = TemporalDepthFilter(self.temporal)
+        if any(self._filters[view.camera.name].moved(view.depth_m, view.camera.depth_range_m)
+               or self._wrist_moved(view) for view in views):
+            self.reset_temporal_filter()
+        for view in views:
+            self._filters[view.camera.name].add(view.color, view.depth_m,
+                                                view.camera.depth_range_m)
+            if view.camera.name in self._wrist_cameras \
+                    and view.camera.name not in self._window_poses:
+                self._window_poses[view.camera.name] = view.camera.optical_in_base()
+        self._window_stamps.append(stamp_ns)
+        self._sets_since_map += 1
+        if len(self._window_stamps) < self.temporal.frames \
+                or self._sets_since_map < self.temporal.frames:
+            return None
+        self._sets_since_map = 0
+        self.map_stamp_ns = self._window_stamps[0]
+        filtered = []
+        for view in views:
+            color, depth = self._filters[view.camera.name].result()
+            filtered.append(CameraView(camera=view.camera, color=color, depth_m=depth))
+        return filtered
 
     # --- calibration self-check ---------------------------------------------------------
     def run_self_check(self) -> list:
