@@ -5,7 +5,10 @@ the calibration's pinhole model), so the benchmark needs no simulator. The exact
 max-height fusion is timed on the exact views; the robust fusion (perception.yaml's, what
 the node and the simulator run) on the exact views and on the same views through the
 sensor model's d4xx_combined profile (noise, holes, edge effects, one camera off its
-calibration). Writes bench/results/fusion.json (or --output) atomically.
+calibration). The temporal filter (perception.yaml's, at --temporal-frames) is timed on
+the d4xx_combined views of all three cameras: per frame (TemporalDepthFilter.moved + add,
+what the node does with every set) and per map (result, then the robust fusion of the
+filtered views). Writes bench/results/fusion.json (or --output) atomically.
 
     .venv/bin/python bench/bench_fusion.py [--runs 100] [--output PATH]
 """
@@ -26,6 +29,7 @@ from tvf_perception.camera import CameraModel, load_calibration
 from tvf_perception.config_files import package_config_path
 from tvf_perception.fusion import (CameraView, fuse_views, load_background_filter,
                                    load_robust_fusion)
+from tvf_perception.temporal_filter import load_temporal_filter, TemporalDepthFilter
 from tvf_perception.workspace import load_workspace
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, SensorModel
 
@@ -135,6 +139,40 @@ def time_fusion(views, workspace, background, runs: int, warmup: int, robust=Non
     }
 
 
+def time_temporal_filter(frames_of_views, workspace, background, robust, runs: int) -> dict:
+    """CPU and wall time of the temporal filter over `frames_of_views` (one list of views
+    per frame, cycled): per set of frames (moved + add of every camera) and per map
+    (result of every camera, then the robust fusion)."""
+    cameras = [view.camera for view in frames_of_views[0]]
+    config = replace(load_temporal_filter(), frames=len(frames_of_views))
+    filters = [TemporalDepthFilter(config) for _ in cameras]
+    frame_ms, frame_cpu_ms, map_ms, map_cpu_ms, result_cpu_ms = [], [], [], [], []
+    for run in range(runs + 1):
+        views = frames_of_views[run % len(frames_of_views)]
+        start, start_cpu = time.perf_counter(), time.process_time()
+        moved = any(f.moved(v.depth_m, v.camera.depth_range_m) for f, v in zip(filters, views))
+        for temporal, view in zip(filters, views):
+            temporal.add(view.color, view.depth_m, view.camera.depth_range_m)
+        if run:  # the first frame allocates the window
+            frame_ms.append(1e3 * (time.perf_counter() - start))
+            frame_cpu_ms.append(1e3 * (time.process_time() - start_cpu))
+        if moved:
+            raise RuntimeError('the temporal filter saw motion in a static scene')
+        if run % 5 == 4:
+            start, start_cpu = time.perf_counter(), time.process_time()
+            filtered = [CameraView(camera, *temporal.result())
+                        for camera, temporal in zip(cameras, filters)]
+            result_cpu_ms.append(1e3 * (time.process_time() - start_cpu))
+            fuse_views(filtered, workspace, background, robust)
+            map_ms.append(1e3 * (time.perf_counter() - start))
+            map_cpu_ms.append(1e3 * (time.process_time() - start_cpu))
+    return {'frames': config.frames, 'per_frame_median_ms': float(np.median(frame_ms)),
+            'per_frame_median_cpu_ms': float(np.median(frame_cpu_ms)),
+            'result_median_cpu_ms': float(np.median(result_cpu_ms)),
+            'per_map_median_ms': float(np.median(map_ms)),
+            'per_map_median_cpu_ms': float(np.median(map_cpu_ms)), 'grid': list(workspace.shape)}
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--runs', type=int, default=100, help='timed runs (>= 50)')
@@ -143,6 +181,8 @@ def main(argv=None) -> dict:
                         help='grid cells along x for the headline figure (the paper: 160); '
                              'the configured grid is timed as well')
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--temporal-frames', type=int, default=8,
+                        help='window of the temporal filter timing')
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
     args = parser.parse_args(argv)
     if args.runs < 50:
@@ -169,6 +209,15 @@ def main(argv=None) -> dict:
                               random_scene(np.random.default_rng(args.seed)))
         color, depth = sensor.apply(mounted.color, mounted.depth_m, camera.depth_range_m)
         noisy.append(CameraView(camera=camera, color=color, depth_m=depth))
+    mounted_views = [render_view(sensor.render_camera(camera),
+                                 random_scene(np.random.default_rng(args.seed)))
+                     for camera in cameras]
+    sequence = [[CameraView(camera, *sensor.apply(mounted.color, mounted.depth_m,
+                                                  camera.depth_range_m))
+                 for camera, mounted in zip(cameras, mounted_views)]
+                for _ in range(args.temporal_frames)]
+    result['temporal_filter_configured_grid'] = time_temporal_filter(
+        sequence, configured, background, robust, args.runs)
     result['robust'] = time_fusion(views, headline, background, args.runs, args.warmup, robust)
     result['robust_d4xx_combined'] = time_fusion(noisy, headline, background, args.runs,
                                                  args.warmup, robust)

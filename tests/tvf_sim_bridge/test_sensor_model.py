@@ -185,3 +185,19 @@ def test_the_sensor_model_is_off_unless_asked_for():
         again = clean.render_views(workspace_only=True)
         for first, second in zip(views['clean'], again):
             assert np.array_equal(first.depth_m, second.depth_m, equal_nan=True)
+
+
+def test_frames_of_a_scene_at_rest_go_through_the_temporal_filter():
+    spec = load_task('tower')
+    with SimWorld(with_robot=False) as clean, SimWorld(
+            with_robot=False, sensor_model=load_sensor_model_config('d435', seed=5)) as noisy:
+        for world in (clean, noisy):
+            world.reset(spec, np.random.default_rng(3))
+        exact = clean.render_views(workspace_only=True)[0].depth_m
+        errors = {}
+        for frames in (1, 8):
+            depth = noisy.render_views(workspace_only=True, frames=frames)[0].depth_m
+            both = np.isfinite(exact) & np.isfinite(depth)
+            errors[frames] = np.std((depth - exact)[both])
+        # The median of eight frames: well under half a single frame's noise.
+        assert errors[8] < 0.5 * errors[1]
