@@ -7,7 +7,9 @@
 Each row is a sensor model profile of tvf_sim_bridge/config/sensor_model.yaml ('clean' =
 exact images); the perception is what SimWorld.observe() runs (the robust fusion of
 tvf_perception/config/perception.yaml, or the exact max-height fusion with --exact-fusion,
-recorded in the row). Every row of a policy runs tvf-evaluate's loop (`evaluate_policy`) on
+recorded in the row), with perception.yaml's temporal filter on a perturbed row
+(--temporal-frames to choose; the frames are recorded and named in the row's key). Every
+row of a policy runs tvf-evaluate's loop (`evaluate_policy`) on
 the same test seeds, so a perturbed row and the clean row differ only by the sensor. The
 goal observation of each episode is made through the same cameras, as on a real cell.
 
@@ -21,6 +23,7 @@ the same seeds and episodes).
 
 import argparse
 import contextlib
+from dataclasses import replace
 import fcntl
 import json
 from pathlib import Path
@@ -31,6 +34,7 @@ import time
 from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_perception.temporal_filter import load_temporal_filter
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, sensor_model_profiles
 from tvf_sim_bridge.tools.cli import read_json, refuse
@@ -176,6 +180,10 @@ def main(argv=None) -> int:
     parser.add_argument('--seed', type=int, default=0, help='base seed of the test seeds')
     parser.add_argument('--sensor-seed', type=int, default=None,
                         help="sensor model seed (default: each profile's)")
+    parser.add_argument('--temporal-frames', type=int, default=None,
+                        help='frames of the temporal filter per observation of a perturbed '
+                             "row (default: perception.yaml's); rows with more than one are "
+                             "keyed 'ROW (N frames)'")
     parser.add_argument('--exact-fusion', action='store_true',
                         help='fuse with the exact max-height fusion instead of the robust one')
     parser.add_argument('--gctn', type=Path, default=DEFAULT_GCTN)
@@ -194,6 +202,9 @@ def main(argv=None) -> int:
             raise ValueError(f'unknown rows {unknown}; known: {sorted(known)} and {CLEAN}')
         if args.episodes < 1:
             raise ValueError(f'--episodes must be >= 1, got {args.episodes}')
+        temporal = load_temporal_filter()
+        if args.temporal_frames is not None:
+            temporal = replace(temporal, frames=args.temporal_frames)
         sensors = {row: None if row == CLEAN else
                    load_sensor_model_config(row, seed=args.sensor_seed) for row in args.rows}
     except ValueError as error:
@@ -207,13 +218,17 @@ def main(argv=None) -> int:
                 started = time.monotonic()
                 robust = None if args.exact_fusion else 'config'
                 with SimWorld(sensor_model=sensors[row], robust=robust) as world:
+                    world.temporal = temporal
                     policy = load_sim_policy(policy_name, world, gctn_path=args.gctn,
                                              vf_path=args.vf)
                     progress.set_description(f'{policy_name} {row}')
                     results = evaluate_policy(policy, specs, args.episodes, world,
                                               base_seed=args.seed, progress=progress)
                 summary = _row_summary(results, row, args.exact_fusion, sensors[row], commit)
-                key = row + (' (exact fusion)' if args.exact_fusion else '')
+                frames = 1 if sensors[row] is None else temporal.frames
+                summary['temporal_frames'] = frames
+                key = row + (f' ({frames} frames)' if frames > 1 else '') \
+                    + (' (exact fusion)' if args.exact_fusion else '')
                 store(args.output, policy_name, key, summary, command)
                 print(f'{policy_name} {key}: success {100 * summary["success_rate"]:.1f} %, '
                       f'progress {100 * summary["mean_progress"]:.1f} % '
