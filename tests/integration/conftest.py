@@ -124,7 +124,9 @@ class Graph:
             cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
             self.perception = self._add(PerceptionNode(
                 context=self.context, namespace=namespace,
-                parameter_overrides=[Parameter('calibration_file', value=str(cameras))]))
+                # The sim cameras render at 2 Hz: no temporal window (perception_sim.yaml).
+                parameter_overrides=[Parameter('calibration_file', value=str(cameras)),
+                                     Parameter('temporal_frames', value=1)]))
             # The simulator's executor parameters (config/params/executor_sim.yaml): four nodes
             # share one process and two cores here.
             self.executor_node = self._add(ExecutorNode(

@@ -98,6 +98,7 @@ def _images(views, stamp, color_encoding='rgb8', depth_encoding='32FC1'):
 
 
 def _perception(ros, calibration=SIM_CALIBRATION, **parameters):
+    parameters.setdefault('temporal_frames', 1)  # one map per set unless a test asks
     overrides = [Parameter('calibration_file', value=str(calibration))] + [
         Parameter(name, value=value) for name, value in parameters.items()]
     return ros.add_node(PerceptionNode(context=ros.context, parameter_overrides=overrides))

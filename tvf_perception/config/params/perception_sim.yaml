@@ -4,3 +4,6 @@
   ros__parameters:
     # Between processes only reliable delivery gets megabyte images through.
     reliable_images: true
+    # The sim bridge's cameras render at 2 Hz (exact images unless its sensor model is on):
+    # a temporal window of several frames would hold each map back by seconds.
+    temporal_frames: 1

@@ -576,8 +576,10 @@ def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
         ChildSpec('sim_bridge', 'sim_bridge_node', 'tvf_sim_bridge.sim_bridge_node',
                   {'task': args.task, 'seed': args.seed}),
         ChildSpec('perception', 'perception_node', 'tvf_perception.perception_node',
-                  # Between processes only reliable delivery gets megabyte images through.
-                  {'calibration_file': str(cameras), 'reliable_images': True}),
+                  # Between processes only reliable delivery gets megabyte images through;
+                  # the sim cameras' 2 Hz would make a temporal window hold maps back.
+                  {'calibration_file': str(cameras), 'reliable_images': True,
+                   'temporal_frames': 1}),
         ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node',
                   sim_executor_parameters()),
         ChildSpec('planner', 'planner_node', 'tvf_planner.nodes.planner_node', planner),
