@@ -37,8 +37,9 @@ robust_fusion:
 # Temporal filter (tvf_perception.temporal_filter): each camera's depth is the per-pixel
 # median over the last `frames` frames of the scene at rest (a pixel needs valid depth in
 # min_valid_fraction of them), its colour their mean; 1 = off. A frame in which more than
-# motion_fraction of the pixels differ from the oldest frame held by more than motion_m
-# shows a scene that moved: the perception node then starts the window afresh. SimWorld takes
+# motion_fraction of the pixels differ from the window's first frame by more than motion_m at
+# 1 m depth (times the depth squared, as stereo noise grows) shows a scene that moved: the
+# perception node then starts the window afresh. SimWorld takes
 # `frames` frames per observation when its sensor model is on.
 temporal_filter:
   frames: 1

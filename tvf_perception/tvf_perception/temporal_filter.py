@@ -10,9 +10,11 @@ least `min_valid_fraction` of the frames, else it reads no data. Colour is the m
 frames (exposure flicker and colour noise average out).
 
 The window slides: a pixel whose scene changed follows within half the window. `moved`
-tells whether a new frame shows a scene that moved against the oldest frame held (more than
-`motion_fraction` of the pixels valid in both differ by more than `motion_m`: the arm in the
-view, a block put down); the owner then resets the filter, so that the next result holds
+tells whether a new frame shows a scene that moved against the first frame since the last
+reset (more than
+`motion_fraction` of the pixels valid in both differ by more than `motion_m` times the
+square of the depth in metres, as stereo noise grows: the arm in the view, a block put
+down); the owner then resets the filter, so that the next result holds
 only frames of the new scene (tvf_perception.perception_node).
 """
 
@@ -32,7 +34,8 @@ class TemporalFilterConfig:
     """frames: frames combined (1 = off). min_valid_fraction: a pixel needs valid depth in at
     least this fraction of the frames it holds (at least one frame). motion_m,
     motion_fraction: a frame in which more than motion_fraction of the pixels differ from
-    the oldest frame held by more than motion_m shows a scene that moved."""
+    the first frame since the last reset by more than motion_m at 1 m (scaled with the
+    square of the depth) shows a scene that moved."""
 
     frames: int = 8
     min_valid_fraction: float = 0.25
@@ -66,8 +69,11 @@ class TemporalDepthFilter:
             raise ValueError(f'TemporalDepthFilter needs a TemporalFilterConfig, got '
                              f'{type(config).__name__}')
         self.config = config
-        self._depth: Optional[np.ndarray] = None  # (frames, h, w) float32, NaN = no data
-        self._color: Optional[np.ndarray] = None  # (frames, h, w, 3) uint8
+        # Pixel-major, so that a pixel's frames lie side by side for the sort of `result`.
+        self._depth: Optional[np.ndarray] = None  # (h * w, frames) float32, NaN = no data
+        self._color: Optional[np.ndarray] = None  # (frames, h * w, 3) uint8
+        self._shape: Optional[Tuple[int, int]] = None
+        self._first: Optional[np.ndarray] = None  # (h * w,) the first frame since the reset
         self._held = 0
         self._next = 0
 
@@ -82,15 +88,19 @@ class TemporalDepthFilter:
         return self._held
 
     def moved(self, depth_m: np.ndarray, depth_range_m: Tuple[float, float]) -> bool:
-        """Whether this depth frame shows a scene that moved against the oldest frame held
-        (see TemporalFilterConfig); False with no frame held or another image size."""
-        if self._held == 0 or self._depth is None or self._depth.shape[1:] != depth_m.shape:
+        """Whether this depth frame shows a scene that moved against the first frame since
+        the last reset (see TemporalFilterConfig); False with no frame held or another image
+        size."""
+        if self._held == 0 or self._shape != depth_m.shape:
             return False
         near, far = depth_range_m
-        oldest = self._depth[(self._next - self._held) % self.config.frames]
+        first = self._first
+        depth_m = depth_m.reshape(-1)
         with np.errstate(invalid='ignore'):
-            both = np.isfinite(oldest) & (depth_m > near) & (depth_m < far)
-            changed = np.count_nonzero(both & (np.abs(depth_m - oldest) > self.config.motion_m))
+            both = np.isfinite(first) & (depth_m > near) & (depth_m < far)
+            # Stereo noise grows with the square of the depth, and so does the threshold.
+            threshold = np.float32(self.config.motion_m) * np.square(first)
+            changed = np.count_nonzero(both & (np.abs(depth_m - first) > threshold))
         compared = np.count_nonzero(both)
         return compared > 0 and changed > self.config.motion_fraction * compared
 
@@ -105,15 +115,19 @@ class TemporalDepthFilter:
                              f'got {getattr(color, "shape", color)!r} and '
                              f'{getattr(depth_m, "shape", depth_m)!r}')
         near, far = depth_range_m
-        shape = (self.config.frames,) + depth_m.shape
-        if self._depth is None or self._depth.shape != shape:
-            self._depth = np.empty(shape, dtype=np.float32)
-            self._color = np.empty(shape + (3,), dtype=np.uint8)
+        if self._shape != depth_m.shape:
+            pixels = depth_m.size
+            self._depth = np.empty((pixels, self.config.frames), dtype=np.float32)
+            self._color = np.empty((self.config.frames, pixels, 3), dtype=np.uint8)
+            self._shape = depth_m.shape
             self.reset()
         with np.errstate(invalid='ignore'):
             valid = np.isfinite(depth_m) & (depth_m > near) & (depth_m < far)
-        np.copyto(self._depth[self._next], np.where(valid, depth_m, np.float32(np.nan)))
-        np.copyto(self._color[self._next], color)
+        frame = np.where(valid, depth_m, np.float32(np.nan)).reshape(-1)
+        self._depth[:, self._next] = frame
+        if self._held == 0:
+            self._first = frame
+        self._color[self._next] = color.reshape(-1, 3)
         self._next = (self._next + 1) % self.config.frames
         self._held = min(self._held + 1, self.config.frames)
 
@@ -124,27 +138,26 @@ class TemporalDepthFilter:
             raise ValueError('TemporalDepthFilter.result: no frame added since the last reset')
         held = self._held
         latest = (self._next - 1) % self.config.frames
+        shape = self._shape
         if held == 1:
-            return self._color[latest].copy(), self._depth[latest].copy()
-        depth = self._depth[:held].reshape(held, -1)
-        finite = np.isfinite(depth)
-        count = finite.sum(axis=0)
-        # Only pixels with data in some frame are worked on (a windowed render, the part of
-        # an image that sees the workspace): the rest read no data.
+            return (self._color[latest].reshape(shape + (3,)).copy(),
+                    self._depth[:, latest].reshape(shape).copy())
+        # The frames held are the first `held` columns (the window fills from column 0).
+        depth = self._depth[:, :held]
+        count = held - np.count_nonzero(np.isnan(depth), axis=1)
+        # Only pixels with data in enough frames are worked on (a windowed render, the part
+        # of an image that sees the workspace): the rest read no data.
         pixels = np.flatnonzero(count >= max(1, math.ceil(self.config.min_valid_fraction
                                                           * held)))
-        out_depth = np.full(depth.shape[1], np.nan, dtype=np.float32)
-        if len(pixels):
-            ordered = np.sort(depth[:, pixels].T, axis=1)  # NaN sorts last
-            k = count[pixels]
-            rows = np.arange(len(pixels))
-            out_depth[pixels] = 0.5 * (ordered[rows, (k - 1) // 2] + ordered[rows, k // 2])
-        color = self._color[:held].reshape(held, -1, 3)
-        out_color = self._color[latest].reshape(-1, 3).copy()
-        if len(pixels):
-            out_color[pixels] = np.rint(color[:, pixels].mean(axis=0, dtype=np.float32)
-                                        ).astype(np.uint8)
-        shape = self._depth.shape[1:]
+        out_depth = np.full(depth.shape[0], np.nan, dtype=np.float32)
+        ordered = np.sort(depth[pixels], axis=1)  # (pixels, held), NaN sorts last
+        k = count[pixels]
+        rows = np.arange(len(pixels))
+        out_depth[pixels] = 0.5 * (ordered[rows, (k - 1) // 2] + ordered[rows, k // 2])
+        total = self._color[0].astype(np.uint16)
+        for frame in range(1, held):
+            total += self._color[frame]
+        out_color = ((total + held // 2) // held).astype(np.uint8)
         return out_color.reshape(shape + (3,)), out_depth.reshape(shape)
 
     def update(self, color: np.ndarray, depth_m: np.ndarray,
