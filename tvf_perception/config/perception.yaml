@@ -40,9 +40,12 @@ robust_fusion:
 # motion_fraction of the pixels differ from the window's first frame by more than motion_m at
 # 1 m depth (times the depth squared, as stereo noise grows) shows a scene that moved: the
 # perception node then starts the window afresh. SimWorld takes
-# `frames` frames per observation when its sensor model is on.
+# `frames` frames per observation when its sensor model is on. 8 frames: 0.27 s of a 30 fps
+# D4xx, chosen by measurement (docs/perception_robustness.md). The simulated graph sets the
+# perception node's temporal_frames to 1 (params/perception_sim.yaml): the sim cameras render
+# at 2 Hz.
 temporal_filter:
-  frames: 1
+  frames: 8
   min_valid_fraction: 0.25
   motion_m: 0.025
   motion_fraction: 0.02
