@@ -102,6 +102,9 @@ from tvf_perception.workspace import load_workspace
 K_TOLERANCE_PX = 1e-3
 _THROTTLE_S = 2.0
 _COLOR, _DEPTH = 'color', 'depth'
+# A wrist camera whose parent moved by more than this since the window began restarts it.
+_WRIST_MOTION_M = 0.001
+_WRIST_MOTION_RAD = np.radians(0.1)
 # A heightmap older than this is reported (WARN): the planner's default
 # max_observation_age_s, beyond which it would not plan on it.
 STALE_HEIGHTMAP_S = 5.0
@@ -127,9 +130,6 @@ def perception_health(published_count: int, rejected_count: int, last_error: str
                          heightmap_age_s=format_age(heightmap_age_s),
                          cameras=','.join(cameras),
                          cameras_with_info=','.join(cameras_with_info))
-# A wrist camera whose parent moved by more than this since the window began restarts it.
-_WRIST_MOTION_M = 0.001
-_WRIST_MOTION_RAD = np.radians(0.1)
 
 
 class FrameSetError(ValueError):

@@ -25,3 +25,7 @@
     # drop dark shadows.
     min_height_m: 0.0025
     min_value: 0.0
+    # Temporal filter: each camera's depth is the per-pixel median over this many frames of
+    # the scene at rest, and a map is published once per window (8 at 30 fps: 0.27 s);
+    # 1 = every set fused (see config/perception.yaml, section temporal_filter).
+    temporal_frames: 8
