@@ -1,29 +1,15 @@
-"""What every model configuration shares: the image grid it was built for, validation
-helpers, and a plain-dict form that checkpoints store (torch.load weights_only=True reads
-only plain containers, so no dataclass goes into a file)."""
+"""What every model configuration shares: the image grid it was built for, its checks
+(tvf_perception.validation's and the models' own), and a plain-dict form that checkpoints
+store (torch.load weights_only=True reads only plain containers, so no dataclass goes into
+a file)."""
 
 from dataclasses import dataclass, fields
 import math
 from typing import Any, Dict, Tuple
 
+from tvf_perception.validation import (require_odd_int, require_positive_float,
+                                       require_positive_int)
 from tvf_perception.workspace import Workspace
-
-
-def require_positive_int(name: str, value: Any, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f'{name} must be an integer >= {minimum}, got {value!r}')
-
-
-def require_odd_int(name: str, value: Any, minimum: int = 1) -> None:
-    require_positive_int(name, value, minimum)
-    if value % 2 != 1:
-        raise ValueError(f'{name} must be odd so that it has a centre pixel, got {value!r}')
-
-
-def require_positive_float(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value <= 0:
-        raise ValueError(f'{name} must be a positive finite number, got {value!r}')
 
 
 @dataclass(frozen=True)

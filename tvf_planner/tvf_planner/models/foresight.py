@@ -21,7 +21,8 @@ from typing import Dict, Tuple
 import torch
 from torch import nn
 
-from tvf_planner.models.config import ModelConfig, require_positive_float, require_positive_int
+from tvf_perception.validation import require_positive_float, require_positive_int
+from tvf_planner.models.config import ModelConfig
 from tvf_planner.models.layers import (ConfiguredModel, ResidualFCN, rigid_move, square_mask,
                                        table_centred)
 from tvf_planner.models.normalization import BACKGROUND, COLOR_CHANNELS, HEIGHT_CHANNEL

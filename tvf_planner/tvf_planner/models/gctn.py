@@ -25,8 +25,9 @@ import torch
 import torch.nn.functional as F
 
 from tvf_perception.observation import Observation
+from tvf_perception.validation import require_positive_int
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace, wrap_angle
-from tvf_planner.models.config import ModelConfig, require_positive_int
+from tvf_planner.models.config import ModelConfig
 from tvf_planner.models.layers import (ConfiguredModel, correlate, correlate_inference,
                                        ResidualFCN, rotated_patches, table_centred)
 from tvf_planner.models.normalization import observation_to_tensor

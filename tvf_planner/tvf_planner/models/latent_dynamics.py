@@ -16,7 +16,8 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from tvf_planner.models.config import ModelConfig, require_positive_float, require_positive_int
+from tvf_perception.validation import require_positive_float, require_positive_int
+from tvf_planner.models.config import ModelConfig
 from tvf_planner.models.foresight import check_action_batch, ForesightNetwork
 from tvf_planner.models.layers import ResidualBlock, table_centred, to_channels_last
 

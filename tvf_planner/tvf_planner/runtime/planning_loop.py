@@ -42,6 +42,7 @@ from scipy import ndimage
 from tvf_executor.status import (DONE_STATES, ExecutorReport, NS_PER_S, REASON_NO_GRASP,
                                  STATE_FAILED, STATE_REJECTED)
 from tvf_perception.observation import Observation
+from tvf_perception.validation import require_positive_int
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Workspace
 
 
@@ -85,9 +86,7 @@ class GoalTest:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be positive, got {value!r}')
-        if isinstance(self.max_pixels, bool) or not isinstance(self.max_pixels, int) \
-                or self.max_pixels < 0:
-            raise ValueError(f'max_pixels must be an integer >= 0, got {self.max_pixels!r}')
+        require_positive_int('max_pixels', self.max_pixels, minimum=0)
 
     @classmethod
     def for_workspace(cls, workspace: Workspace, xy_tolerance_m: float = 0.0,
@@ -159,10 +158,7 @@ class HeightConfig:
     release_clearance_m: float = 0.005
 
     def __post_init__(self):
-        if isinstance(self.pick_window_px, bool) or not isinstance(self.pick_window_px, int) \
-                or self.pick_window_px < 0:
-            raise ValueError(f'pick_window_px must be an integer >= 0, got '
-                             f'{self.pick_window_px!r}')
+        require_positive_int('pick_window_px', self.pick_window_px, minimum=0)
         if not (math.isfinite(self.block_height_m) and self.block_height_m > 0):
             raise ValueError(f'block_height_m must be positive, got {self.block_height_m!r}')
         if not (math.isfinite(self.release_clearance_m) and self.release_clearance_m >= 0):
@@ -259,15 +255,11 @@ class LoopConfig:
     max_moves: int = 0
 
     def __post_init__(self):
-        if isinstance(self.max_moves, bool) or not isinstance(self.max_moves, int) \
-                or self.max_moves < 0:
-            raise ValueError(f'max_moves must be an integer >= 0, got {self.max_moves!r}')
+        require_positive_int('max_moves', self.max_moves, minimum=0)
         if not isinstance(self.replan_after_failure, bool):
             raise ValueError(f'replan_after_failure must be a bool, got '
                              f'{self.replan_after_failure!r}')
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) \
-                or self.max_steps < 1:
-            raise ValueError(f'max_steps must be an integer >= 1, got {self.max_steps!r}')
+        require_positive_int('max_steps', self.max_steps)
         if not (math.isfinite(self.command_ack_timeout_s) and self.command_ack_timeout_s > 0):
             raise ValueError(f'command_ack_timeout_s must be positive, got '
                              f'{self.command_ack_timeout_s!r}')

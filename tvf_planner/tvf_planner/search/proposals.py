@@ -34,6 +34,7 @@ from sklearn.cluster import KMeans
 from sklearn.exceptions import ConvergenceWarning
 from threadpoolctl import ThreadpoolController
 
+from tvf_perception.validation import require_positive_int
 from tvf_perception.workspace import wrap_angle
 
 # K-means restarts: fixed, with a fixed random_state, so one input gives one answer.
@@ -68,18 +69,14 @@ class ProposalConfig:
     min_separation_px: float = 0.0
 
     def __post_init__(self):
-        if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 1:
-            raise ValueError(f'k must be an integer >= 1, got {self.k!r}')
+        require_positive_int('k', self.k)
         if not 0.0 < self.alpha < 1.0:
             raise ValueError(f'alpha must lie in (0, 1), got {self.alpha!r}')
-        if isinstance(self.top_n, bool) or not isinstance(self.top_n, int) or self.top_n < 1:
-            raise ValueError(f'top_n must be an integer >= 1, got {self.top_n!r}')
+        require_positive_int('top_n', self.top_n)
         if self.top_n < self.k:
             raise ValueError(f'top_n ({self.top_n}) must be >= k ({self.k}): fewer clustered '
                              f'pixels than clusters')
-        if isinstance(self.rng_seed, bool) or not isinstance(self.rng_seed, int) \
-                or self.rng_seed < 0:
-            raise ValueError(f'rng_seed must be an integer >= 0, got {self.rng_seed!r}')
+        require_positive_int('rng_seed', self.rng_seed, minimum=0)
         if isinstance(self.min_separation_px, bool) \
                 or not isinstance(self.min_separation_px, (int, float)) \
                 or not math.isfinite(self.min_separation_px) or self.min_separation_px < 0:

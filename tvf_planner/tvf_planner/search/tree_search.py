@@ -42,6 +42,7 @@ from typing import Callable, List, Optional, Protocol, Sequence, Tuple
 
 import torch
 
+from tvf_perception.validation import require_positive_int
 from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
                                           rotation_bin_to_radians)
 
@@ -96,8 +97,7 @@ class SearchConfig:
     max_batch: Optional[int] = None
 
     def __post_init__(self):
-        if isinstance(self.depth, bool) or not isinstance(self.depth, int) or self.depth < 1:
-            raise ValueError(f'depth must be an integer >= 1, got {self.depth!r}')
+        require_positive_int('depth', self.depth)
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f'gamma must lie in (0, 1], got {self.gamma!r}')
         if not self.value_constant > 0.0:
