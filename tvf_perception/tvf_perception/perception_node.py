@@ -189,15 +189,7 @@ class PerceptionNode(Node):
                             ('camera_info_grace_s', info_grace_s)):
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f'parameter {name} must be a finite number >= 0, got {value}')
-        if isinstance(temporal_frames, bool) or not isinstance(temporal_frames, int):
-            raise ValueError(f'parameter temporal_frames must be an integer, got '
-                             f'{temporal_frames!r}')
-        self.temporal: TemporalFilterConfig = TemporalFilterConfig(
-            **{**default_temporal.__dict__, 'frames': temporal_frames})
-        self._filters: Dict[str, TemporalDepthFilter] = {}
-        self._window_stamps: Deque[int] = deque(maxlen=self.temporal.frames)
-        self._window_poses: Dict[str, np.ndarray] = {}
-        self._sets_since_map = 0
+        self._init_temporal_window(temporal_frames, default_temporal)
         self.map_stamp_ns: Optional[int] = None
         self.accepted_sets = 0
         self.calibration_file = calibration_file
@@ -246,6 +238,18 @@ class PerceptionNode(Node):
         self.get_logger().info(
             f'fusing {[c.name for c in self.cameras]} into a {self.workspace.rows} x '
             f'{self.workspace.cols} map on {color_out} and {height_out}')
+
+    def _init_temporal_window(self, frames, default: TemporalFilterConfig) -> None:
+        """The temporal filter of `frames` frames per camera (ValueError if not an integer),
+        its window empty."""
+        if isinstance(frames, bool) or not isinstance(frames, int):
+            raise ValueError(f'parameter temporal_frames must be an integer, got {frames!r}')
+        self.temporal: TemporalFilterConfig = TemporalFilterConfig(
+            **{**default.__dict__, 'frames': frames})
+        self._filters: Dict[str, TemporalDepthFilter] = {}
+        self._window_stamps: Deque[int] = deque(maxlen=self.temporal.frames)
+        self._window_poses: Dict[str, np.ndarray] = {}
+        self._sets_since_map = 0
 
     def _subscribe_cameras(self, color_topic: str, depth_topic: str,
                            reliable_images: bool) -> None:
