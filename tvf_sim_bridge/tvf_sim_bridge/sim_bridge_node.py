@@ -130,7 +130,8 @@ _SLOW_CAMERA_TICK_S = 0.5
 # Each suction request logs the callbacks of at least _BUSY_MIN_S in the _BUSY_WINDOW_S before.
 _BUSY_WINDOW_S = 3.0
 _BUSY_MIN_S = 0.03
-# Between two cameras of a capture, the executor serves what is waiting (services first).
+# Between two cameras of a capture the executor serves what is waiting; it takes ready timers
+# first, so a request that came during one render is served after the next at the latest.
 _CAPTURE_CHUNK_PERIOD_S = 0.001
 
 
