@@ -85,7 +85,7 @@ class StepTiming:
     executor_message: Optional[str] = None
     failure_check: Optional[str] = None
     # Of perception_s: from the capture stamp to the capture's camera_info at the driver
-    # (the sim bridge's physics lag and rendering); the rest is images to the map.
+    # (the sim bridge rendering its cameras); the rest is images to the map.
     rendered_s: Optional[float] = None
 
 

@@ -292,7 +292,7 @@ class DemoDriver(Node):
                                  ros_interfaces.COMMAND_QOS)
         # When each capture's camera_info came (the bridge publishes it once the capture is
         # rendered, just before its images), by stamp: splits a map's latency into the
-        # bridge's part (physics lag + rendering) and the rest (images to the map).
+        # bridge's part (rendering the cameras) and the rest (images to the map).
         self.rendered_ns: Dict[int, int] = {}
         for camera in load_sim_cameras():
             self.create_subscription(
