@@ -375,26 +375,27 @@ def test_a_suction_request_is_answered_between_the_renders_of_a_slow_capture():
         cameras = len(node.world.cameras)
         assert cameras >= 3
         client = ros.probe.create_client(SetBool, ros_interfaces.SUCTION_SERVICE)
-        assert ros.spin_until(client.service_is_ready)
+        assert ros.spin_until(client.service_is_ready, timeout_s=10.0)
         infos = ros.subscribe(CameraInfo, ros_interfaces.CAMERA_INFO_TOPIC.format(
             camera=node.world.cameras[-1].name), ros_interfaces.SENSOR_QOS)
         render = node.world.render_view
-        sent = []
+        sent, renders = [], []  # renders: (camera index, start) of the slow capture
 
         def slow_render(index, *args, **kwargs):
             if index == 0 and not sent:  # the request goes out as a capture begins
                 sent.append(client.call_async(SetBool.Request(data=False)))
+            if sent:
+                renders.append((index, time.monotonic()))
             time.sleep(slow_render_s)
             return render(index, *args, **kwargs)
         node.world.render_view = slow_render
-        assert ros.spin_until(lambda: sent and sent[0].done() and len(infos) >= 1,
-                              timeout_s=15.0)
+        published_before = len(infos)
+        assert ros.spin_until(lambda: sent and sent[0].done() and len(renders) >= cameras
+                              and len(infos) > published_before, timeout_s=15.0)
         assert sent[0].result().success
-        records = list(node.callback_times)
-        served = next(began for name, began, _ in records if name == 'suction')
-        renders = [began for name, began, _ in records if name == 'render']
-        assert len(renders) >= cameras
-        assert renders[0] < served, 'the request was served before the capture began'
-        assert served < renders[cameras - 1], \
-            f'served {served - renders[0]:.2f} s after the first render, after the last'
+        assert [index for index, _ in renders[:cameras]] == list(range(cameras))
+        served = next(began for name, began, _ in node.callback_times if name == 'suction')
+        assert renders[0][1] < served, 'the request was served before the capture began'
+        assert served < renders[cameras - 1][1], \
+            f'served {served - renders[0][1]:.2f} s after the first render, after the last'
         assert node.busy_before(time.monotonic(), window_s=60.0, min_s=slow_render_s)
