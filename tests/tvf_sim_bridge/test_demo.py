@@ -4,11 +4,13 @@ planner_node in-process, a probe node standing in for perception), and the proto
 step limits."""
 
 import os
+import random
 from xml.etree import ElementTree
 
 import numpy as np
 import pytest
 import rclpy
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from sensor_msgs.msg import Image
@@ -16,7 +18,7 @@ from sensor_msgs.msg import Image
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image
 from tvf_planner.nodes.planner_node import PlannerNode
-from tvf_sim_bridge.tools.demo import (capture_goal, DemoDriver, DemoError,
+from tvf_sim_bridge.tools.demo import (capture_goal, DemoDriver, DemoError, domain_in_use,
                                        FASTDDS_PROFILE_VARIABLE, protocol_limits,
                                        ros_environment)
 
@@ -150,3 +152,16 @@ def test_the_graph_environment_names_a_shared_memory_profile_for_whole_images(mo
     monkeypatch.setenv(variable, '/my/profile.xml')  # the user's own profile is kept
     assert ros_environment(7)[1][variable] == '/my/profile.xml'
     assert variable not in ros_environment(7, large_images=False)[1]
+
+
+def test_a_domain_with_a_node_on_it_is_in_use():
+    domain = random.randint(200, 230)  # away from the test suite's and the benches' 1..101
+    assert not domain_in_use(domain, listen_s=1.0)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = Node('another_graph', context=context)
+    try:
+        assert domain_in_use(domain, listen_s=5.0)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

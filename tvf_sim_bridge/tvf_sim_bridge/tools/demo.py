@@ -80,6 +80,11 @@ STOP_GRACE_S = 5.0
 _SPIN_SLICE_S = 0.02
 FASTDDS_PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 FASTDDS_LARGE_IMAGES_PROFILE = 'fastdds_large_images.xml'
+# A random domain is taken only if no node is heard on it for DOMAIN_PROBE_S (of at most
+# DOMAIN_TRIES domains; the last is taken regardless).
+DOMAIN_PROBE_S = 1.5
+DOMAIN_TRIES = 8
+_DOMAIN_PROBE_NODE = 'tvf_domain_probe'
 
 
 class DemoError(RuntimeError):
@@ -595,22 +600,49 @@ def planner_spec(specs: Sequence[ChildSpec], max_steps: int, max_moves: int = 0
                                    max_moves=max_moves))
 
 
+def domain_in_use(domain_id: int, listen_s: float = DOMAIN_PROBE_S) -> bool:
+    """Whether any ROS node (another graph on this host) is heard on `domain_id` within
+    `listen_s`, with this process's discovery settings."""
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = None
+    try:
+        node = Node(_DOMAIN_PROBE_NODE, context=context)
+        spinner = SingleThreadedExecutor(context=context)
+        spinner.add_node(node)
+        deadline = time.monotonic() + listen_s
+        while time.monotonic() < deadline:
+            spinner.spin_once(timeout_sec=_SPIN_SLICE_S)
+            if any(name != _DOMAIN_PROBE_NODE
+                   for name, _ in node.get_node_names_and_namespaces()):
+                return True
+        return False
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 def ros_environment(domain_id: Optional[int], large_images: bool = True
                     ) -> Tuple[int, Dict[str, str]]:
-    """A private ROS_DOMAIN_ID (random in 1..101 when None) with discovery kept on this
-    host, set in this process's environment; returns it and the children's environment.
+    """A private ROS_DOMAIN_ID with discovery kept on this host, set in this process's
+    environment; returns it and the children's environment. When `domain_id` is None, a
+    random one of 1..101 on which no node is heard (domain_in_use): two graphs on one
+    domain call each other's services (one's show_goal moves the other's arm home).
     With `large_images`, Fast DDS takes tvf_perception's fastdds_large_images.xml (shared
     memory that carries whole camera images) unless FASTRTPS_DEFAULT_PROFILES_FILE names
     a profile already; without, no profile file. Fast DDS reads it once per process, when
     the process's first participant is created."""
-    domain_id = domain_id if domain_id is not None else random.randint(1, 101)
-    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if large_images:
         os.environ.setdefault(FASTDDS_PROFILE_VARIABLE, str(package_config_path(
             'tvf_perception', FASTDDS_LARGE_IMAGES_PROFILE)))
     else:
         os.environ.pop(FASTDDS_PROFILE_VARIABLE, None)
+    if domain_id is None:
+        candidates = random.sample(range(1, 102), DOMAIN_TRIES)
+        domain_id = next((d for d in candidates if not domain_in_use(d)), candidates[-1])
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     return domain_id, dict(os.environ, PYTHONUNBUFFERED='1')
 
 
