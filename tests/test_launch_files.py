@@ -34,6 +34,7 @@ import yaml
 from tests.conftest import REPO_ROOT
 from tvf_perception import launch_nodes, ros_interfaces
 from tvf_perception.config_files import load_parameter_file
+from tvf_perception.workspace import DEFAULT_ROBOT, load_robot_frames
 
 PACKAGES = ('tvf_perception', 'tvf_sim_bridge', 'tvf_executor', 'tvf_planner')
 # (package, executable) of other ROS packages a launch file may start, with the launch
@@ -44,13 +45,26 @@ LAUNCH_FILES = sorted(REPO_ROOT.glob('tvf_*/launch/*.launch.py'))
 REQUIRED_LAUNCH_FILES = {'tvf_sim_bridge/launch/sim_demo.launch.py',
                          'tvf_planner/launch/real_cell.launch.py',
                          'tvf_planner/launch/teleop.launch.py'}
+
+
+def _calibration_for(tmp, values) -> Dict[str, str]:
+    """The simulated cameras in the base frame of the files' robot (sim_cameras.yaml hangs
+    from the simulated Panda's fer_link0)."""
+    data = yaml.safe_load((REPO_ROOT / 'tvf_sim_bridge' / 'config' / 'sim_cameras.yaml')
+                          .read_text())
+    for entry in data['cameras']:
+        entry['parent_frame'] = load_robot_frames(values.get('robot', DEFAULT_ROBOT)).base_frame
+    path = tmp / 'cameras.yaml'
+    path.write_text(yaml.safe_dump(data))
+    return {'calibration_file': str(path)}
+
+
 # Parameters without a default that a launch file always passes as an argument; the value
-# here only lets the node start.
+# here only lets the node start (given the files' values).
 REQUIRED_VALUES = {
-    'perception_node': lambda tmp: {'calibration_file': str(
-        REPO_ROOT / 'tvf_sim_bridge' / 'config' / 'sim_cameras.yaml')},
-    'teleop_node': lambda tmp: {'output_dir': str(tmp), 'task': 'tower'},
-    'sim_bridge_node': lambda tmp: {'camera_rate_hz': 0.0},
+    'perception_node': _calibration_for,
+    'teleop_node': lambda tmp, values: {'output_dir': str(tmp), 'task': 'tower'},
+    'sim_bridge_node': lambda tmp, values: {'camera_rate_hz': 0.0},
 }
 
 
@@ -292,7 +306,7 @@ def test_parameter_files_set_only_declared_parameters(use, tmp_path):
     values = {}
     for package, relative in use.parameter_files:
         values.update(load_parameter_file(REPO_ROOT / package / 'config' / relative, 'any'))
-    required = REQUIRED_VALUES.get(use.executable, lambda tmp: {})(tmp_path)
+    required = REQUIRED_VALUES.get(use.executable, lambda tmp, values: {})(tmp_path, values)
     overrides = [Parameter(name, value=value) for name, value in {**values, **required}.items()]
     context = rclpy.Context()
     rclpy.init(context=context)

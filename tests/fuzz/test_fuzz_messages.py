@@ -14,7 +14,11 @@ from tvf_perception.image_messages import (color_to_rgb, depth_to_metres, Height
                                            image_to_array, ImageEncodingError)
 from tvf_perception.observation import Observation
 from tvf_perception.pick_place_messages import action_of, message_arrays
+from tvf_perception.workspace import load_workspace
 
+# The default arm's base frame (the conftest workspace's), with the other arm's and the
+# pybullet model's base frame among the wrong ones.
+FRAME = load_workspace().frame_id
 ENCODINGS = {'rgb8': (np.uint8, 3), 'bgr8': (np.uint8, 3), 'mono8': (np.uint8, 1),
              '32FC1': (np.float32, 1), '16UC1': (np.uint16, 1)}
 OTHER_ENCODINGS = ['', '64FC1', 'RGB8', 'rgba8', '32FC1 ', 'bayer_rggb8', '\x00']
@@ -126,8 +130,8 @@ def test_heightmap_pairs_fuzz(run_cases):
 
 def _pose_array(rng) -> PoseArray:
     message = PoseArray()
-    message.header.frame_id = ['', 'panda_link0', 'world', 'panda_link0 ', 'x' * 300][
-        int(rng.integers(5))]
+    message.header.frame_id = ['', FRAME, FRAME, 'world', f'{FRAME} ', 'fer_link0',
+                               'panda_link0', 'x' * 300][int(rng.integers(8))]
     for _ in range(int(rng.choice([0, 1, 2, 2, 2, 2, 3]))):
         pose = Pose()
         values = rng.uniform(-1.0, 1.0, 7)

@@ -45,7 +45,10 @@ from tvf_planner.runtime.planning_loop import tip_heights
 from tvf_sim_bridge.sim_bridge_node import SimBridgeNode
 
 SIM_EXECUTOR_PARAMETERS = sim_executor_parameters()
-DESCRIPTION = load_robot_description(robot=SIM_EXECUTOR_PARAMETERS['robot'])
+# The simulated arm: every node of the graph names its frames (fer_link0).
+SIM_ROBOT = SIM_EXECUTOR_PARAMETERS['robot']
+DESCRIPTION = load_robot_description(robot=SIM_ROBOT)
+SIM_WORKSPACE = load_workspace(robot=SIM_ROBOT)
 TRAJECTORY_TOPIC = ros_interfaces.JOINT_TRAJECTORY_TOPIC.format(
     robot_type=DESCRIPTION.robot_type)
 STARTUP_TIMEOUT_S = 30.0
@@ -99,7 +102,7 @@ class Graph:
         self.namespace = namespace
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.workspace = load_workspace()
+        self.workspace = SIM_WORKSPACE
         self._nodes: List[Node] = []
         self._spins: List[Tuple[SingleThreadedExecutor, threading.Thread]] = []
         self.planner: Optional[PlannerNode] = None
@@ -124,7 +127,8 @@ class Graph:
             cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
             self.perception = self._add(PerceptionNode(
                 context=self.context, namespace=namespace,
-                parameter_overrides=[Parameter('calibration_file', value=str(cameras))]))
+                parameter_overrides=[Parameter('calibration_file', value=str(cameras)),
+                                     Parameter('robot', value=SIM_ROBOT)]))
             # The simulator's executor parameters (config/params/executor_sim.yaml): four nodes
             # share one process and two cores here.
             self.executor_node = self._add(ExecutorNode(
@@ -157,6 +161,7 @@ class Graph:
         """A new planner node (the previous one destroyed), spun by its own executor: a node
         destroyed while another thread's executor waits on it breaks that executor."""
         self.stop_planner()
+        parameters.setdefault('robot', SIM_ROBOT)
         node = PlannerNode(context=self.context, namespace=self.namespace, parameter_overrides=[
             Parameter(name, value=value) for name, value in parameters.items()])
         executor = SingleThreadedExecutor(context=self.context)
@@ -179,6 +184,7 @@ class Graph:
     def start_teleop(self, **parameters) -> TeleopNode:
         """A teleop node, spun with the graph until the graph closes: one per graph (it
         answers the clicks and services at their default names)."""
+        parameters.setdefault('robot', SIM_ROBOT)
         return self._add(TeleopNode(
             context=self.context, namespace=self.namespace,
             parameter_overrides=[Parameter(name, value=value)

@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool
 
-from tests.integration.conftest import Recorder, wait_for
+from tests.integration.conftest import Recorder, SIM_WORKSPACE, wait_for
 from tvf_perception import ros_interfaces
 from tvf_perception.pick_place_messages import yaw_of
 from tvf_perception.ros_interfaces import stamp_to_ns as stamp_ns
@@ -53,7 +53,7 @@ class Teleop:
                                       if m.data.startswith('rejected:') and part in m.data),
                                      None), 10.0, f'a rejection with {part!r}')
 
-    def click_world(self, x: float, y: float, frame: str = 'panda_link0') -> None:
+    def click_world(self, x: float, y: float, frame: str = SIM_WORKSPACE.frame_id) -> None:
         message = PointStamped()
         message.header.frame_id = frame
         message.header.stamp = self.node.get_clock().now().to_msg()

@@ -35,14 +35,14 @@ def kinematics():
 
 @pytest.fixture(scope='module')
 def plan(kinematics):
-    command = command_from_poses(GOOD_POSITIONS, GOOD_QUATS, 'panda_link0', WORKSPACE,
+    command = command_from_poses(GOOD_POSITIONS, GOOD_QUATS, WORKSPACE.frame_id, WORKSPACE,
                                  CONFIG.max_tilt_rad)
     return plan_command(command, kinematics.description.home_joint_positions, kinematics,
                         WORKSPACE, CONFIG)
 
 
 # --- commands -----------------------------------------------------------------------------
-@pytest.mark.parametrize('frame', ['', 'panda_link0'])
+@pytest.mark.parametrize('frame', ['', 'fr3_link0'])
 def test_command_from_poses_reads_positions_heights_and_yaws(frame):
     quats = [yaw_quat(0.3), [0.0, 0.0, -math.sin(1.4), -math.cos(1.4)]]  # -q: same rotation
     command = command_from_poses(GOOD_POSITIONS, quats, frame, WORKSPACE, 0.01)
@@ -54,6 +54,9 @@ def test_command_from_poses_reads_positions_heights_and_yaws(frame):
 
 @pytest.mark.parametrize('positions, quats, frame, reason', [
     (GOOD_POSITIONS, GOOD_QUATS, 'world', "frame 'world'"),
+    # The old pybullet name and the other arm's base frame are not the FR3's fr3_link0.
+    (GOOD_POSITIONS, GOOD_QUATS, 'panda_link0', "frame 'panda_link0'.*'fr3_link0'"),
+    (GOOD_POSITIONS, GOOD_QUATS, 'fer_link0', "frame 'fer_link0'.*'fr3_link0'"),
     (GOOD_POSITIONS[:1], GOOD_QUATS[:1], '', r'exactly 2 poses \[pick, place\], got 1'),
     ([GOOD_POSITIONS[0]] * 3, [GOOD_QUATS[0]] * 3, '', 'exactly 2 poses .*, got 3'),
     ([[0.5, math.nan, 0.04], GOOD_POSITIONS[1]], GOOD_QUATS, '', 'pick pose has non-finite'),

@@ -37,6 +37,7 @@ from tvf_perception.ros_interfaces import (COMMAND_QOS, DIAGNOSTICS_TOPIC,
                                            EXECUTOR_RELEASE_SERVICE, EXECUTOR_STATUS_TOPIC,
                                            EXECUTOR_STOP_SERVICE, HAND_POSE_TOPIC,
                                            HEIGHTMAP_HEIGHT_TOPIC, LATCHED_QOS, PICK_PLACE_TOPIC)
+from tvf_perception.workspace import load_workspace
 
 pytestmark = pytest.mark.ros
 
@@ -44,6 +45,8 @@ STATUS_RECORD_QOS = QoSProfile(depth=100, reliability=LATCHED_QOS.reliability,
                                durability=LATCHED_QOS.durability)
 
 DESCRIPTION = load_robot_description()
+# The default robot's (the FR3's) base frame, as franka_description names it.
+BASE_FRAME = load_workspace().frame_id
 LIMITS = DESCRIPTION.joint_limits
 # Generous enough for a loaded 2-core CI machine (the fake robot shares the process and its
 # GIL), short enough to keep the suite fast; the simulator's speeds rather than the
@@ -66,7 +69,7 @@ def pose(x, y, z, yaw=0.0, quat=None) -> Pose:
     return result
 
 
-def command(sec: int, poses, frame_id='panda_link0') -> PoseArray:
+def command(sec: int, poses, frame_id=BASE_FRAME) -> PoseArray:
     message = PoseArray()
     message.header.stamp = Time(sec=sec, nanosec=250)
     message.header.frame_id = frame_id
@@ -245,7 +248,7 @@ def test_pick_and_place_succeeds_and_reports_each_phase(rig, kind):
         # above the tip along the tool axis.
         offset = DESCRIPTION.suction_tool.tip_offset_m
         for hand in harness.hand_poses()[::10]:
-            assert hand.header.frame_id == 'panda_link0'
+            assert hand.header.frame_id == BASE_FRAME
             q = harness.robot.published[(hand.header.stamp.sec, hand.header.stamp.nanosec)]
             tip = kinematics.fk(q)
             position = np.array([hand.pose.position.x, hand.pose.position.y,

@@ -13,7 +13,10 @@ from tvf_perception.fusion import (apply_background_filter, BackgroundFilter,
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import load_workspace
 
-BASE = 'panda_link0'
+# The simulated cameras' arm (the Panda): its base frame fer_link0 is the one of
+# sim_cameras.yaml, and the tiny cameras hang from it too.
+WORKSPACE = load_workspace(robot='panda')
+BASE = WORKSPACE.frame_id
 # Optical frame looking straight down: optical x = base -y, optical y = base -x, z = -z.
 # Entries are exactly 0 and +-1, so heights seen by this camera are exact.
 LOOK_DOWN = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -21,7 +24,7 @@ LOOK_DOWN = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 @pytest.fixture(scope='module')
 def workspace():
-    return load_workspace()
+    return WORKSPACE
 
 
 def tiny_camera(name, rotation, position, width=16, height=12, fx=21.3, fy=20.7,

@@ -21,16 +21,19 @@ from tvf_perception.fusion import (CameraView, fuse_views, load_background_filte
                                    load_robust_fusion)
 from tvf_perception.image_messages import array_to_image, depth_to_metres, image_to_array
 from tvf_perception.perception_node import PerceptionNode
-from tvf_perception.workspace import load_workspace
+from tvf_perception.workspace import load_robot_frames, load_workspace
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.sim_bridge_node import (camera_info_message, depth_to_millimetres, DRIVER_QOS,
                                             SimBridgeNode)
 from tvf_sim_bridge.tasks import load_task
-from tvf_sim_bridge.world import SimWorld
+from tvf_sim_bridge.world import SIM_ROBOT, SimWorld
 
 pytestmark = pytest.mark.ros
 
 SIM_CALIBRATION = str(package_config_path('tvf_sim_bridge', 'sim_cameras.yaml'))
+# The simulated cameras hang from the simulated arm's (the Panda's) base frame, fer_link0.
+SIM_WORKSPACE = load_workspace(robot=SIM_ROBOT)
+SIM_FRAMES = load_robot_frames(SIM_ROBOT)
 STAMP_NS = 1_700_000_000_123_456_789
 
 
@@ -96,6 +99,7 @@ def _images(views, stamp, color_encoding='rgb8', depth_encoding='32FC1'):
 
 
 def _perception(ros, calibration=SIM_CALIBRATION, **parameters):
+    parameters.setdefault('robot', SIM_ROBOT)
     overrides = [Parameter('calibration_file', value=str(calibration))] + [
         Parameter(name, value=value) for name, value in parameters.items()]
     return ros.add_node(PerceptionNode(context=ros.context, parameter_overrides=overrides))
@@ -124,7 +128,7 @@ def _send_corrupted(feed, node, views, corrupt):
 
 
 def _assert_map_equals(color_log, height_log, expected, stamp_ns):
-    workspace = load_workspace()
+    workspace = SIM_WORKSPACE
     color_message, height_message = color_log.latest, height_log.latest
     for message in (color_message, height_message):
         assert message.header.frame_id == workspace.frame_id
@@ -145,7 +149,7 @@ def test_the_heightmap_is_the_fusion_of_the_synchronised_views(ros, views):
         images.update(_images([view], _stamp(index * 3_000_000)))
     feed.send_images(images)
     assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
-    expected = fuse_views(views, load_workspace(), load_background_filter(),
+    expected = fuse_views(views, SIM_WORKSPACE, load_background_filter(),
                           load_robust_fusion())
     assert expected.observation.height_m.max() > 0.07  # two layers of blocks
     _assert_map_equals(color_log, height_log, expected, STAMP_NS)  # the oldest stamp
@@ -160,7 +164,7 @@ def test_bgr8_colour_and_16uc1_millimetre_depth_subscribed_reliably(ros, views):
     quantised = [CameraView(camera=view.camera, color=view.color,
                             depth_m=depth_to_metres(depth_to_millimetres(view.depth_m), '16UC1'))
                  for view in views]
-    expected = fuse_views(quantised, load_workspace(), load_background_filter(),
+    expected = fuse_views(quantised, SIM_WORKSPACE, load_background_filter(),
                           load_robust_fusion())
     _assert_map_equals(color_log, height_log, expected, STAMP_NS)
 
@@ -254,16 +258,32 @@ def test_a_missing_camera_info_is_waited_for_just_after_start(ros, views):
     assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
 
 
+@pytest.mark.parametrize('robot, other', [('fr3', 'panda'), ('panda', 'fr3')])
+def test_the_maps_are_in_the_chosen_robots_base_frame(ros, tmp_path, robot, other):
+    """The simulated cameras moved to `robot`'s base frame: the node starts and names that
+    frame; the same cameras in the other arm's base frame are refused at start."""
+    data = yaml.safe_load(Path(SIM_CALIBRATION).read_text())
+    for name, arm in ((robot, robot), ('other', other)):
+        for entry in data['cameras']:
+            entry['parent_frame'] = load_robot_frames(arm).base_frame
+        (tmp_path / f'{name}.yaml').write_text(yaml.safe_dump(data))
+    node = _perception(ros, tmp_path / f'{robot}.yaml', robot=robot)
+    assert node.workspace.frame_id == load_workspace(robot=robot).frame_id
+    with pytest.raises(ValueError, match=f"parent_frame '{load_workspace(robot=other).frame_id}'"
+                                         f".*robot '{robot}'"):
+        _perception(ros, tmp_path / 'other.yaml', robot=robot)
+
+
 def test_a_calibration_file_is_required(ros):
     with pytest.raises(ValueError, match='calibration_file is required'):
         PerceptionNode(context=ros.context)
 
 
 def _wrist_calibration(tmp_path: Path) -> Path:
-    """The front camera as a camera on panda_hand, its optical frame the hand's own."""
+    """The front camera as a camera on the hand, its optical frame the hand's own."""
     data = yaml.safe_load(Path(SIM_CALIBRATION).read_text())
     entry = dict(data['cameras'][0], camera_name='wrist', frame_id='wrist_optical_frame',
-                 parent_frame='panda_hand',
+                 parent_frame=SIM_FRAMES.hand_frame,
                  pose_in_parent={'position': [0.0, 0.0, 0.0], 'quat_xyzw': [0.0, 0.0, 0.0, 1.0]})
     path = tmp_path / 'wrist.yaml'
     path.write_text(yaml.safe_dump({'cameras': [entry]}))
@@ -294,7 +314,7 @@ def test_a_wrist_camera_takes_the_hand_pose_nearest_its_stamp(ros, views, tmp_pa
     for offset_ns, shift in ((800_000_000, 0.3), (1_010_000_000, 0.0)):
         message = PoseStamped()
         message.header.stamp = _stamp(offset_ns)
-        message.header.frame_id = 'panda_link0'
+        message.header.frame_id = SIM_WORKSPACE.frame_id
         message.pose.position.x = float(position[0]) + shift
         message.pose.position.y, message.pose.position.z = float(position[1]), float(position[2])
         (message.pose.orientation.x, message.pose.orientation.y, message.pose.orientation.z,
@@ -303,7 +323,7 @@ def test_a_wrist_camera_takes_the_hand_pose_nearest_its_stamp(ros, views, tmp_pa
     ros.spin_for(0.1)
     feed.send_images(_images([wrist_view], _stamp(1_000_000_000)))
     assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
-    expected = fuse_views([front], load_workspace(), load_background_filter(),
+    expected = fuse_views([front], SIM_WORKSPACE, load_background_filter(),
                           load_robust_fusion())
     _assert_map_equals(color_log, height_log, expected, STAMP_NS + 1_000_000_000)
 
@@ -335,7 +355,7 @@ def test_a_camera_without_valid_depth_is_left_out_and_named(ros, views, capfd):
     assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=5.0)
     blind = [CameraView(views[0].camera, views[0].color,
                         np.full_like(views[0].depth_m, np.nan))] + list(views[1:])
-    expected = fuse_views(blind, load_workspace(), load_background_filter(),
+    expected = fuse_views(blind, SIM_WORKSPACE, load_background_filter(),
                           load_robust_fusion())
     assert [report.camera for report in expected.skipped] == ['front']
     _assert_map_equals(color_log, height_log, expected, STAMP_NS)

@@ -44,7 +44,7 @@ def scene(renderer):
 
 @pytest.fixture(scope='module')
 def workspace():
-    return load_workspace()
+    return load_workspace(robot='panda')  # sim_cameras.yaml's arm
 
 
 @pytest.fixture(scope='module')

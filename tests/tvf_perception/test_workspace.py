@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import yaml
 
-from tvf_perception.camera import (CameraIntrinsics, load_calibration, parse_camera, pose_matrix,
-                                   quat_xyzw_to_matrix)
+from tvf_perception.camera import (CameraIntrinsics, check_parent_frames, load_calibration,
+                                   parse_camera, pose_matrix, quat_xyzw_to_matrix)
 from tvf_perception.config_files import package_config_path
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
+from tvf_perception.workspace import (load_robot_frames, load_workspace, PickPlace, Pose2D,
+                                      ROBOTS, Workspace, wrap_angle)
 
 
 @pytest.fixture(scope='module')
@@ -30,7 +31,7 @@ def test_default_config_is_the_reference_table(workspace):
     assert (workspace.x_min, workspace.x_max) == (0.25, 0.75)
     assert (workspace.y_min, workspace.y_max) == (-0.25, 0.25)
     assert (workspace.z_min, workspace.z_max) == (0.0, 0.28)
-    assert workspace.frame_id == 'panda_link0'
+    assert workspace.frame_id == 'fr3_link0'  # the default robot's base frame
     assert workspace.shape == (round(0.5 / workspace.pixel_size_m),) * 2
     assert workspace.center == (0.5, 0.0)
 
@@ -147,17 +148,53 @@ def write_yaml(tmp_path, data, name='workspace.yaml'):
     return path
 
 
-GOOD_WORKSPACE = {'frame_id': 'base', 'x_range_m': [0.25, 0.75], 'y_range_m': [-0.25, 0.25],
+FRAMES = {'fr3': {'base_frame': 'base', 'hand_frame': 'hand'},
+          'panda': {'base_frame': 'fer_base', 'hand_frame': 'fer_hand'}}
+GOOD_WORKSPACE = {'robot_frames': FRAMES, 'x_range_m': [0.25, 0.75], 'y_range_m': [-0.25, 0.25],
                   'z_range_m': [0.0, 0.28], 'pixel_size_m': 0.003125}
 
 
 def test_load_workspace_from_a_file(tmp_path):
     assert load_workspace(write_yaml(tmp_path, GOOD_WORKSPACE)) == make_workspace()
+    assert load_workspace(write_yaml(tmp_path, GOOD_WORKSPACE), robot='panda') == \
+        make_workspace(frame_id='fer_base')
+
+
+# franka_description's link names on ROS 2 Jazzy: <robot_type>_link0 and <robot_type>_hand,
+# robot_type fr3 for the FR3 and fer for the Panda.
+@pytest.mark.parametrize('robot, base, hand', [('fr3', 'fr3_link0', 'fr3_hand'),
+                                               ('panda', 'fer_link0', 'fer_hand')])
+def test_the_base_frame_follows_the_robot(robot, base, hand):
+    assert load_workspace(robot=robot).frame_id == base
+    frames = load_robot_frames(robot)
+    assert (frames.base_frame, frames.hand_frame) == (base, hand)
+
+
+def test_every_robot_has_frames_and_an_unknown_robot_is_refused():
+    assert {load_workspace(robot=robot).frame_id for robot in ROBOTS} == \
+        {'fr3_link0', 'fer_link0'}
+    with pytest.raises(ValueError, match=r"unknown robot 'ur5'.*\['fr3', 'panda'\]"):
+        load_workspace(robot='ur5')
+
+
+@pytest.mark.parametrize('frames', [
+    {'fr3': FRAMES['fr3']},  # no panda entry
+    dict(FRAMES, panda={'base_frame': 'fer_base'}),
+    dict(FRAMES, panda={'base_frame': 'x', 'hand_frame': 'x'}),
+    dict(FRAMES, panda={'base_frame': '', 'hand_frame': 'h'}),
+    dict(FRAMES, panda={'base_frame': 'b ', 'hand_frame': 'h'}),
+    'fer_link0',
+])
+def test_load_workspace_rejects_bad_robot_frames(tmp_path, frames):
+    path = write_yaml(tmp_path, dict(GOOD_WORKSPACE, robot_frames=frames))
+    with pytest.raises(ValueError, match='workspace.yaml.*robot_frames'):
+        load_workspace(path, robot='panda')
 
 
 @pytest.mark.parametrize('data', [
     {key: value for key, value in GOOD_WORKSPACE.items() if key != 'pixel_size_m'},
     dict(GOOD_WORKSPACE, extra=1),
+    dict({k: v for k, v in GOOD_WORKSPACE.items() if k != 'robot_frames'}, frame_id='base'),
     dict(GOOD_WORKSPACE, x_range_m=[0.25]),
     dict(GOOD_WORKSPACE, x_range_m=['a', 'b']),
     dict(GOOD_WORKSPACE, z_range_m=[0.3, 0.0]),
@@ -232,7 +269,8 @@ def test_sim_calibration_matches_the_reference(sim_cameras, workspace):
         k = camera.intrinsics
         assert (k.width, k.height, k.fx, k.fy, k.cx, k.cy) == (640, 480, 450, 450, 320, 240)
         assert camera.depth_range_m == (0.01, 10.0)
-        assert camera.parent_frame == workspace.frame_id
+        # Fixed in the simulated arm's (the Panda's) base frame.
+        assert camera.parent_frame == load_workspace(robot='panda').frame_id == 'fer_link0'
         pose = camera.optical_in_base()
         np.testing.assert_allclose(pose[:3, 3], positions[camera.name])
         np.testing.assert_allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-9)
@@ -264,6 +302,20 @@ def test_with_parent_pose_resolves_a_wrist_camera(sim_cameras):
     np.testing.assert_allclose(resolved.optical_in_base(),
                                hand_in_base @ camera.optical_in_parent)
     assert camera.parent_frame == 'panda_hand'  # frozen: the original is unchanged
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_cameras_hang_from_the_robots_base_or_hand_frame(sim_cameras, robot):
+    frames = load_robot_frames(robot)
+    fixed = replace(sim_cameras[0], parent_frame=frames.base_frame)
+    wrist = replace(sim_cameras[1], parent_frame=frames.hand_frame)
+    check_parent_frames([fixed, wrist], frames, 'cell.yaml', robot)
+    other = 'fer_link0' if robot == 'fr3' else 'fr3_link0'
+    for parent in (other, 'panda_link0', 'panda_hand', f'{frames.base_frame[:-1]}8'):
+        with pytest.raises(ValueError, match=f"cell.yaml: camera 'left' has parent_frame "
+                                             f"'{parent}'.*robot '{robot}'"):
+            check_parent_frames([fixed, replace(wrist, parent_frame=parent)], frames,
+                                'cell.yaml', robot)
 
 
 def good_camera_entry(**changes):

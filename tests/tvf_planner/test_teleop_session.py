@@ -17,7 +17,7 @@ import pytest
 
 from tests.tvf_planner.conftest import block_box, render
 from tvf_executor.status import ExecutorReport
-from tvf_perception.workspace import Pose2D
+from tvf_perception.workspace import load_workspace, Pose2D
 from tvf_planner.learning.dataset import (episode_path, EpisodeStep, list_episodes, read_episode,
                                           write_episode)
 from tvf_planner.runtime.planning_loop import tip_heights
@@ -26,7 +26,7 @@ from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickS
                                         TeleopRejected, TeleopSession)
 
 NS = 1_000_000_000
-FRAME = 'panda_link0'
+FRAME = load_workspace().frame_id  # the default arm's (FR3's) base frame
 BLOCK_A = (0.40, 0.10, 0.02, 0.0)  # x, y, centre z, yaw
 BLOCK_B = (0.60, -0.10, 0.02, 0.0)
 PICK_A, PLACE_A = (0.40, 0.10), (0.55, 0.05)

@@ -1,5 +1,6 @@
 """The pybullet world: scenes, the pick-and-place primitive, suction, and perception."""
 
+from dataclasses import replace
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.scene import (block_footprint, footprint_inside, footprints_overlap,
                                   sample_scene, SCENE_CLEARANCE_M, SCENE_MARGIN_M,
                                   tile_footprints)
+from tvf_sim_bridge.sim_cameras import load_sim_cameras
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld
 
@@ -244,7 +246,23 @@ def test_render_views_gives_full_rgbd_images(world):
 
 def test_the_simulated_arm_takes_the_chosen_robots_names_and_limits(world):
     assert world.joint_names == tuple(f'fer_joint{j}' for j in range(1, 8))  # the default
-    with SimWorld(robot='fr3') as fr3:
+    # sim_cameras.yaml hangs from the simulated Panda's fer_link0: for the FR3 the same
+    # cameras in fr3_link0, and one on its hand (the model's panda_hand).
+    front, left = load_sim_cameras()[:2]
+    cameras = [replace(front, parent_frame='fr3_link0'),
+               replace(left, parent_frame='fr3_hand', optical_in_parent=np.eye(4))]
+    with pytest.raises(ValueError, match="'fer_link0' is neither the base frame 'fr3_link0' "
+                                         "nor the hand frame 'fr3_hand' of robot 'fr3'"):
+        SimWorld(robot='fr3')
+    with SimWorld(robot='fr3', cameras=cameras) as fr3:
+        assert fr3.workspace.frame_id == 'fr3_link0'
+        views = fr3.render_views(workspace_only=False)
+        state = p.getLinkState(fr3._robot_id, fr3._link_index['panda_hand'],
+                               computeForwardKinematics=True, physicsClientId=fr3.client_id)
+        hand = np.eye(4)
+        hand[:3, :3] = np.reshape(p.getMatrixFromQuaternion(state[5]), (3, 3))
+        hand[:3, 3] = state[4]
+        np.testing.assert_allclose(views[1].camera.optical_in_base(), hand, atol=1e-9)
         assert fr3.joint_names == tuple(f'fr3_joint{j}' for j in range(1, 8))
         assert fr3.robot.joint_limits.position_min[5] == pytest.approx(0.5445)
         # The same pybullet Panda underneath, starting at the shared home pose (tip at

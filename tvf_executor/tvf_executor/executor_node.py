@@ -147,11 +147,9 @@ class ExecutorNode(Node):
             raise ValueError(f'status_period_s must be positive, got {status_period_s}')
         if robot not in ROBOTS:
             raise ValueError(f'parameter robot must be one of {list(ROBOTS)}, got {robot!r}')
-        self.workspace = load_workspace(workspace_file or None)
+        # Commands, the status and the hand pose are in the chosen arm's base frame.
+        self.workspace = load_workspace(workspace_file or None, robot=robot)
         self.description = load_robot_description(robot_file or None, robot=robot)
-        if self.description.base_frame != self.workspace.frame_id:
-            raise ValueError(f'robot base frame {self.description.base_frame!r} differs from '
-                             f'the workspace frame {self.workspace.frame_id!r}')
         if self.config.max_tip_speed_m_s >= self.description.cartesian_speed_max_m_s:
             raise ValueError(f'max_tip_speed_m_s {self.config.max_tip_speed_m_s} m/s is not '
                              f'below the {robot} limit '
@@ -264,7 +262,7 @@ class ExecutorNode(Node):
                                       self.description.suction_tool.tip_offset_m)
         pose = PoseStamped()
         pose.header.stamp = message.header.stamp
-        pose.header.frame_id = self.description.base_frame
+        pose.header.frame_id = self.workspace.frame_id
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
             float(v) for v in hand[:3, 3])
         (pose.pose.orientation.x, pose.pose.orientation.y, pose.pose.orientation.z,

@@ -4,7 +4,10 @@ One file per supported arm, chosen by name (the nodes' `robot` parameter): `fr3`
 Research 3, franka_ros2 joint names fr3_joint1..7) and `panda` (Franka Emika Panda, robot
 type `fer`, fer_joint1..7). Both arms share one kinematic model (the pybullet Panda URDF),
 whose own joint names (`model_joint_names`) are mapped to the names on the wire
-(`arm_joint_names`) by position.
+(`arm_joint_names`) by position. The model's base link (panda_link0) is the arm's base frame
+and its `tool_mount_link` (panda_hand) the arm's hand frame; their names on the wire
+(fr3_link0, fr3_hand; fer_link0, fer_hand) are the workspace file's `robot_frames`, read by
+tvf_perception.workspace.load_robot_frames, the one owner of frame names.
 """
 
 from dataclasses import dataclass
@@ -15,6 +18,10 @@ import numpy as np
 import yaml
 
 from tvf_perception.config_files import package_config_path
+from tvf_perception.workspace import DEFAULT_ROBOT, ROBOTS
+
+__all__ = ['DEFAULT_ROBOT', 'JointLimits', 'load_robot_description', 'RobotDescription',
+           'robot_description_path', 'ROBOTS', 'SuctionTool']
 
 
 @dataclass(frozen=True)
@@ -51,11 +58,6 @@ class SuctionTool:
     tip_length_m: float
 
 
-# The arms with a shipped description; the real-robot default is the current Franka arm.
-ROBOTS = ('fr3', 'panda')
-DEFAULT_ROBOT = 'fr3'
-
-
 @dataclass(frozen=True)
 class RobotDescription:
     """robot_type: franka_ros2's name of the arm (fr3, fer), which names its joints and its
@@ -63,7 +65,6 @@ class RobotDescription:
     them; model_joint_names: the same joints in the kinematic model, in the same order."""
 
     robot_type: str
-    base_frame: str
     arm_joint_names: Tuple[str, ...]
     model_joint_names: Tuple[str, ...]
     tool_mount_link: str
@@ -90,7 +91,6 @@ def load_robot_description(path: Optional[Union[str, Path]] = None,
         tool = data['suction_tool']
         description = RobotDescription(
             robot_type=str(data['robot_type']),
-            base_frame=str(data['base_frame']),
             arm_joint_names=tuple(str(n) for n in data['arm_joint_names']),
             model_joint_names=tuple(str(n) for n in data['model_joint_names']),
             tool_mount_link=str(data['tool_mount_link']),

@@ -17,6 +17,8 @@ def generate_launch_description():
         namespace_argument(),
         DeclareLaunchArgument('calibration_file',
                               description='camera calibration YAML of this cell'),
+        DeclareLaunchArgument('robot', default_value='fr3', description='fr3 or panda'),
         cell_node('perception_node',
-                  values={'calibration_file': LaunchConfiguration('calibration_file')}),
+                  values={'calibration_file': LaunchConfiguration('calibration_file'),
+                          'robot': LaunchConfiguration('robot')}),
     ])

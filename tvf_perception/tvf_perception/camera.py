@@ -15,6 +15,8 @@ from typing import List, Tuple, Union
 import numpy as np
 import yaml
 
+from tvf_perception.workspace import RobotFrames
+
 _KNOWN_CAMERA_FIELDS = {
     'camera_name', 'frame_id', 'image_width', 'image_height', 'camera_matrix',
     'distortion_model', 'distortion_coefficients', 'depth_range_m', 'parent_frame',
@@ -170,3 +172,17 @@ def load_calibration(path: Union[str, Path]) -> List[CameraModel]:
     if len(set(names)) != len(names):
         raise ValueError(f'{path}: camera names must be unique, got {names}')
     return cameras
+
+
+def check_parent_frames(cameras: List[CameraModel], frames: RobotFrames, source: str,
+                        robot: str) -> None:
+    """Refuse (ValueError, one line) a camera whose parent is neither the arm's base frame
+    (a fixed camera) nor its hand frame (a wrist camera): a calibration made for another
+    arm, or against another link, would put every point in the wrong place."""
+    for camera in cameras:
+        if camera.parent_frame not in (frames.base_frame, frames.hand_frame):
+            raise ValueError(
+                f'{source}: camera {camera.name!r} has parent_frame {camera.parent_frame!r}, '
+                f'neither the base frame {frames.base_frame!r} nor the hand frame '
+                f'{frames.hand_frame!r} of robot {robot!r} (check the robot parameter, or '
+                f'import the calibration again with tvf-import-calibration --robot {robot})')

@@ -24,11 +24,13 @@ also holds the extrinsics the fusion needs, so it is the one source of truth and
 whose camera_info disagrees with it is reported (its images do not fit the calibration)
 rather than silently followed.
 
-A camera whose parent frame is not the workspace (base) frame rides on the arm: its pose at
-capture time comes from geometry_msgs/PoseStamped on `hand_pose_topic` (the pose of that
-parent link in the base frame, which the executor publishes from joint states). The pose
-nearest the camera's colour stamp, within `hand_pose_tolerance_s`, is used; without one the
-set is skipped. All such cameras must share one parent frame.
+The base frame follows the parameter `robot` (fr3: fr3_link0, panda: fer_link0; see
+tvf_perception.workspace). A camera's parent frame is that base frame (a fixed camera) or
+the arm's hand frame (fr3_hand, fer_hand); any other parent is refused at start. A camera on
+the hand rides on the arm: its pose at capture time comes from geometry_msgs/PoseStamped on
+`hand_pose_topic` (the pose of the hand in the base frame, which the executor publishes from
+joint states). The pose nearest the camera's colour stamp, within `hand_pose_tolerance_s`,
+is used; without one the set is skipped.
 
 For `camera_info_grace_s` after start, a set that lacks a camera_info is skipped quietly
 (the camera_info topics may be discovered after the image topics); after that, it is an
@@ -70,7 +72,7 @@ from std_srvs.srv import Trigger
 from tvf_perception import ros_interfaces
 from tvf_perception.calibration_check import (check_views, ERROR, OK, refine_camera,
                                               SelfCheckConfig, write_refined_calibration)
-from tvf_perception.camera import CameraModel, load_calibration, pose_matrix
+from tvf_perception.camera import CameraModel, check_parent_frames, load_calibration, pose_matrix
 from tvf_perception.frame_sync import FrameSync, StampedHistory, SyncedSet
 from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
                                    load_background_filter, load_robust_fusion, RobustFusionConfig)
@@ -80,7 +82,7 @@ from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK, LEVEL
                                         NodeHealth)
 from tvf_perception.node_health_messages import diagnostic_status, NodeHealthPublisher
 from tvf_perception.node_main import read_only_parameters, run_node
-from tvf_perception.workspace import load_workspace
+from tvf_perception.workspace import DEFAULT_ROBOT, load_robot_frames, load_workspace
 
 # camera_info's K may differ from the calibration's by float rounding only.
 K_TOLERANCE_PX = 1e-3
@@ -131,6 +133,7 @@ class PerceptionNode(Node):
 
         calibration_file = str(declare('calibration_file', ''))
         workspace_file = str(declare('workspace_file', ''))
+        robot = str(declare('robot', DEFAULT_ROBOT))
         color_topic = declare('color_topic', ros_interfaces.CAMERA_COLOR_TOPIC)
         depth_topic = declare('depth_topic', ros_interfaces.CAMERA_DEPTH_TOPIC)
         info_topic = declare('camera_info_topic', ros_interfaces.CAMERA_INFO_TOPIC)
@@ -176,13 +179,14 @@ class PerceptionNode(Node):
         self._check_pending = self_check_on_start
         self._last_views: Optional[List[CameraView]] = None
         self.last_checks = []
-        self.workspace = load_workspace(workspace_file or None)
+        # The maps are in the chosen arm's base frame; a camera hangs from it (fixed) or
+        # from the arm's hand frame (wrist), whose pose comes on the hand pose topic.
+        self.workspace = load_workspace(workspace_file or None, robot=robot)
+        check_parent_frames(self.cameras, load_robot_frames(robot, workspace_file or None),
+                            calibration_file, robot)
         self.background = BackgroundFilter(min_height_m=min_height_m, min_value=min_value)
         base = self.workspace.frame_id
         wrist_parents = sorted({c.parent_frame for c in self.cameras if c.parent_frame != base})
-        if len(wrist_parents) > 1:
-            raise ValueError(f'{calibration_file}: cameras not fixed in {base!r} must share one '
-                             f'parent frame (one hand pose topic), got {wrist_parents}')
         self._sync = FrameSync([(c.name, kind) for c in self.cameras for kind in (_COLOR, _DEPTH)],
                                tolerance_ns=int(round(sync_tolerance_s * ros_interfaces.NS_PER_S)),
                                queue_size=sync_queue_size)

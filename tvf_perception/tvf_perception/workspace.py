@@ -1,8 +1,11 @@
 """The tabletop workspace: bounds, heightmap grid and the pixel <-> world mapping.
 
-This module is the one owner of that geometry. Every package (perception, planner,
-executor, sim bridge) builds its `Workspace` from `config/workspace.yaml` through
-`load_workspace()` and maps between pixels and the base frame only through it.
+This module is the one owner of that geometry and of the arm's frame names. Every package
+(perception, planner, executor, sim bridge) builds its `Workspace` from
+`config/workspace.yaml` through `load_workspace(robot=...)` and maps between pixels and the
+base frame only through it. The base frame's name follows the arm (`robot`: fr3_link0 for
+the FR3, fer_link0 for the Panda, as franka_ros2 names them); `load_robot_frames` gives it
+with the hand frame that wrist cameras hang from.
 
 Pixel convention (a top-down view with the robot at the bottom of the image):
     row grows as x decreases (x_max is row 0), col grows as y decreases (y_max is col 0).
@@ -22,6 +25,11 @@ import numpy as np
 import yaml
 
 from tvf_perception.config_files import package_config_path
+
+# The arms with a shipped description (tvf_executor/config/robots/<robot>.yaml) and frames
+# (config/workspace.yaml); the real-robot default is the current Franka arm.
+ROBOTS = ('fr3', 'panda')
+DEFAULT_ROBOT = 'fr3'
 
 # The blocks of every task: cubes of this side, whose yaw matters only modulo a quarter turn.
 BLOCK_SIZE_M = 0.04
@@ -162,21 +170,58 @@ class Workspace:
         return self.world_to_pixel(pose.x, pose.y)
 
 
-def load_workspace(path: Optional[Union[str, Path]] = None) -> Workspace:
-    """Read the workspace from YAML (default: tvf_perception's config/workspace.yaml)."""
+@dataclass(frozen=True)
+class RobotFrames:
+    """The frames of one arm on the wire: the base frame and the hand (wrist-camera parent)."""
+
+    base_frame: str
+    hand_frame: str
+
+
+def _read_workspace_file(path: Optional[Union[str, Path]]) -> Tuple[Path, dict]:
     path = Path(path) if path is not None else package_config_path(
         'tvf_perception', 'workspace.yaml')
     try:
         data = yaml.safe_load(Path(path).read_text())
     except (OSError, yaml.YAMLError) as error:
         raise ValueError(f'{path}: cannot read workspace config: {error}') from error
-    expected = {'frame_id', 'x_range_m', 'y_range_m', 'z_range_m', 'pixel_size_m'}
+    expected = {'robot_frames', 'x_range_m', 'y_range_m', 'z_range_m', 'pixel_size_m'}
     if not isinstance(data, dict) or set(data) != expected:
         got = sorted(data) if isinstance(data, dict) else type(data).__name__
         raise ValueError(f'{path}: workspace config needs exactly {sorted(expected)}, got {got}')
+    return path, data
+
+
+def _robot_frames(path: Path, data: dict, robot: str) -> RobotFrames:
+    if robot not in ROBOTS:
+        raise ValueError(f'unknown robot {robot!r}: expected one of {list(ROBOTS)}')
+    frames = data['robot_frames']
+    entry = frames.get(robot) if isinstance(frames, dict) else None
+    if not isinstance(entry, dict) or set(entry) != {'base_frame', 'hand_frame'} or \
+            not all(isinstance(v, str) and v and v.strip() == v for v in entry.values()):
+        raise ValueError(f'{path}: robot_frames needs {robot}: {{base_frame: ..., '
+                         f'hand_frame: ...}} (two non-empty names), got {entry!r}')
+    if entry['base_frame'] == entry['hand_frame']:
+        raise ValueError(f'{path}: robot_frames.{robot}: base_frame and hand_frame are one '
+                         f'name {entry["base_frame"]!r}')
+    return RobotFrames(entry['base_frame'], entry['hand_frame'])
+
+
+def load_robot_frames(robot: str = DEFAULT_ROBOT,
+                      path: Optional[Union[str, Path]] = None) -> RobotFrames:
+    """The base and hand frames of `robot` (one of ROBOTS) from the workspace file."""
+    return _robot_frames(*_read_workspace_file(path), robot)
+
+
+def load_workspace(path: Optional[Union[str, Path]] = None,
+                   robot: str = DEFAULT_ROBOT) -> Workspace:
+    """Read the workspace from YAML (default: tvf_perception's config/workspace.yaml); its
+    frame is the base frame of `robot`."""
+    path, data = _read_workspace_file(path)
+    frames = _robot_frames(path, data, robot)
     try:
         return Workspace(
-            frame_id=str(data['frame_id']),
+            frame_id=frames.base_frame,
             x_min=float(data['x_range_m'][0]), x_max=float(data['x_range_m'][1]),
             y_min=float(data['y_range_m'][0]), y_max=float(data['y_range_m'][1]),
             z_min=float(data['z_range_m'][0]), z_max=float(data['z_range_m'][1]),

@@ -2,7 +2,8 @@
 # file is: ROS camera_calibration intrinsics plus the optical frame's pose (z forward,
 # x right, y down) in its parent frame. Orientations are Ravens' Euler angles
 # front (pi/4, pi, -pi/2), left (pi/4.5, pi, pi/4), right (pi/4.5, pi, 3 pi/4)
-# turned into quaternions.
+# turned into quaternions. The parent is the simulated Panda's base frame (fer_link0, robot
+# panda); a simulated FR3 (robot fr3) needs a copy with fr3_link0.
 cameras:
   - camera_name: front
     frame_id: front_camera_optical_frame
@@ -12,7 +13,7 @@ cameras:
     distortion_model: plumb_bob
     distortion_coefficients: {rows: 1, cols: 5, data: [0.0, 0.0, 0.0, 0.0, 0.0]}
     depth_range_m: [0.01, 10.0]
-    parent_frame: panda_link0
+    parent_frame: fer_link0
     pose_in_parent:
       position: [1.0, 0.0, 0.75]
       quat_xyzw: [0.653281482438, 0.653281482438, -0.270598050073, -0.270598050073]
@@ -24,7 +25,7 @@ cameras:
     distortion_model: plumb_bob
     distortion_coefficients: {rows: 1, cols: 5, data: [0.0, 0.0, 0.0, 0.0, 0.0]}
     depth_range_m: [0.01, 10.0]
-    parent_frame: panda_link0
+    parent_frame: fer_link0
     pose_in_parent:
       position: [0.0, 0.5, 0.75]
       quat_xyzw: [-0.35960479749, 0.868162779196, -0.315985410125, 0.130885442386]
@@ -36,7 +37,7 @@ cameras:
     distortion_model: plumb_bob
     distortion_coefficients: {rows: 1, cols: 5, data: [0.0, 0.0, 0.0, 0.0, 0.0]}
     depth_range_m: [0.01, 10.0]
-    parent_frame: panda_link0
+    parent_frame: fer_link0
     pose_in_parent:
       position: [0.0, -0.5, 0.75]
       quat_xyzw: [-0.868162779196, 0.35960479749, -0.130885442386, 0.315985410125]

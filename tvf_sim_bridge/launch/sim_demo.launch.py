@@ -25,5 +25,5 @@ def generate_launch_description():
                                              'seed': LaunchConfiguration('seed')}),
         cell_node('perception_node', sim=True),
         cell_node('executor_node', sim=True),
-        cell_node('planner_node', values={'policy': LaunchConfiguration('policy')}),
+        cell_node('planner_node', sim=True, values={'policy': LaunchConfiguration('policy')}),
     ])

@@ -2,7 +2,10 @@
 
 One `SimWorld` owns one pybullet DIRECT client (every call passes its id) and is
 deterministic for a seed: the same task and the same `np.random.Generator` state give the
-same scene and the same outcomes. The table top is z = 0 of the base frame (panda_link0).
+same scene and the same outcomes. The table top is z = 0 of the base frame: the pybullet
+model's panda_link0, named on the wire as the chosen arm names it (fer_link0 for the Panda,
+fr3_link0 for the FR3: tvf_perception.workspace.load_robot_frames); a camera on the arm's
+hand frame (fer_hand, fr3_hand) rides on the model's tool mount link (panda_hand).
 
 Two ways to act on the world:
 - `pick_and_place(action)`, the data-generation primitive, moves a block without the arm;
@@ -30,8 +33,8 @@ from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, Fus
                                    load_background_filter, load_robust_fusion, RobustFusionConfig)
 from tvf_perception.temporal_filter import (load_temporal_filter, TemporalDepthFilter,
                                             TemporalFilterConfig)
-from tvf_perception.workspace import (BLOCK_SIZE_M, load_workspace, PickPlace, Pose2D, Workspace,
-                                      wrap_angle)
+from tvf_perception.workspace import (BLOCK_SIZE_M, load_robot_frames, load_workspace, PickPlace,
+                                      Pose2D, Workspace, wrap_angle)
 from tvf_sim_bridge.metrics import PlacementScore, score_placement
 from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.scene import sample_scene
@@ -108,7 +111,8 @@ class SimWorld:
         """`robust`: the fusion's RobustFusionConfig, None for the exact max-height fusion,
         or 'config' (default) for what tvf_perception's perception.yaml says."""
         self._robot_name = robot
-        self.workspace = workspace if workspace is not None else load_workspace()
+        self.frames = load_robot_frames(robot)
+        self.workspace = workspace if workspace is not None else load_workspace(robot=robot)
         self.cameras: List[CameraModel] = list(cameras) if cameras is not None \
             else load_sim_cameras()
         if not self.cameras:
@@ -251,10 +255,16 @@ class SimWorld:
         """None for a camera fixed in the base frame, else the robot link it rides on."""
         if camera.parent_frame == self.workspace.frame_id:
             return None
-        if self._robot_id is not None and camera.parent_frame in self._link_index:
-            return self._link_index[camera.parent_frame]
+        # The arm's hand frame on the wire is the model's tool mount link; the model's own
+        # link names serve too (simulator-only camera files).
+        if self._robot_id is not None:
+            link = self.robot.tool_mount_link if camera.parent_frame == self.frames.hand_frame \
+                else camera.parent_frame
+            if link in self._link_index:
+                return self._link_index[link]
         raise ValueError(f'camera {camera.name!r}: parent frame {camera.parent_frame!r} is '
-                         f'neither the base frame {self.workspace.frame_id!r} nor a robot link')
+                         f'neither the base frame {self.workspace.frame_id!r} nor the hand '
+                         f'frame {self.frames.hand_frame!r} of robot {self._robot_name!r}')
 
     def _go_home(self) -> None:
         client = self.client_id

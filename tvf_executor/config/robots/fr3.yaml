@@ -1,7 +1,6 @@
 # The Franka Research 3 (franka_ros2 robot_type `fr3`) with a suction cup, read through
 # tvf_executor.robot.load_robot_description(robot='fr3').
 robot_type: fr3
-base_frame: panda_link0
 # The names on the wire (JointTrajectory, JointState): franka_ros2's <robot_type>_joint1..7
 # (prefix them, e.g. left_fr3_joint1, by copying this file for an arm_prefix).
 arm_joint_names: [fr3_joint1, fr3_joint2, fr3_joint3, fr3_joint4, fr3_joint5, fr3_joint6,
@@ -10,6 +9,8 @@ arm_joint_names: [fr3_joint1, fr3_joint2, fr3_joint3, fr3_joint4, fr3_joint5, fr
 # joint axes), so the pybullet Panda model serves for FK/IK; only names and limits differ.
 model_joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5,
                     panda_joint6, panda_joint7]
+# The model's link the suction tool is mounted on: the arm's hand frame
+# (tvf_perception/config/workspace.yaml robot_frames), whose pose the executor publishes.
 tool_mount_link: panda_hand
 suction_tool:
   # As for the Panda (robots/panda.yaml): measure and set the real cup's offset.

@@ -2,14 +2,14 @@
 # the arm that the executor (IK, trajectories, limit checks) and the sim bridge (pybullet
 # model) both read through tvf_executor.robot.load_robot_description(robot='panda').
 robot_type: fer
-base_frame: panda_link0
 # The names on the wire (JointTrajectory, JointState): franka_ros2's <robot_type>_joint1..7.
 arm_joint_names: [fer_joint1, fer_joint2, fer_joint3, fer_joint4, fer_joint5, fer_joint6,
                   fer_joint7]
 # The same joints in the kinematic model (pybullet_data franka_panda/panda.urdf), in order.
 model_joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5,
                     panda_joint6, panda_joint7]
-# Link of the model the suction tool is mounted on.
+# The model's link the suction tool is mounted on: the arm's hand frame
+# (tvf_perception/config/workspace.yaml robot_frames), whose pose the executor publishes.
 tool_mount_link: panda_hand
 suction_tool:
   # The suction tip (the point that touches a block's top) lies this far below the

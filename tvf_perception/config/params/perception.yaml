@@ -3,6 +3,9 @@
 # has no default: the launch files pass it (the cell's camera calibration YAML).
 /**:
   ros__parameters:
+    # fr3 or panda: the arm, whose base frame (fr3_link0, fer_link0) the maps are in and
+    # every fixed camera's parent_frame must be (a wrist camera's: fr3_hand, fer_hand).
+    robot: fr3
     # Empty: tvf_perception's config/workspace.yaml.
     workspace_file: ''
     # Relative names (`-r __ns:=/cell1` moves them); `{camera}` is each calibrated

@@ -2,5 +2,7 @@
 # passes tvf_sim_bridge's config/sim_cameras.yaml as calibration_file.
 /**:
   ros__parameters:
+    # The simulated arm (as executor_sim.yaml); sim_cameras.yaml hangs from fer_link0.
+    robot: panda
     # Between processes only reliable delivery gets megabyte images through.
     reliable_images: true

@@ -3,6 +3,9 @@
 # left to their defaults: the shipped models in share/tvf_planner/models.
 /**:
   ros__parameters:
+    # fr3 or panda, as the executor's: commands are sent in its base frame (fr3_link0,
+    # fer_link0).
+    robot: fr3
     # tvf-large, tvf-small, gctn (or oracle, in simulation only).
     policy: tvf-large
     # 0: the policy's own K and depth.

@@ -3,6 +3,8 @@
 # task have no default: the teleop launch file passes them.
 /**:
   ros__parameters:
+    # fr3 or panda, as the executor's: clicks and commands are in its base frame.
+    robot: fr3
     split: train
     # -1: the next free episode number.
     seed: -1

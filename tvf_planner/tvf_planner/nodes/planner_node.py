@@ -64,7 +64,7 @@ from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
 from tvf_perception.observation import Observation
 from tvf_perception.pick_place_messages import action_of
-from tvf_perception.workspace import load_workspace, PickPlace
+from tvf_perception.workspace import DEFAULT_ROBOT, load_workspace, PickPlace
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.nodes import commanding
 from tvf_planner.nodes.commanding import COMMANDING_TOPICS
@@ -73,7 +73,8 @@ from tvf_planner.runtime.plan_markers import (alternatives_of, clear_markers, Ma
 from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, HeightConfig,
                                                LoopConfig, PLAN, planner_health, PlanningLoop,
                                                tip_heights, TipHeights, WAIT)
-from tvf_planner.search.policies import load_policy, NoActionError, POLICY_NAMES
+from tvf_planner.search.policies import (load_policy, models_needed, NoActionError,
+                                         POLICY_NAMES)
 
 _THROTTLE_S = commanding.THROTTLE_S
 # While running, what the loop waits for is logged this often.
@@ -130,6 +131,7 @@ class PlannerNode(Node):
         goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.0))
         goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
         workspace_file = str(declare('workspace_file', ''))
+        robot = str(declare('robot', DEFAULT_ROBOT))  # names the base frame of commands
         topics = {name: str(declare(name, default)) for name, default in COMMANDING_TOPICS + (
             ('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC),
             ('imagined_color_topic', ros_interfaces.IMAGINED_COLOR_TOPIC),
@@ -151,7 +153,7 @@ class PlannerNode(Node):
                             ('decide_period_s', decide_period_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f'parameter {name} must be positive, got {value}')
-        self.workspace = load_workspace(workspace_file or None)
+        self.workspace = load_workspace(workspace_file or None, robot=robot)
         self.heights = heights
         self.loop = PlanningLoop(
             LoopConfig(max_steps=max_steps, command_ack_timeout_s=ack_timeout_s,
@@ -184,9 +186,11 @@ class PlannerNode(Node):
                                           diagnostics_period_s)
         self.create_timer(decide_period_s, self._on_decide)
         self._set_status(STATUS_WAITING)
+        paths = {'gctn': gctn_path, 'vf': vf_path}
+        models = ', '.join(f'{kind} {paths[kind]}' for kind in models_needed(self.policy_name))
         self.get_logger().info(
-            f'planner up: policy {self.policy_name}, at most {max_steps} steps, commands on '
-            f'{topics["pick_place_topic"]}')
+            f'planner up: policy {self.policy_name} (models: {models or "none"}), at most '
+            f'{max_steps} steps, commands on {topics["pick_place_topic"]}')
 
     def _connect(self, topics) -> None:
         """Create the publishers, subscriptions, services and the executor-stop client on the

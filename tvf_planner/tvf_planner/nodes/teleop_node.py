@@ -38,7 +38,7 @@ from tvf_perception.node_health import NodeHealth
 from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import (declare_dataclass_parameters, read_only_parameters,
                                       refuse_bad_parameter_changes, run_node)
-from tvf_perception.workspace import load_workspace
+from tvf_perception.workspace import DEFAULT_ROBOT, load_workspace
 from tvf_planner.learning.dataset import episode_path, write_episode
 from tvf_planner.nodes import commanding
 from tvf_planner.nodes.commanding import COMMANDING_TOPICS
@@ -71,6 +71,7 @@ class TeleopNode(Node):
         heights = declare_dataclass_parameters(self, HeightConfig())
         workspace_file = str(declare('workspace_file', ''))
         diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
+        robot = str(declare('robot', DEFAULT_ROBOT))  # names the base frame of commands
         topics = {name: str(declare(name, default)) for name, default in COMMANDING_TOPICS + (
             ('pixel_click_topic', ''),
             ('clicked_point_topic', ros_interfaces.CLICKED_POINT_TOPIC),
@@ -94,7 +95,7 @@ class TeleopNode(Node):
             problem = self._dynamic_problem(name, value)
             if problem:
                 raise ValueError(problem)
-        self.workspace = load_workspace(workspace_file or None)
+        self.workspace = load_workspace(workspace_file or None, robot=robot)
         config = TeleopConfig(task=task, split=split, max_image_age_s=float(max_image_age_s),
                               command_ack_timeout_s=ack_timeout_s, heights=heights)
         self.output_dir = Path(output_dir)

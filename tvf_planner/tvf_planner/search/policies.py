@@ -296,6 +296,11 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[
 RUNTIMES = ('onnxruntime', 'torch')
 
 
+def models_needed(name: str) -> Tuple[str, ...]:
+    """The checkpoints ('gctn', 'vf') that policy `name` loads."""
+    return {'oracle': (), 'gctn': ('gctn',)}.get(name, ('gctn', 'vf'))
+
+
 def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
                 vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
                 depth: Optional[int] = None, workspace: Optional[Workspace] = None,
@@ -312,7 +317,7 @@ def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
         raise ValueError(f'unknown policy {name!r}; expected one of {list(POLICY_NAMES)}')
     if runtime not in RUNTIMES:
         raise ValueError(f'unknown runtime {runtime!r}; expected one of {list(RUNTIMES)}')
-    needs = {'oracle': (), 'gctn': ('gctn',)}.get(name, ('gctn', 'vf'))
+    needs = models_needed(name)
     paths = {'gctn': gctn_path, 'vf': vf_path}
     for kind in needs:
         if paths[kind] is None or not Path(paths[kind]).is_file():

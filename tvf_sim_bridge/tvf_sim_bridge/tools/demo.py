@@ -567,7 +567,11 @@ def protocol_limits(protocol: str, num_blocks: int,
 
 
 def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
-    planner = {'policy': args.policy, 'max_steps': max_steps, 'max_moves': max_moves}
+    executor = sim_executor_parameters()
+    # Every node names the simulated arm's frames (fer_link0: sim_cameras.yaml's parent).
+    robot = executor['robot']
+    planner = {'policy': args.policy, 'max_steps': max_steps, 'max_moves': max_moves,
+               'robot': robot}
     if args.policy != 'oracle':
         planner.update(gctn_checkpoint=str(args.gctn.resolve()),
                        vf_checkpoint=str(args.vf.resolve()))
@@ -577,9 +581,9 @@ def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
                   {'task': args.task, 'seed': args.seed}),
         ChildSpec('perception', 'perception_node', 'tvf_perception.perception_node',
                   # Between processes only reliable delivery gets megabyte images through.
-                  {'calibration_file': str(cameras), 'reliable_images': True}),
-        ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node',
-                  sim_executor_parameters()),
+                  {'calibration_file': str(cameras), 'reliable_images': True,
+                   'robot': robot}),
+        ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node', executor),
         ChildSpec('planner', 'planner_node', 'tvf_planner.nodes.planner_node', planner),
     ]
 
