@@ -35,6 +35,7 @@ setup(
     entry_points={
         'console_scripts': [
             'perception_node = tvf_perception.perception_node:main',
+            'tvf-import-calibration = tvf_perception.import_calibration:main',
         ],
     },
 )
