@@ -20,6 +20,7 @@ from typing import Any, Callable, Optional, TypeVar
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.logging import get_logger
 
 ConfigT = TypeVar('ConfigT')
@@ -81,4 +82,7 @@ def run_node(make_node: Callable[..., Any], args: Optional[list] = None,
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            rclpy.try_shutdown()
+        except _rclpy.RCLError:
+            pass  # rclpy's SIGINT handler shut the context down at the same moment
