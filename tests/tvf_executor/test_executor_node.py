@@ -85,9 +85,10 @@ class ExecutorRig:
     """The executor node and the fake robot on a RosHarness, with the probe's command
     publisher and logs of statuses and hand poses; `wait` spins the harness."""
 
-    def __init__(self, ros: RosHarness, parameters=None, **robot_options):
+    def __init__(self, ros: RosHarness, parameters=None, description=DESCRIPTION,
+                 **robot_options):
         self.ros = ros
-        self.robot = ros.add_node(FakePanda(DESCRIPTION, context=ros.context, **robot_options))
+        self.robot = ros.add_node(FakePanda(description, context=ros.context, **robot_options))
         overrides = [Parameter(k, value=v) for k, v in {**FAST, **(parameters or {})}.items()]
         self.node = ros.add_node(ExecutorNode(context=ros.context,
                                               parameter_overrides=overrides))
@@ -273,6 +274,11 @@ def test_pick_and_place_succeeds_and_reports_each_phase(rig, kind):
     # Inside the workspace, but the arm cannot point down there (IK breaks joint 4's limit).
     (204, pick_place(204, pick=(0.25, 0.0, 0.04)), 'unreachable.*joint 4'),
     (205, command(205, [pose(*PICK), pose(*PLACE)], frame_id='world'), "frame 'world'"),
+    # The Panda's base frame, and the pybullet model's, are not the FR3's.
+    (210, command(210, [pose(*PICK), pose(*PLACE)], frame_id='fer_link0'),
+     "frame 'fer_link0' is not the workspace frame 'fr3_link0'"),
+    (211, command(211, [pose(*PICK), pose(*PLACE)], frame_id='panda_link0'),
+     "frame 'panda_link0' is not the workspace frame 'fr3_link0'"),
     (206, command(206, [pose(*PICK)]), 'exactly 2 poses'),
     (207, command(207, [pose(*PICK), pose(*PLACE), pose(*PLACE)]), 'exactly 2 poses'),
     (208, command(208, [pose(0.5, float('nan'), 0.04), pose(*PLACE)]), 'non-finite'),
@@ -288,6 +294,22 @@ def test_bad_commands_are_rejected_without_motion(rig, sec, message, reason):
     assert re.search(reason, text), text
     harness.ros.spin_for(0.2)
     assert harness.robot.events == []
+
+
+def test_a_panda_works_in_its_own_base_frame(rig):
+    """robot panda: commands and hand poses in fer_link0 (franka_ros2's FER names); a
+    command in the FR3's fr3_link0 is refused, one in fer_link0 runs to success."""
+    harness = rig(parameters={'robot': 'panda'},
+                  description=load_robot_description(robot='panda'))
+    assert {hand.header.frame_id for hand in harness.hand_poses()} == {'fer_link0'}
+    harness.send(command(221, [pose(*PICK), pose(*PLACE)], frame_id='fr3_link0'))
+    text, values, _ = harness.wait_final(221, 10.0)
+    assert values['state'] == 'rejected', text
+    assert "frame 'fr3_link0' is not the workspace frame 'fer_link0'" in text, text
+    harness.send(command(222, [pose(*PICK), pose(*PLACE)], frame_id='fer_link0'))
+    text, values, _ = harness.wait_final(222, 30.0)
+    assert values['state'] == 'succeeded', text
+    assert harness.robot.joint_names == tuple(f'fer_joint{j}' for j in range(1, 8))
 
 
 def test_command_while_busy_is_rejected_and_the_first_completes(rig):
