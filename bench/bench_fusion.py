@@ -28,6 +28,7 @@ from tvf_perception.fusion import (CameraView, fuse_views, load_background_filte
                                    load_robust_fusion)
 from tvf_perception.workspace import load_workspace
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, SensorModel
+from tvf_sim_bridge.world import SIM_ROBOT
 
 DEFAULT_OUTPUT = Path(__file__).resolve().parent / 'results' / 'fusion.json'
 TABLE_COLOR = (90, 90, 96)
@@ -148,7 +149,7 @@ def main(argv=None) -> dict:
     if args.runs < 50:
         parser.error(f'--runs must be at least 50, got {args.runs}')
 
-    configured = load_workspace()
+    configured = load_workspace(robot=SIM_ROBOT)  # sim_cameras.yaml's arm: fer_link0
     try:
         headline = replace(configured,
                            pixel_size_m=(configured.x_max - configured.x_min) / args.cells)
