@@ -210,7 +210,8 @@ class ExecutorNode(Node):
         self.create_timer(status_period_s, self.board.republish, callback_group=callbacks)
         self._link = _RosRobotLink(self)
         self.get_logger().info(
-            f'executor ready ({robot}): commands on {topic["pick_place_topic"]}, '
+            f'executor ready ({robot}, base frame {self.workspace.frame_id}): commands on '
+            f'{topic["pick_place_topic"]}, '
             f'trajectories on {self.trajectory_topic}, joint states on '
             f'{self.joint_states_topic}, suction {topic["suction_service"]}, stop '
             f'{topic["stop_service"]}')
