@@ -333,3 +333,19 @@ def test_parameter_files_set_only_declared_parameters(use, tmp_path):
         rclpy.try_shutdown(context=context)
     undeclared = (set(values) | use.parameter_keys) - declared
     assert not undeclared, f'{use.launch_file}: {use.executable} does not declare {undeclared}'
+
+
+def test_the_simulated_cell_names_one_arm():
+    """Every node of a simulated cell is told the simulator's arm (the Panda): the sim
+    bridge's default, each *_sim.yaml, and the simulated cameras' base frame agree."""
+    from tvf_perception.camera import load_calibration
+    from tvf_sim_bridge.world import SIM_ROBOT
+    files = sorted(REPO_ROOT.glob('tvf_*/config/params/*_sim.yaml')) + [
+        REPO_ROOT / 'tvf_sim_bridge' / 'config' / 'params' / 'sim_bridge.yaml']
+    robots = {path.name: load_parameter_file(path, 'any').get('robot') for path in files}
+    assert set(robots) >= {'executor_sim.yaml', 'perception_sim.yaml', 'planner_sim.yaml',
+                           'teleop_sim.yaml', 'sim_bridge.yaml'}
+    assert set(robots.values()) == {SIM_ROBOT}, robots
+    cameras = load_calibration(REPO_ROOT / 'tvf_sim_bridge' / 'config' / 'sim_cameras.yaml')
+    assert {camera.parent_frame for camera in cameras} == \
+        {load_robot_frames(SIM_ROBOT).base_frame}
