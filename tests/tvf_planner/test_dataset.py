@@ -7,7 +7,7 @@ import pytest
 
 from tvf_perception.atomic_io import atomic_writer
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import PickPlace, Pose2D
+from tvf_perception.workspace import load_workspace, PickPlace, Pose2D
 from tvf_planner.learning.dataset import (DatasetError, Episode, episode_path, episode_seed,
                                           EpisodeStep, list_episodes, read_episode, write_episode)
 from tvf_sim_bridge.scene import scene_rng
@@ -70,6 +70,18 @@ def test_other_geometry_is_rejected(tmp_path, workspace):
     path = write_episode(tmp_path, make_episode(workspace))
     with pytest.raises(DatasetError, match='expected'):
         read_episode(path, replace(workspace, x_max=0.8, x_min=0.3))
+
+
+def test_an_episode_of_either_arm_reads_on_the_others_workspace(tmp_path):
+    """Recorded in the simulator (the Panda, fer_link0) and read for training on the FR3's
+    workspace (fr3_link0), or the other way round: the same table, so the same episode."""
+    panda, fr3 = load_workspace(robot='panda'), load_workspace(robot='fr3')
+    episode = read_episode(write_episode(tmp_path, make_episode(panda)), fr3)
+    assert episode.workspace.frame_id == 'fer_link0'  # as recorded
+    assert read_episode(write_episode(tmp_path / 'fr3', make_episode(fr3)), panda).num_steps == 2
+    with pytest.raises(DatasetError, match='expected'):
+        read_episode(write_episode(tmp_path / 'coarse', make_episode(panda)),
+                     fr3.scaled(2))
 
 
 def test_mismatched_arrays_are_rejected(workspace):

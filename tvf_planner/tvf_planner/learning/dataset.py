@@ -13,7 +13,7 @@ File layout: `<root>/<split>/<task>/episode_<seed>.npz` holding
 The final observation is the goal image. Arrays load with allow_pickle=False.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import io
 import json
 import math
@@ -345,7 +345,9 @@ def read_episode(path: Union[str, Path], workspace: Optional[Workspace] = None) 
                                                           f'belong in {split}/{task}/'
                                                           f'{expected_path.name}')
     stored = _read_workspace(fields, metadata['workspace'])
-    if workspace is not None and stored != workspace:
+    # The geometry must match; the base frame's name follows the arm the episode was
+    # recorded with (fr3_link0, fer_link0: the same table in each), so it may differ.
+    if workspace is not None and replace(stored, frame_id=workspace.frame_id) != workspace:
         raise DatasetError(f'{path}: recorded on workspace {stored}, expected {workspace}')
     steps_data = metadata['steps']
     if type(steps_data) is not list or not steps_data:
