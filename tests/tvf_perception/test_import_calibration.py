@@ -58,14 +58,15 @@ def easy_handeye(tmp_path: Path, kind='eye_on_base', base='fr3_link0', effector=
     return path
 
 
-def tf2_echo_text(position=POSITION, quat=QUAT, prints=3, digits=6) -> str:
-    """What `ros2 run tf2_ros tf2_echo` prints, once a second."""
+def tf2_echo_text(position=POSITION, quat=QUAT, prints=3, digits=6, jazzy=True) -> str:
+    """What `ros2 run tf2_ros tf2_echo` prints, once a second (`in Quaternion (xyzw)
+    [...]`; older releases without `(xyzw)`)."""
     lines = []
+    label = 'in Quaternion (xyzw) [' if jazzy else 'in Quaternion ['
     for i in range(prints):
         lines += [f'At time 1734270000.{i}',
                   '- Translation: [' + ', '.join(f'{v:.{digits}f}' for v in position) + ']',
-                  '- Rotation: in Quaternion [' + ', '.join(f'{v:.{digits}f}' for v in quat)
-                  + ']',
+                  f'- Rotation: {label}' + ', '.join(f'{v:.{digits}f}' for v in quat) + ']',
                   '- Rotation: in RPY (radian) [0.100, -0.200, 0.300]',
                   '- Rotation: in RPY (degree) [5.730, -11.459, 17.189]',
                   '- Matrix:', '  1.000  0.000  0.000  1.050', '  0.000  0.000  0.000  1.000']
@@ -132,9 +133,10 @@ def test_a_pasted_tf2_echo_on_stdin_gives_the_same_pose(tmp_path, capsys, monkey
     np.testing.assert_allclose(right.optical_in_parent, pose_matrix(POSITION, QUAT), atol=2e-6)
 
 
-def test_tf2_echo_three_decimals_are_normalised(tmp_path, capsys):
+@pytest.mark.parametrize('jazzy', [True, False])
+def test_tf2_echo_three_decimals_are_normalised(tmp_path, capsys, jazzy):
     cell, echo = cell_file(tmp_path), tmp_path / 'echo.txt'
-    echo.write_text(tf2_echo_text(prints=1, digits=3))
+    echo.write_text(tf2_echo_text(prints=1, digits=3, jazzy=jazzy))
     code, _, err = run([cell, '--camera', 'right', '--tf2-echo', echo, '--frames',
                         'fr3_link0', 'camera_color_optical_frame'], capsys)
     assert code == 0, err
@@ -202,7 +204,7 @@ def test_bad_easy_handeye_inputs_are_one_line_exit_2_and_write_nothing(tmp_path,
      'no tf2_echo output'),
     (tf2_echo_text(prints=1) + tf2_echo_text([1.0, -0.12, 0.83], prints=1),
      ['fr3_link0', 'cam_optical_frame'], 'the transform changed while tf2_echo ran'),
-    (tf2_echo_text(prints=2).replace('- Rotation: in Quaternion', '- Rot', 1),
+    (tf2_echo_text(prints=2).replace('- Rotation: in Quaternion (xyzw)', '- Rot', 1),
      ['fr3_link0', 'cam_optical_frame'], '2 translations but 1 quaternions'),
     (tf2_echo_text(), ['world', 'cam_optical_frame'],
      "given in 'world', but robot 'fr3' needs 'fr3_link0' or 'fr3_hand'"),

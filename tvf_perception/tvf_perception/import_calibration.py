@@ -14,7 +14,8 @@ Inputs (either):
   robot_effector_frame (eye in hand). Older easy_handeye2 versions wrote `eye_on_hand: bool`
   and a flat `transformation: {x, y, z, qx, qy, qz, qw}`; both forms are read.
 - the text `ros2 run tf2_ros tf2_echo PARENT CHILD` prints (`- Translation: [x, y, z]`,
-  `- Rotation: in Quaternion [x, y, z, w]`, once per second), pasted into a file or given
+  `- Rotation: in Quaternion (xyzw) [x, y, z, w]`, older releases without `(xyzw)`, once
+  per second; the RPY and matrix lines are not read), pasted into a file or given
   on standard input (`-`), with `--frames PARENT CHILD` as given to tf2_echo: it is the pose
   of CHILD in PARENT. Every printed transform must agree (the TF did not change meanwhile).
 
@@ -66,7 +67,9 @@ OPTICAL_SUFFIX = 'optical_frame'
 _NUMBER = r'[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf)'
 _VECTOR = rf'\[\s*({_NUMBER})\s*,\s*({_NUMBER})\s*,\s*({_NUMBER})\s*(?:,\s*({_NUMBER})\s*)?\]'
 _TRANSLATION = re.compile(rf'Translation:\s*{_VECTOR}', re.IGNORECASE)
-_QUATERNION = re.compile(rf'Rotation:\s*in Quaternion\s*{_VECTOR}', re.IGNORECASE)
+# Current tf2_echo writes 'in Quaternion (xyzw) [...]', older ones 'in Quaternion [...]'.
+_QUATERNION = re.compile(rf'Rotation:\s*in Quaternion\s*(?:\(xyzw\)\s*)?{_VECTOR}',
+                         re.IGNORECASE)
 
 
 class Transform:
@@ -159,7 +162,7 @@ def read_tf2_echo(text: str, source: str, parent: str, child: str) -> Transform:
     quaternions = [m.groups() for m in _QUATERNION.finditer(text) if m.group(4) is not None]
     if not translations or not quaternions:
         raise ValueError(f'{source}: no tf2_echo output ("- Translation: [x, y, z]" and '
-                         f'"- Rotation: in Quaternion [x, y, z, w]") found')
+                         f'"- Rotation: in Quaternion (xyzw) [x, y, z, w]") found')
     if len(translations) != len(quaternions):
         raise ValueError(f'{source}: {len(translations)} translations but '
                          f'{len(quaternions)} quaternions: paste whole tf2_echo prints')
