@@ -57,7 +57,8 @@ def graph(tmp_path_factory):
     try:
         cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
         for make, parameters in (
-                (PerceptionNode, {'calibration_file': str(cameras)}),
+                # The simulated cameras hang from the simulated Panda's fer_link0.
+                (PerceptionNode, {'calibration_file': str(cameras), 'robot': 'panda'}),
                 (PlannerNode, {'policy': 'oracle'}),
                 (TeleopNode, {'output_dir': str(tmp_path_factory.mktemp('teleop')),
                               'task': 'tower'})):
