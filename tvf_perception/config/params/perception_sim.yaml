@@ -2,6 +2,8 @@
 # passes tvf_sim_bridge's config/sim_cameras.yaml as calibration_file.
 /**:
   ros__parameters:
+    # The simulated arm (as executor_sim.yaml); sim_cameras.yaml hangs from fer_link0.
+    robot: panda
     # Between processes only reliable delivery gets megabyte images through.
     reliable_images: true
     # The sim bridge's cameras render at 2 Hz (exact images unless its sensor model is on):

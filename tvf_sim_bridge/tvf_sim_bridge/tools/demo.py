@@ -572,7 +572,11 @@ def protocol_limits(protocol: str, num_blocks: int,
 
 
 def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
-    planner = {'policy': args.policy, 'max_steps': max_steps, 'max_moves': max_moves}
+    executor = sim_executor_parameters()
+    # Every node names the simulated arm's frames (fer_link0: sim_cameras.yaml's parent).
+    robot = executor['robot']
+    planner = {'policy': args.policy, 'max_steps': max_steps, 'max_moves': max_moves,
+               'robot': robot}
     if args.policy != 'oracle':
         planner.update(gctn_checkpoint=str(args.gctn.resolve()),
                        vf_checkpoint=str(args.vf.resolve()))
@@ -584,9 +588,8 @@ def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
                   # Between processes only reliable delivery gets megabyte images through;
                   # the sim cameras' 2 Hz would make a temporal window hold maps back.
                   {'calibration_file': str(cameras), 'reliable_images': True,
-                   'temporal_frames': 1}),
-        ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node',
-                  sim_executor_parameters()),
+                   'temporal_frames': 1, 'robot': robot}),
+        ChildSpec('executor', 'executor_node', 'tvf_executor.executor_node', executor),
         ChildSpec('planner', 'planner_node', 'tvf_planner.nodes.planner_node', planner),
     ]
 
