@@ -470,7 +470,7 @@ def _expected_median_map(frames_of_views):
             temporal.add(views[index].color, views[index].depth_m, view.camera.depth_range_m)
         color, depth = temporal.result()
         filtered.append(CameraView(camera=view.camera, color=color, depth_m=depth))
-    return fuse_views(filtered, load_workspace(), load_background_filter(), load_robust_fusion())
+    return fuse_views(filtered, SIM_WORKSPACE, load_background_filter(), load_robust_fusion())
 
 
 def _send_set(ros, node, feed, views, offset_ns):
@@ -494,7 +494,7 @@ def test_temporal_frames_publish_the_median_of_a_full_window_with_its_oldest_sta
     assert ros.spin_until(lambda: len(color_log) and len(height_log), timeout_s=30.0)
     first = _expected_median_map(sets[:3])
     _assert_map_equals(color_log, height_log, first, STAMP_NS)  # the window's oldest set
-    single = fuse_views(sets[2], load_workspace(), load_background_filter(),
+    single = fuse_views(sets[2], SIM_WORKSPACE, load_background_filter(),
                         load_robust_fusion())
     assert not np.array_equal(first.observation.height_m, single.observation.height_m)
     # The next map comes from the next three sets only (disjoint windows).

@@ -48,9 +48,9 @@ import yaml
 from tvf_perception.atomic_io import atomic_write_bytes, check_output_file
 from tvf_perception.camera import (check_parent_frames, matrix_to_quat_xyzw, parse_camera,
                                    quat_xyzw_to_matrix)
+from tvf_perception.command_line import refuse, REFUSED
 from tvf_perception.workspace import DEFAULT_ROBOT, load_robot_frames, RobotFrames, ROBOTS
 
-EXIT_BAD_INPUT = 2
 BACKUP_SUFFIX = '.bak'
 # A quaternion read from a file must be this close to unit length; tf2_echo prints three
 # decimals by default, so its quaternions are held to a looser bound and then normalised.
@@ -238,7 +238,7 @@ class _OneLineParser(argparse.ArgumentParser):
     """argparse whose usage errors are one line (and exit status 2, as argparse's)."""
 
     def error(self, message):
-        self.exit(EXIT_BAD_INPUT, f'{self.prog}: error: {message}\n')
+        self.exit(REFUSED, f'{self.prog}: error: {message}\n')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -315,8 +315,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         summary = import_calibration(args)
     except ValueError as error:
-        print(f'tvf-import-calibration: error: {error}', file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return refuse(error, prog='tvf-import-calibration')
     print(summary)
     return 0
 

@@ -26,6 +26,7 @@ import torch
 from tqdm import tqdm
 
 from tvf_perception.atomic_io import check_output_file, remove_stale_temp_files
+from tvf_perception.command_line import refuse
 from tvf_perception.workspace import (load_workspace, PickPlace, Pose2D, Workspace, XY_TOLERANCE_M,
                                       yaw_error, YAW_TOLERANCE_RAD)
 from tvf_planner.learning.dataset import DatasetError
@@ -424,8 +425,7 @@ def main(argv: Optional[Sequence[str]] = None,
     try:
         path = train(args, step_validity)
     except (CheckpointError, DatasetError, ValueError, OSError) as error:
-        print(f'tvf-train: {" ".join(str(error).split())}', file=sys.stderr)
-        return 2
+        return refuse(error, prog='tvf-train')
     print(f'wrote {path}')
     return 0
 

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from tvf_perception.atomic_io import atomic_writer
+from tvf_perception.command_line import refuse
 from tvf_perception.workspace import Workspace
 from tvf_planner.models import MODEL_CLASSES
 from tvf_planner.models.config import ModelConfig
@@ -305,8 +306,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         try:
             changed = upgrade_checkpoint(path)
         except CheckpointError as error:
-            print(f'error: {error}', file=sys.stderr)
-            return 2
+            return refuse(error)
         print(f'{path}: {"digest added" if changed else "already has its digest"}')
     return 0
 

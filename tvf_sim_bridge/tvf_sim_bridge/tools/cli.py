@@ -4,17 +4,9 @@ earlier JSON output is read back."""
 
 import json
 from pathlib import Path
-import sys
 from typing import Any, Union
 
-# The exit status of a refused command line (as argparse's own).
-REFUSED = 2
-
-
-def refuse(reason: Any) -> int:
-    """Print `error: <reason>` on stderr; returns REFUSED, the status to exit with."""
-    print(f'error: {reason}', file=sys.stderr)
-    return REFUSED
+from tvf_perception.command_line import refuse, REFUSED  # noqa: F401 (the tools' refusal)
 
 
 def read_json(path: Union[str, Path], what: str = '') -> Any:
