@@ -505,7 +505,11 @@ def test_health_on_diagnostics_is_ok_when_connected_and_an_error_when_the_robot_
 def test_command_with_stale_joint_states_is_refused_naming_the_topic(rig):
     harness = rig(parameters={'joint_state_timeout_s': 0.3})
     harness.robot.go_silent()
-    time.sleep(0.5)
+
+    def stale():  # spun, so that joint states still queued are taken before the command
+        reading = harness.node.latest_joint_reading()
+        return time.monotonic() - reading.received_s > 0.5
+    harness.wait(stale, 10.0, 'joint states older than 0.5 s')
     harness.send(pick_place(902))
     text, values, _ = harness.wait_final(902, 10.0)
     assert values['state'] == 'rejected'
