@@ -15,6 +15,7 @@ faster on this project's CPU budget.
 Loss: L1 in normalised units with the height channel weighted 5x (the paper's weighting).
 """
 
+import abc
 from dataclasses import dataclass
 from typing import Dict, Tuple
 
@@ -115,14 +116,15 @@ def action_images(obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
     return torch.cat([pick_mask, moved], 1)  # (B, 5, H, W)
 
 
-class ForesightNetwork(ConfiguredModel):
+class ForesightNetwork(ConfiguredModel, abc.ABC):
     """Base of the foresight models: a subclass defines forward_images(obs, pick, place,
     dtheta) -> the predicted next observations (with gradients); the training loss and the
     inference follow from it. Its config has `height_loss_weight`."""
 
+    @abc.abstractmethod
     def forward_images(self, obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
                        dtheta: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        """The predicted next observations (B, 4, H, W), with gradients."""
 
     def forward(self, batch: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
         """Training loss. batch: obs, next_obs (B, 4, H, W); pick, place (B, 2);
