@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_graph.py [--policy tvf-small] [--tasks unseen] [--episodes 5]
         [--seed 0] [--output bench/results/graph_vs_evaluate.json] [--log-dir runs/...]
-        [--execution arm]
+        [--execution arm] [--reference runs/ref/results.json]
 
 First `evaluate_policy` (tvf-evaluate's ROS-free loop, by default with `--execution arm`:
 the executor's own motions on the simulated arm, so that only ROS, perception and timing
@@ -11,7 +11,9 @@ skips those whose oracle fails) are then run through the graph that tvf-demo sta
 (sim_bridge_node, perception_node, executor_node, planner_node as subprocesses, one set for
 all episodes; the planner is restarted only when the step limit, the task's number of
 blocks as in the paper, changes), with the same policy and checkpoints (by default the
-shipped ones).
+shipped ones). `--reference` takes that ROS-free run from a file instead (tvf-evaluate's
+results.json, or an earlier bench_graph JSON), so that it can run beside the graph in another
+process; its policy, base seed, episodes per task and execution must match the arguments.
 
 Per step of a graph episode, on the driver's ROS clock:
 - perception: from the capture stamp of the camera frames (the heightmap's stamp) to the
@@ -20,7 +22,9 @@ Per step of a graph episode, on the driver's ROS clock:
   stamped after the previous command's completion, or after the start) to the command's
   arrival;
 - execution: from the command's arrival to the executor's final status (succeeded, failed
-  or rejected) of it.
+  or rejected) of it;
+- the command itself (pick and place x, y, yaw and tip z in the base frame, and their
+  heightmap pixels), to set beside the ROS-free loop's step of the same episode.
 
 Writes OUTPUT (JSON: both results, per task and per episode, every step's times) and the
 same name with .md (success and progress side by side with the split averages, then the
@@ -42,6 +46,8 @@ from tqdm import tqdm
 
 from tvf_perception import ros_interfaces
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_perception.pick_place_messages import action_of
+from tvf_perception.workspace import load_workspace, Workspace
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.nodes.planner_node import STATUS_WAITING
 from tvf_planner.search.policies import POLICY_NAMES, TVF_VARIANTS
@@ -56,7 +62,7 @@ from tvf_sim_bridge.tools.demo import (_child_specs, DemoDriver, DemoError, Epis
 from tvf_sim_bridge.tools.evaluate import (evaluate_policy, EXECUTIONS, results_markdown,
                                            split_averages, timing_summary)
 from tvf_sim_bridge.tools.generate_demos import resolve_tasks
-from tvf_sim_bridge.world import SimWorld
+from tvf_sim_bridge.world import SIM_ROBOT, SimWorld
 
 DEFAULT_OUTPUT = Path('bench/results/graph_vs_evaluate.json')
 DEFAULT_LOG_DIR = Path('runs/bench_graph/logs')
@@ -69,6 +75,8 @@ PROTOCOL_KEYS = {'paper': GRAPH, 'product': 'graph_product'}
 EPISODE_TIMEOUT_BASE_S = 60.0
 EPISODE_TIMEOUT_PER_BLOCK_S = 40.0
 _NS_PER_S = 1_000_000_000
+# The simulated cell's workspace (sim_bridge.yaml's robot), for the commands' pixels.
+_WORKSPACE = load_workspace(robot=SIM_ROBOT)
 
 
 # --- step times from arrival records ------------------------------------------------------
@@ -92,8 +100,8 @@ class StepTiming:
 # The executor's reasons (tvf_executor.execution) by the check that produced them, in the
 # order they are tried: the first whose text occurs in the reason names it.
 FAILURE_CHECKS = (
-    ('grasp miss', 'no grasp'),
     ('suction service timeout', 'suction service did not answer'),
+    ('grasp miss', 'no grasp'),
     ('suction service unavailable', 'suction service not available'),
     ('suction refused release', 'refused to release'),
     ('stale joint states', 'stopped answering'),
@@ -157,6 +165,17 @@ def step_timings(maps: Sequence[StampedArrival], commands: Sequence[StampedArriv
     return steps
 
 
+def command_record(message, workspace: Workspace) -> Dict[str, Any]:
+    """A [pick, place] PoseArray as the JSON of a step: pick and place [x, y, yaw], their
+    tip z, and their heightmap pixels [row, col] (as tvf-evaluate's pick_px / place_px)."""
+    action, pick_z, place_z = action_of(message)
+    record: Dict[str, Any] = {'pick_z': pick_z, 'place_z': place_z}
+    for name, pose in (('pick', action.pick), ('place', action.place)):
+        record[name] = [float(pose.x), float(pose.y), float(pose.yaw)]
+        record[f'{name}_px'] = [int(v) for v in workspace.world_to_pixel(pose.x, pose.y)]
+    return record
+
+
 def phase_summaries(steps: Sequence[Mapping[str, Any]]) -> Dict[str, Dict[str, Any]]:
     """`timing_summary` of each phase over steps (dicts of StepTiming's fields); a step
     missing a phase counts only in the others."""
@@ -168,15 +187,20 @@ def phase_summaries(steps: Sequence[Mapping[str, Any]]) -> Dict[str, Dict[str, A
 # --- aggregation ----------------------------------------------------------------------------
 def graph_episode(run: Optional[EpisodeRun], steps: Sequence[StepTiming], wall_time_s: float,
                   seed: int, score: Mapping[str, Any], planner_status: str, error: str = '',
-                  maps: Sequence[StampedArrival] = ()) -> Dict[str, Any]:
+                  maps: Sequence[StampedArrival] = (),
+                  commands: Sequence[Mapping[str, Any]] = ()) -> Dict[str, Any]:
     """The JSON details of one graph episode; `maps` (every heightmap of it) gives the
-    capture-to-driver latency of all maps, beside that of the maps planned from."""
+    capture-to-driver latency of all maps, beside that of the maps planned from;
+    `commands` (command_record of each step's command, in order) joins each step."""
+    records = [asdict(step) for step in steps]
+    for record, command in zip(records, commands):
+        record['command'] = dict(command)
     latencies = [(m.arrival_ns - m.stamp_ns) / _NS_PER_S for m in maps]
     return {'seed': int(seed), 'success': bool(score.get('success', False)),
             'progress': float(score.get('progress', 0.0)),
             'matched': score.get('matched'), 'blocks': score.get('blocks'),
             'planner_status': planner_status, 'num_steps': len(steps),
-            'steps': [asdict(step) for step in steps], 'wall_time_s': float(wall_time_s),
+            'steps': records, 'wall_time_s': float(wall_time_s),
             'setup_s': None if run is None else run.setup_s,
             'run_s': None if run is None else run.run_s, 'error': error,
             'heightmap_latency_s': timing_summary(latencies)}
@@ -325,12 +349,13 @@ def _graph_episode(driver: DemoDriver, spec: TaskSpec, seed: int,
     if started_ns is None:  # the episode failed before the run began: no steps
         return graph_episode(run, [], time.monotonic() - began, seed, score, status, error,
                              driver.maps.arrivals)
-    commands = [arrival for arrival, message in zip(driver.command_arrivals, driver.commands)
-                if len(message.poses) == 2]
-    steps = step_timings(driver.maps.arrivals, commands, driver.executor_finals, started_ns,
-                         driver.rendered_ns)
+    sent = [(arrival, message) for arrival, message
+            in zip(driver.command_arrivals, driver.commands) if len(message.poses) == 2]
+    steps = step_timings(driver.maps.arrivals, [arrival for arrival, _ in sent],
+                         driver.executor_finals, started_ns, driver.rendered_ns)
     return graph_episode(run, steps, time.monotonic() - began, seed, score, status, error,
-                         driver.maps.arrivals)
+                         driver.maps.arrivals,
+                         [command_record(message, _WORKSPACE) for _, message in sent])
 
 
 def _print_episode(task: str, graph: Mapping[str, Any],
@@ -416,7 +441,34 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--execution', choices=EXECUTIONS, default='arm',
                         help="how tvf-evaluate's reference run executes actions ('arm': the "
                              "executor's motions on the simulated Panda, as the graph does)")
+    parser.add_argument('--reference', type=Path, default=None,
+                        help="tvf-evaluate's results.json (or a bench_graph JSON) to use as "
+                             'the ROS-free run instead of running it here')
     return parser
+
+
+def load_reference(path: Path, args, specs: Sequence[TaskSpec]) -> Dict[str, Any]:
+    """The ROS-free results in `path` for `args.policy` (ValueError when unreadable or when
+    its policy, base seed, episodes per task or execution differ from `args`, or a task of
+    `specs` is missing)."""
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f'--reference {path}: cannot read it ({error})') from None
+    results = document.get(EVALUATE) if isinstance(document, dict) and EVALUATE in document \
+        else document.get(args.policy) if isinstance(document, dict) else None
+    if not isinstance(results, dict) or not isinstance(results.get('tasks'), dict):
+        raise ValueError(f'--reference {path}: no {args.policy} results in it')
+    wanted = {'policy': args.policy, 'base_seed': args.seed,
+              'episodes_per_task': args.episodes, 'execution': args.execution}
+    for key, value in wanted.items():
+        if results.get(key) != value:
+            raise ValueError(f'--reference {path}: {key} is {results.get(key)!r}, the '
+                             f'arguments want {value!r}')
+    missing = [spec.name for spec in specs if spec.name not in results['tasks']]
+    if missing:
+        raise ValueError(f'--reference {path}: no results for task(s) {missing}')
+    return results
 
 
 def _checked(args) -> List[TaskSpec]:
@@ -434,10 +486,22 @@ def _checked(args) -> List[TaskSpec]:
     return resolve_tasks(args.tasks)
 
 
+def run_reference(args, specs: Sequence[TaskSpec]) -> Dict[str, Any]:
+    """tvf-evaluate's loop on the test seeds of `specs`, as `args` say."""
+    with SimWorld(with_robot=args.execution == 'arm') as world:
+        policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf)
+        with tqdm(total=len(specs) * args.episodes, unit='episode', desc=EVALUATE,
+                  file=sys.stderr) as progress:
+            return evaluate_policy(policy, specs, args.episodes, world, base_seed=args.seed,
+                                   progress=progress, execution=args.execution)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         specs = _checked(args)
+        reference = None if args.reference is None else \
+            load_reference(args.reference, args, specs)
     except ValueError as error:
         return refuse(error)
     started = time.monotonic()
@@ -445,17 +509,12 @@ def main(argv=None) -> int:
     print(f'bench_graph: policy {args.policy}{f" (K, depth = {variant})" if variant else ""}, '
           f'{len(specs)} task(s) x {args.episodes} episode(s), base seed {args.seed}',
           flush=True)
-    with SimWorld(with_robot=args.execution == 'arm') as world:
-        policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf)
-        with tqdm(total=len(specs) * args.episodes, unit='episode', desc=EVALUATE,
-                  file=sys.stderr) as progress:
-            evaluated = evaluate_policy(policy, specs, args.episodes, world,
-                                        base_seed=args.seed, progress=progress,
-                                        execution=args.execution)
+    evaluated = reference if reference is not None else run_reference(args, specs)
     payload: Dict[str, Any] = {
         'policy': args.policy, 'tasks': [spec.name for spec in specs],
         'episodes_per_task': args.episodes, 'base_seed': args.seed,
         'tvf_evaluate_execution': args.execution,
+        'tvf_evaluate_from': 'this run' if args.reference is None else str(args.reference),
         'checkpoints': {'gctn': str(args.gctn.resolve()), 'vf': str(args.vf.resolve())},
         'phases': {'perception': 'camera capture stamp to the heightmap at the driver',
                    'planning': 'that heightmap at the driver to the command at the driver',

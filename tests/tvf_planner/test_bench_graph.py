@@ -184,6 +184,10 @@ def test_each_step_records_the_executor_phase_message_and_check(bench):
     check = bench['failure_check']
     assert check('failed', 'failed: no grasp: the grasp sensor reported no grip') == \
         'grasp miss'
+    # A pick whose suction request went unanswered is named by the timeout, not the miss.
+    assert check('failed', 'failed: no grasp: the suction service did not answer within '
+                           '6.00 s (switching it on after descend_to_pick)') == \
+        'suction service timeout'
     assert check('failed', 'failed: robot stopped answering: no joint_states for 2.1 s') == \
         'stale joint states'
     assert check('failed', 'failed: lift: final point not reached within 8.00 s') == \
@@ -192,3 +196,50 @@ def test_each_step_records_the_executor_phase_message_and_check(bench):
                              'workspace') == 'outside the workspace'
     assert check('failed', 'failed: something new') == 'other'
     assert check('succeeded', 'succeeded') is None
+
+
+def test_each_step_records_its_command_in_the_base_frame_and_in_pixels(bench):
+    from tvf_perception.pick_place_messages import pick_place_message
+    from builtin_interfaces.msg import Time
+    from tvf_perception.workspace import PickPlace, Pose2D
+    workspace = bench['_WORKSPACE']
+    pick_px, place_px = (10, 20), (40, 50)
+    pick_xy, place_xy = workspace.pixel_to_world(*pick_px), workspace.pixel_to_world(*place_px)
+    message = pick_place_message(PickPlace(Pose2D(*pick_xy, 0.0), Pose2D(*place_xy, 0.5)),
+                                 0.04, 0.085, 'fer_link0', Time())
+    record = bench['command_record'](message, workspace)
+    assert record['pick_px'] == [10, 20] and record['place_px'] == [40, 50]
+    assert record['pick'][:2] == pytest.approx(list(pick_xy))
+    assert record['place'][2] == pytest.approx(0.5)
+    assert (record['pick_z'], record['place_z']) == pytest.approx((0.04, 0.085))
+    steps = bench['step_timings'](maps((100.2, 100.3)), [StampedArrival(ns(100.4), ns(100.41))],
+                                  {}, ns(100.0))
+    episode = bench['graph_episode'](None, steps, 10.0, 1, {}, 'finished', commands=[record])
+    assert episode['steps'][0]['command'] == record
+    assert episode['steps'][0]['perception_s'] == pytest.approx(0.1)
+
+
+def reference_file(tmp_path, **changes):
+    results = {'policy': 'tvf-small', 'base_seed': 0, 'episodes_per_task': 5,
+               'execution': 'arm', 'tasks': {'stair-2': {'episodes_detail': []}}}
+    results.update(changes)
+    path = tmp_path / 'results.json'
+    path.write_text(json.dumps({'tvf-small': results}))
+    return path
+
+
+def test_a_reference_run_is_taken_only_when_it_matches_the_arguments(bench, tmp_path):
+    args = bench['build_parser']().parse_args(['--tasks', 'stair-2'])
+    specs = [load_task('stair-2')]
+    loaded = bench['load_reference'](reference_file(tmp_path), args, specs)
+    assert loaded['policy'] == 'tvf-small' and 'stair-2' in loaded['tasks']
+    for changes, message in (({'base_seed': 3}, 'base_seed is 3'),
+                             ({'episodes_per_task': 20}, 'episodes_per_task is 20'),
+                             ({'execution': 'carry'}, "execution is 'carry'"),
+                             ({'tasks': {'plane-t': {}}}, 'no results for task'),
+                             ({'policy': 'tvf-large'}, "policy is 'tvf-large'")):
+        with pytest.raises(ValueError, match=message):
+            bench['load_reference'](reference_file(tmp_path, **changes), args, specs)
+    (tmp_path / 'broken.json').write_text('{')
+    with pytest.raises(ValueError, match='cannot read it'):
+        bench['load_reference'](tmp_path / 'broken.json', args, specs)

@@ -9,10 +9,13 @@
     # whose physics catch-up and camera renders can hold it for up to about a second on two
     # busy cores, which the real-robot values (made for 1 kHz joint states) take for a dead
     # robot. The joint-state watchdog stays well inside the motion deadline, so a robot that
-    # really goes silent is still reported as such.
+    # really goes silent is still reported as such. The simulated gripper is a service of
+    # that same process: on a machine loaded far past its two cores its answer took more
+    # than 3 s in 4 of 205 graph steps (bench/results/graph_vs_evaluate.md), each a lost
+    # episode, so it gets the motion deadline too. A missing service is still found at once.
     joint_state_timeout_s: 2.0
     motion_timeout_s: 6.0
-    suction_timeout_s: 3.0
+    suction_timeout_s: 6.0
     # Simulation may run fast: 0.9 of the joint limits, a tip speed ceiling the motions
     # never reach (about 0.9 m/s at most) and no separate slow final approach.
     safety_factor: 0.9
