@@ -448,15 +448,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def load_reference(path: Path, args, specs: Sequence[TaskSpec]) -> Dict[str, Any]:
-    """The ROS-free results in `path` for `args.policy` (ValueError when unreadable or when
+    """The ROS-free results in `path` (tvf-evaluate's results.json, or the 'tvf-evaluate'
+    entry of a bench_graph JSON) for `args.policy` (ValueError when unreadable or when
     its policy, base seed, episodes per task or execution differ from `args`, or a task of
     `specs` is missing)."""
     try:
         document = json.loads(path.read_text())
     except (OSError, ValueError) as error:
         raise ValueError(f'--reference {path}: cannot read it ({error})') from None
-    results = document.get(EVALUATE) if isinstance(document, dict) and EVALUATE in document \
-        else document.get(args.policy) if isinstance(document, dict) else None
+    results = None
+    if isinstance(document, dict):  # tvf-evaluate's results, or a bench_graph file's
+        results = document.get(EVALUATE, document.get(args.policy, document))
     if not isinstance(results, dict) or not isinstance(results.get('tasks'), dict):
         raise ValueError(f'--reference {path}: no {args.policy} results in it')
     wanted = {'policy': args.policy, 'base_seed': args.seed,

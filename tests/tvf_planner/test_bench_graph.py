@@ -224,7 +224,7 @@ def reference_file(tmp_path, **changes):
                'execution': 'arm', 'tasks': {'stair-2': {'episodes_detail': []}}}
     results.update(changes)
     path = tmp_path / 'results.json'
-    path.write_text(json.dumps({'tvf-small': results}))
+    path.write_text(json.dumps(results))
     return path
 
 
@@ -240,6 +240,10 @@ def test_a_reference_run_is_taken_only_when_it_matches_the_arguments(bench, tmp_
                              ({'policy': 'tvf-large'}, "policy is 'tvf-large'")):
         with pytest.raises(ValueError, match=message):
             bench['load_reference'](reference_file(tmp_path, **changes), args, specs)
+    graph_file = tmp_path / 'graph.json'
+    graph_file.write_text(json.dumps({'tvf-evaluate': json.loads(reference_file(tmp_path)
+                                                                 .read_text())}))
+    assert bench['load_reference'](graph_file, args, specs)['tasks'] == loaded['tasks']
     (tmp_path / 'broken.json').write_text('{')
     with pytest.raises(ValueError, match='cannot read it'):
         bench['load_reference'](tmp_path / 'broken.json', args, specs)
