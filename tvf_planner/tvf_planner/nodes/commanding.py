@@ -3,13 +3,15 @@ observations, send the executor [pick, place] commands, follow its status and ma
 and publish their own status (std_msgs/String, latched).
 
 `COMMANDING_TOPICS` are the topic and service parameters (name, default) both declare;
-`connect` creates what both use on them; `executor_report_or_log` and `send_command` are
-the two ends of a command.
+`declare_commanding_parameters` declares those, the tip-height settings, the robot (whose
+base frame the commands are in), its workspace and the health period alike; `connect`
+creates what both use on them; `executor_report_or_log` and `send_command` are the two ends
+of a command.
 """
 
 from dataclasses import dataclass
 import math
-from typing import Callable, Mapping, Optional, Tuple
+from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
@@ -23,8 +25,10 @@ from tvf_executor.status_messages import executor_report
 from tvf_executor.stop_client import ExecutorStopClient
 from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import HeightmapPairs
+from tvf_perception.node_main import declare_dataclass_parameters
 from tvf_perception.pick_place_messages import pick_place_message
-from tvf_perception.workspace import PickPlace, Workspace
+from tvf_perception.workspace import DEFAULT_ROBOT, load_workspace, PickPlace, Workspace
+from tvf_planner.runtime.planning_loop import HeightConfig
 
 COMMANDING_TOPICS = (
     ('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC),
@@ -35,6 +39,35 @@ COMMANDING_TOPICS = (
 # Colour and height images wait this many stamps for their partner.
 PAIRING_DEPTH = 4
 THROTTLE_S = 2.0
+
+
+@dataclass(frozen=True)
+class CommandingParameters:
+    """The parameters both commanding nodes declare alike: the tip-height settings, the
+    robot and its workspace (the commands' base frame), the health period and the topic
+    and service names (COMMANDING_TOPICS and the node's own)."""
+
+    heights: HeightConfig
+    robot: str
+    workspace: Workspace
+    diagnostics_period_s: float
+    topics: Dict[str, str]
+
+
+def declare_commanding_parameters(node: Node, declare: Callable,
+                                  own_topics: Sequence[Tuple[str, str]]
+                                  ) -> CommandingParameters:
+    """Declare them on `node` (`declare`: its read_only_parameters) and load the robot's
+    workspace (`workspace_file`, '' = the packaged one); ValueError for a bad value."""
+    heights = declare_dataclass_parameters(node, HeightConfig())
+    workspace_file = str(declare('workspace_file', ''))
+    diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
+    robot = str(declare('robot', DEFAULT_ROBOT))
+    topics = {name: str(declare(name, default))
+              for name, default in COMMANDING_TOPICS + tuple(own_topics)}
+    return CommandingParameters(heights, robot, load_workspace(workspace_file or None,
+                                                               robot=robot),
+                                diagnostics_period_s, topics)
 
 
 @dataclass(frozen=True)

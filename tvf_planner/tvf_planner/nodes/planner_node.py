@@ -61,18 +61,17 @@ from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, ImageEncodingError
 from tvf_perception.node_health import NodeHealth
 from tvf_perception.node_health_messages import NodeHealthPublisher
-from tvf_perception.node_main import declare_dataclass_parameters, read_only_parameters, run_node
+from tvf_perception.node_main import read_only_parameters, run_node
 from tvf_perception.observation import Observation
 from tvf_perception.pick_place_messages import action_of
-from tvf_perception.workspace import DEFAULT_ROBOT, load_workspace, PickPlace
+from tvf_perception.workspace import PickPlace
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.nodes import commanding
-from tvf_planner.nodes.commanding import COMMANDING_TOPICS
 from tvf_planner.runtime.plan_markers import (alternatives_of, clear_markers, MarkedAction,
                                               plan_markers)
-from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, HeightConfig,
-                                               LoopConfig, PLAN, planner_health, PlanningLoop,
-                                               tip_heights, TipHeights, WAIT)
+from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, LoopConfig, PLAN,
+                                               planner_health, PlanningLoop, tip_heights,
+                                               TipHeights, WAIT)
 from tvf_planner.search.policies import (load_policy, models_needed, NoActionError,
                                          POLICY_NAMES)
 
@@ -105,6 +104,20 @@ class PlannedCommand:
     alternatives: Tuple[MarkedAction, ...] = ()
 
 
+# The planner's own topic and service parameters (name, default), beside COMMANDING_TOPICS.
+PLANNER_TOPICS = (
+    ('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC),
+    ('imagined_color_topic', ros_interfaces.IMAGINED_COLOR_TOPIC),
+    ('imagined_height_topic', ros_interfaces.IMAGINED_HEIGHT_TOPIC),
+    ('goal_color_topic', ros_interfaces.GOAL_COLOR_TOPIC),
+    ('goal_height_topic', ros_interfaces.GOAL_HEIGHT_TOPIC),
+    ('status_topic', ros_interfaces.PLANNER_STATUS_TOPIC),
+    ('markers_topic', ros_interfaces.PLANNER_MARKERS_TOPIC),
+    ('capture_goal_service', ros_interfaces.CAPTURE_GOAL_SERVICE),
+    ('start_service', ros_interfaces.START_SERVICE),
+    ('stop_service', ros_interfaces.STOP_SERVICE))
+
+
 class PlannerNode(Node):
     """See the module docstring. `loop` (the planning state) is public for tests."""
 
@@ -126,23 +139,10 @@ class PlannerNode(Node):
         max_moves = int(declare('max_moves', 0))
         self._oracle_timeout_s = float(declare('oracle_timeout_s', 5.0))
         decide_period_s = float(declare('decide_period_s', 0.05))
-        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
-        heights = declare_dataclass_parameters(self, HeightConfig())
         goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.0))
         goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
-        workspace_file = str(declare('workspace_file', ''))
-        robot = str(declare('robot', DEFAULT_ROBOT))  # names the base frame of commands
-        topics = {name: str(declare(name, default)) for name, default in COMMANDING_TOPICS + (
-            ('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC),
-            ('imagined_color_topic', ros_interfaces.IMAGINED_COLOR_TOPIC),
-            ('imagined_height_topic', ros_interfaces.IMAGINED_HEIGHT_TOPIC),
-            ('goal_color_topic', ros_interfaces.GOAL_COLOR_TOPIC),
-            ('goal_height_topic', ros_interfaces.GOAL_HEIGHT_TOPIC),
-            ('status_topic', ros_interfaces.PLANNER_STATUS_TOPIC),
-            ('markers_topic', ros_interfaces.PLANNER_MARKERS_TOPIC),
-            ('capture_goal_service', ros_interfaces.CAPTURE_GOAL_SERVICE),
-            ('start_service', ros_interfaces.START_SERVICE),
-            ('stop_service', ros_interfaces.STOP_SERVICE))}
+        common = commanding.declare_commanding_parameters(self, declare, PLANNER_TOPICS)
+        topics, diagnostics_period_s = common.topics, common.diagnostics_period_s
 
         if self.policy_name not in POLICY_NAMES:
             raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
@@ -153,8 +153,8 @@ class PlannerNode(Node):
                             ('decide_period_s', decide_period_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f'parameter {name} must be positive, got {value}')
-        self.workspace = load_workspace(workspace_file or None, robot=robot)
-        self.heights = heights
+        self.workspace = common.workspace
+        self.heights = common.heights
         self.loop = PlanningLoop(
             LoopConfig(max_steps=max_steps, command_ack_timeout_s=ack_timeout_s,
                        replan_after_failure=replan_after_failure, max_moves=max_moves),

@@ -36,13 +36,10 @@ from std_srvs.srv import SetBool, Trigger
 from tvf_perception import ros_interfaces
 from tvf_perception.node_health import NodeHealth
 from tvf_perception.node_health_messages import NodeHealthPublisher
-from tvf_perception.node_main import (declare_dataclass_parameters, read_only_parameters,
-                                      refuse_bad_parameter_changes, run_node)
-from tvf_perception.workspace import DEFAULT_ROBOT, load_workspace
+from tvf_perception.node_main import (read_only_parameters, refuse_bad_parameter_changes,
+                                      run_node)
 from tvf_planner.learning.dataset import episode_path, write_episode
 from tvf_planner.nodes import commanding
-from tvf_planner.nodes.commanding import COMMANDING_TOPICS
-from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
                                         remove_stale_temp_files, teleop_health, TeleopCommand,
                                         TeleopConfig, TeleopRejected, TeleopSession)
@@ -53,6 +50,19 @@ _TIMER_PERIOD_S = 0.5
 # A temporary episode file untouched this long has no live writer (a write takes < 1 s).
 STALE_TEMP_AGE_S = 60.0
 _DYNAMIC = ('place_yaw_deg', 'max_image_age_s')
+
+
+# Teleop's own topic and service parameters (name, default), beside COMMANDING_TOPICS;
+# pixel_click_topic '' = the heightmap colour topic + IMAGE_CLICK_SUFFIX.
+TELEOP_TOPICS = (
+    ('pixel_click_topic', ''),
+    ('clicked_point_topic', ros_interfaces.CLICKED_POINT_TOPIC),
+    ('place_yaw_topic', ros_interfaces.TELEOP_PLACE_YAW_TOPIC),
+    ('status_topic', ros_interfaces.TELEOP_STATUS_TOPIC),
+    ('finish_service', ros_interfaces.TELEOP_FINISH_SERVICE),
+    ('abort_service', ros_interfaces.TELEOP_ABORT_SERVICE),
+    ('undo_service', ros_interfaces.TELEOP_UNDO_SERVICE),
+    ('mark_random_service', ros_interfaces.TELEOP_MARK_RANDOM_SERVICE))
 
 
 class TeleopNode(Node):
@@ -68,19 +78,8 @@ class TeleopNode(Node):
         split = str(declare('split', 'train'))
         seed = int(declare('seed', -1))
         ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
-        heights = declare_dataclass_parameters(self, HeightConfig())
-        workspace_file = str(declare('workspace_file', ''))
-        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
-        robot = str(declare('robot', DEFAULT_ROBOT))  # names the base frame of commands
-        topics = {name: str(declare(name, default)) for name, default in COMMANDING_TOPICS + (
-            ('pixel_click_topic', ''),
-            ('clicked_point_topic', ros_interfaces.CLICKED_POINT_TOPIC),
-            ('place_yaw_topic', ros_interfaces.TELEOP_PLACE_YAW_TOPIC),
-            ('status_topic', ros_interfaces.TELEOP_STATUS_TOPIC),
-            ('finish_service', ros_interfaces.TELEOP_FINISH_SERVICE),
-            ('abort_service', ros_interfaces.TELEOP_ABORT_SERVICE),
-            ('undo_service', ros_interfaces.TELEOP_UNDO_SERVICE),
-            ('mark_random_service', ros_interfaces.TELEOP_MARK_RANDOM_SERVICE))}
+        common = commanding.declare_commanding_parameters(self, declare, TELEOP_TOPICS)
+        topics, diagnostics_period_s = common.topics, common.diagnostics_period_s
         if not topics['pixel_click_topic']:
             topics['pixel_click_topic'] = (topics['heightmap_color_topic']
                                            + ros_interfaces.IMAGE_CLICK_SUFFIX)
@@ -95,9 +94,9 @@ class TeleopNode(Node):
             problem = self._dynamic_problem(name, value)
             if problem:
                 raise ValueError(problem)
-        self.workspace = load_workspace(workspace_file or None, robot=robot)
+        self.workspace = common.workspace
         config = TeleopConfig(task=task, split=split, max_image_age_s=float(max_image_age_s),
-                              command_ack_timeout_s=ack_timeout_s, heights=heights)
+                              command_ack_timeout_s=ack_timeout_s, heights=common.heights)
         self.output_dir = Path(output_dir)
         folder = episode_path(self.output_dir, task, split, 0).parent
         for path in remove_stale_temp_files(folder, STALE_TEMP_AGE_S):
