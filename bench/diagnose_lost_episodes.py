@@ -1,7 +1,7 @@
 """Where the policies lose their episodes, and whether more steps would win them back.
 
     .venv/bin/python bench/diagnose_lost_episodes.py [--policy tvf-small] [--tasks unseen]
-        [--episodes 5] [--seed 1000] [--extra-steps-per-block 1]
+        [--episodes 5] [--seed 1000] [--extra-steps-per-block 1] [--refine-rotation]
         [--output bench/results/lost_episodes_tvf-small.json]
 
 Runs the policy ROS-free (carry execution, as tvf-evaluate does by default) on `--episodes`
@@ -124,7 +124,8 @@ def summary(episodes: List[Dict[str, Any]]) -> Dict[str, Any]:
 
 
 def markdown(payload: Dict[str, Any]) -> str:
-    lines = [f'# Lost episodes of {payload["policy"]}: paper budget and '
+    refined = ', rotation refined' if payload.get('refine_rotation') else ''
+    lines = [f'# Lost episodes of {payload["policy"]}{refined}: paper budget and '
              f'{payload["extra_steps_per_block"]} extra step(s) per block',
              '', f'{payload["episodes_per_task"]} seeds per task from base {payload["seed"]} '
              '(validation), carry execution; never stopped early.', '',
@@ -156,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--episodes', type=int, default=5)
     parser.add_argument('--seed', type=int, default=1000, help='base seed (validation)')
     parser.add_argument('--extra-steps-per-block', type=int, default=1)
+    parser.add_argument('--refine-rotation', action='store_true',
+                        help="place at the sub-bin peak of GCTN's rotation values")
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
     return parser
 
@@ -176,7 +179,8 @@ def main(argv=None) -> int:
     with SimWorld(with_robot=False) as world, \
             tqdm(total=len(specs) * args.episodes, unit='episode', file=sys.stderr) as bar:
         policy = load_sim_policy(args.policy, world, gctn_path=default_gctn_path(),
-                                 vf_path=default_vf_path())
+                                 vf_path=default_vf_path(),
+                                 refine_rotation=args.refine_rotation)
         for spec in specs:
             episodes, index = [], 0
             while len(episodes) < args.episodes:
@@ -192,6 +196,7 @@ def main(argv=None) -> int:
             everything += episodes
     payload = {'policy': args.policy, 'episodes_per_task': args.episodes, 'seed': args.seed,
                'extra_steps_per_block': args.extra_steps_per_block, 'execution': 'carry',
+               'refine_rotation': args.refine_rotation,
                'tasks': tasks, 'all': summary(everything)}
     atomic_write_json(args.output, payload)
     text = markdown(payload)

@@ -283,6 +283,39 @@ def test_run_executes_every_phase_and_switches_the_suction(plan, kinematics):
     assert link.t >= plan.duration
 
 
+class LaggingLink(SimulatedLink):
+    """The controller starts each trajectory `lag_s` after it is sent (delivery and start-up
+    latency); the positions at each suction call are recorded."""
+
+    def __init__(self, q0, lag_s):
+        super().__init__(q0)
+        self.lag_s = lag_s
+        self.q_at_suction = []
+
+    def send_trajectory(self, samples):
+        super().send_trajectory(samples)
+        self._active = (samples, self.t + self.lag_s)
+
+    def call_suction(self, on, timeout_s):
+        self.q_at_suction.append(self.q.copy())
+        return super().call_suction(on, timeout_s)
+
+
+def test_the_suction_switches_only_once_the_arm_has_come_to_rest(plan, kinematics):
+    bottoms = [p.samples.final_positions for p in plan.phases if p.suction_after is not None]
+    link = LaggingLink(kinematics.description.home_joint_positions, lag_s=0.3)
+    outcome, _, _ = run(plan, kinematics, link)
+    assert outcome.succeeded and len(link.q_at_suction) == 2
+    for q, bottom in zip(link.q_at_suction, bottoms):
+        np.testing.assert_allclose(q, bottom, atol=1e-9)
+    # Without the rest check the suction switches while the arm is still coming down.
+    link = LaggingLink(kinematics.description.home_joint_positions, lag_s=0.3)
+    outcome, _, _ = run(plan, kinematics, link, settle_speed_rad_s=1e6)
+    assert outcome.succeeded
+    assert max(float(np.max(np.abs(q - bottom)))
+               for q, bottom in zip(link.q_at_suction, bottoms)) > 1e-4
+
+
 @pytest.mark.parametrize('options, detail', [
     ({'grasp': False}, 'the grasp sensor reported no grip'),
     ({'refuse': True}, 'the suction service refused: refused'),

@@ -93,6 +93,11 @@ class ExecutorConfig:
     hold_time_s: time_from_start of the single point of a hold trajectory.
     return_home: end each command (and a missed grasp) at the home pose, clear of the cameras.
     poll_period_s: how often a waiting run looks at the joint states.
+    settle_speed_rad_s: before the suction switches (at the bottom of a descent) every joint
+        must move slower than this, measured over settle_window_s of joint states: a
+        controller starts a trajectory when it arrives, so the arm can still be closing the
+        last millimetres when the run's own clock says the motion is over.
+    settle_window_s: the span of joint states that speed is measured over.
     """
 
     goal_tolerance_rad: float = 5e-3
@@ -115,12 +120,15 @@ class ExecutorConfig:
     hold_time_s: float = 0.2
     return_home: bool = True
     poll_period_s: float = 0.005
+    settle_speed_rad_s: float = 0.005
+    settle_window_s: float = 0.05
 
     def __post_init__(self):
         for name in ('goal_tolerance_rad', 'motion_timeout_s', 'joint_state_timeout_s',
                      'suction_timeout_s', 'suction_retry_s', 'grasp_timeout_s',
                      'approach_height_m', 'sample_dt_s', 'max_tilt_rad', 'hold_time_s',
                      'poll_period_s', 'max_tip_speed_m_s', 'final_approach_speed_m_s',
+                     'settle_speed_rad_s', 'settle_window_s',
                      'put_down_tip_height_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -487,7 +495,9 @@ class PickPlaceRun:
             self._robot.send_trajectory(samples)
             self.sent.append(samples)
 
-    def _move(self, phase: str, samples: JointTrajectorySamples):
+    def _move(self, phase: str, samples: JointTrajectorySamples, settle: bool = False):
+        """Send `samples` and wait until the joints reach their final point (and, with
+        `settle`, come to rest there: `_settle`) within the motion deadline."""
         self._check_stopped()
         self._phase = phase
         self._report_phase(phase)
@@ -503,6 +513,8 @@ class PickPlaceRun:
             # Done once the joints are there and the controller's own trajectory is over
             # (its command is at rest), so the next phase starts from rest without a jump.
             if error <= self._config.goal_tolerance_rad and self._robot.now_s() >= end_s:
+                if settle:
+                    self._settle(phase, deadline, allowed)
                 return
             if self._robot.now_s() > deadline:
                 raise ExecutionFailed(f'{phase}: final point not reached within {allowed:.2f} s '
@@ -511,6 +523,27 @@ class PickPlaceRun:
             if self._robot.wait_s(self._config.poll_period_s):
                 self._check_stopped()
                 raise ExecutionFailed(f'executor shut down during {phase}')
+
+    def _settle(self, phase: str, deadline: float, allowed: float) -> None:
+        """Wait until the joints move slower than settle_speed_rad_s over settle_window_s
+        of joint states; ExecutionFailed past the phase's deadline."""
+        config = self._config
+        first = self._fresh_reading()
+        while True:
+            reading = self._fresh_reading()
+            span = reading.received_s - first.received_s
+            if span >= config.settle_window_s:
+                speed = float(np.max(np.abs(reading.positions - first.positions))) / span
+                if speed <= config.settle_speed_rad_s:
+                    return
+                first = reading
+            if self._robot.now_s() > deadline:
+                raise ExecutionFailed(f'{phase}: the arm did not come to rest within '
+                                      f'{allowed:.2f} s (joints still moving)')
+            if self._robot.wait_s(config.poll_period_s):
+                self._check_stopped()
+                raise ExecutionFailed(f'executor shut down during {phase}')
+            self._check_stopped()
 
     # --- suction ----------------------------------------------------------------------
     def _suction(self, on: bool) -> SuctionReply:
@@ -589,7 +622,7 @@ class PickPlaceRun:
         try:
             self._await_fresh_reading()
             for phase in self._plan.phases:
-                self._move(phase.name, phase.samples)
+                self._move(phase.name, phase.samples, settle=phase.suction_after is not None)
                 if phase.suction_after is True:
                     request_s = self._robot.now_s()
                     self._check_stopped()

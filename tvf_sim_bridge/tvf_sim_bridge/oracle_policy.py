@@ -38,7 +38,7 @@ class OraclePolicy(Policy):
 
 def load_sim_policy(name: str, world: SimWorld, gctn_path: Optional[Union[str, Path]] = None,
                     vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
-                    depth: Optional[int] = None) -> Policy:
+                    depth: Optional[int] = None, refine_rotation: bool = False) -> Policy:
     """A policy by name for an episode in `world`: the oracle, or a learned policy loaded
     from its checkpoints on the world's workspace grid."""
     if name == 'oracle':
@@ -46,4 +46,4 @@ def load_sim_policy(name: str, world: SimWorld, gctn_path: Optional[Union[str, P
             raise ValueError("policy 'oracle' takes no k or depth (only 'tvf' does)")
         return OraclePolicy(world)
     return load_policy(name, gctn_path=gctn_path, vf_path=vf_path, k=k, depth=depth,
-                       workspace=world.workspace)
+                       workspace=world.workspace, refine_rotation=refine_rotation)

@@ -56,3 +56,8 @@
     # End every command at the home pose so that the cameras see the whole scene.
     return_home: true
     poll_period_s: 0.005
+    # The suction switches at the bottom of a descent only once every joint moves slower
+    # than settle_speed_rad_s over settle_window_s of joint states (the controller may still
+    # be closing the last millimetres when the trajectory's duration is over).
+    settle_speed_rad_s: 0.005
+    settle_window_s: 0.05

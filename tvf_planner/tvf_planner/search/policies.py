@@ -21,13 +21,14 @@ only in `pixel_action_to_pick_place` (pixel centres, through the workspace).
 
 import abc
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 from typing import Any, Callable, Dict, Optional, Tuple, Union
 
 import torch
 
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace
+from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
 from tvf_planner.models.checkpoint import load_model
 from tvf_planner.models.foresight import VisualForesight
 from tvf_planner.models.gctn import GCTN, GoalEncoding
@@ -80,13 +81,15 @@ class Policy(abc.ABC):
 def pixel_action_to_pick_place(action: ProposedAction, num_rotations: int,
                                workspace: Workspace) -> PickPlace:
     """A pixel action as a world PickPlace: the pick and place pixel centres, pick yaw 0,
-    place yaw the rotation of bin `action.rotation_index` out of `num_rotations`."""
+    place yaw the rotation of bin `action.rotation_index` out of `num_rotations` plus its
+    `rotation_offset` (bins)."""
     for name, (row, col) in (('pick', action.pick_px), ('place', action.place_px)):
         if not workspace.pixel_in_grid(row, col):
             raise ValueError(f'{name} pixel {(row, col)} lies outside the {workspace.shape} grid')
     pick_x, pick_y = workspace.pixel_to_world(*action.pick_px)
     place_x, place_y = workspace.pixel_to_world(*action.place_px)
-    yaw = rotation_bin_to_radians(action.rotation_index, num_rotations)
+    yaw = float(wrap_angle(rotation_bin_to_radians(action.rotation_index, num_rotations)
+                           + action.rotation_offset * 2.0 * math.pi / num_rotations))
     return PickPlace(pick=Pose2D(pick_x, pick_y, 0.0), place=Pose2D(place_x, place_y, yaw))
 
 
@@ -212,8 +215,10 @@ class GctnPolicy(_LearnedPolicy):
 
     name = 'gctn'
 
-    def __init__(self, gctn: ActionValueModel, workspace: Optional[Workspace] = None):
+    def __init__(self, gctn: ActionValueModel, workspace: Optional[Workspace] = None,
+                 refine_rotation: bool = False):
         super().__init__(gctn, workspace)
+        self.refine_rotation = bool(refine_rotation)
 
     def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
         obs, goal_tensor = self._tensors(observation, goal)
@@ -221,7 +226,7 @@ class GctnPolicy(_LearnedPolicy):
             q_pick, q_place = goal_conditioned(self.gctn, goal_tensor)(obs[None])
         q_pick = q_pick[0].detach().cpu().numpy()  # (H, W)
         q_place = q_place[0].detach().cpu().numpy()  # (H, W, R)
-        action = argmax_action(q_pick, q_place)
+        action = argmax_action(q_pick, q_place, refine_rotation=self.refine_rotation)
         chosen = pixel_action_to_pick_place(action, q_place.shape[-1], self.workspace)
         return PlanStep(
             action=chosen, imagined_next=None,
@@ -263,12 +268,14 @@ class TvfPolicy(_LearnedPolicy):
 
 
 def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[int] = None,
-                depth: Optional[int] = None, workspace: Optional[Workspace] = None) -> Policy:
+                depth: Optional[int] = None, workspace: Optional[Workspace] = None,
+                refine_rotation: bool = False) -> Policy:
     """A policy by name (POLICY_NAMES) from models already in memory.
 
     'gctn' needs `gctn`; 'tvf-small' / 'tvf-large' need both models
     and take K and depth from TVF_VARIANTS (other search options from TVF_VARIANT_OPTIONS);
-    'tvf' needs both models and `k` and `depth`.
+    'tvf' needs both models and `k` and `depth`. `refine_rotation`: the executed place yaw
+    adds the sub-bin peak of GCTN's rotation values (proposals.rotation_offset).
     """
     if name not in POLICY_NAMES:
         raise ValueError(f'unknown policy {name!r}; expected one of {list(POLICY_NAMES)}')
@@ -281,16 +288,16 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[
     if gctn is None:
         raise ValueError(f'policy {name!r} needs a GCTN model')
     if name == 'gctn':
-        return GctnPolicy(gctn, workspace)
+        return GctnPolicy(gctn, workspace, refine_rotation=refine_rotation)
     if foresight is None:
         raise ValueError(f'policy {name!r} needs a foresight model')
     if name in TVF_VARIANTS:
         k, depth = TVF_VARIANTS[name]
         return TvfPolicy(gctn, foresight, k, depth, workspace, name=name,
-                         **TVF_VARIANT_OPTIONS.get(name, {}))
+                         refine_rotation=refine_rotation, **TVF_VARIANT_OPTIONS.get(name, {}))
     if k is None or depth is None:
         raise ValueError("policy 'tvf' needs both k and depth")
-    return TvfPolicy(gctn, foresight, k, depth, workspace)
+    return TvfPolicy(gctn, foresight, k, depth, workspace, refine_rotation=refine_rotation)
 
 
 RUNTIMES = ('onnxruntime', 'torch')
@@ -304,7 +311,7 @@ def models_needed(name: str) -> Tuple[str, ...]:
 def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
                 vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
                 depth: Optional[int] = None, workspace: Optional[Workspace] = None,
-                runtime: str = 'onnxruntime') -> Policy:
+                runtime: str = 'onnxruntime', refine_rotation: bool = False) -> Policy:
     """`make_policy` with the models it needs loaded from checkpoint files (CPU).
 
     runtime: 'onnxruntime' (the default, chosen by measurement: models.runtime) runs the
@@ -333,4 +340,4 @@ def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
         for model in models.values():
             use_onnxruntime(model)
     return make_policy(name, gctn=models.get('gctn'), foresight=models.get('vf'), k=k,
-                       depth=depth, workspace=workspace)
+                       depth=depth, workspace=workspace, refine_rotation=refine_rotation)

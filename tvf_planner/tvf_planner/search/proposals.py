@@ -60,6 +60,9 @@ class ProposalConfig:
     rng_seed: K-means random_state, so that proposals are deterministic.
     min_separation_px: a cluster's place pixel closer than this (Euclidean, pixels) to a
         better proposal's is dropped (step 6); 0, the default, keeps every cluster.
+    refine_rotation: each proposal carries the sub-bin peak of its rotation
+        (`rotation_offset`), which its world place yaw adds; False, the default, is the
+        paper's bin centre.
     """
 
     k: int = 3
@@ -67,6 +70,7 @@ class ProposalConfig:
     top_n: int = 100
     rng_seed: int = 0
     min_separation_px: float = 0.0
+    refine_rotation: bool = False
 
     def __post_init__(self):
         require_positive_int('k', self.k)
@@ -82,6 +86,9 @@ class ProposalConfig:
                 or not math.isfinite(self.min_separation_px) or self.min_separation_px < 0:
             raise ValueError(f'min_separation_px must be a finite number >= 0, got '
                              f'{self.min_separation_px!r}')
+        if not isinstance(self.refine_rotation, bool):
+            raise ValueError(f'refine_rotation must be True or False, got '
+                             f'{self.refine_rotation!r}')
 
 
 @dataclass(frozen=True)
@@ -93,6 +100,9 @@ class ProposedAction:
     place_px: Tuple[int, int]
     rotation_index: int
     value: float
+    # The peak of Q_place between the bins around rotation_index, in bins within
+    # [-0.5, 0.5] (`rotation_offset`); 0 unless the proposal was asked to refine it.
+    rotation_offset: float = 0.0
 
 
 def rotation_bin_to_radians(rotation_index: int, num_rotations: int) -> float:
@@ -100,6 +110,29 @@ def rotation_bin_to_radians(rotation_index: int, num_rotations: int) -> float:
     if num_rotations < 1 or not 0 <= rotation_index < num_rotations:
         raise ValueError(f'rotation bin {rotation_index} is not in 0..{num_rotations - 1}')
     return float(wrap_angle(2.0 * math.pi * rotation_index / num_rotations))
+
+
+def rotation_offset(place_values: np.ndarray, rotation_index: int) -> float:
+    """Where Q_place peaks between the rotation bins around `rotation_index`, in bins:
+    the vertex of the parabola through the log-values of bins rotation_index - 1,
+    rotation_index and rotation_index + 1 (a full turn wraps), clipped to [-0.5, 0.5]; 0 when
+    the three do not bend down. place_values: (R,) the non-negative Q_place of one pixel.
+
+    The bins are 10 degrees apart and a block counts as placed within 15 degrees, so the
+    argmax alone leaves up to 5 degrees of error before GCTN's own; the neighbours' values,
+    already computed, say on which side of the bin the place is best."""
+    values = np.asarray(place_values, dtype=np.float64)
+    rotations = values.shape[0]
+    if rotations < 3:
+        return 0.0
+    tiny = np.finfo(np.float64).tiny
+    left, centre, right = np.log(np.maximum(
+        values[[(rotation_index - 1) % rotations, rotation_index,
+                (rotation_index + 1) % rotations]], tiny))
+    bend = left - 2.0 * centre + right
+    if not bend < 0.0:
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / bend, -0.5, 0.5))
 
 
 def _check_maps(q_pick: np.ndarray, q_place: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -127,16 +160,18 @@ def _argmax_pixel(values: np.ndarray) -> Tuple[int, int]:
 
 
 def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: float = 0.01,
-                    top_n: int = 100, rng_seed: int = 0,
-                    min_separation_px: float = 0.0) -> List[ProposedAction]:
-    """At most `k` distinct pick-and-place proposals from GCTN's maps (module docstring).
+                    top_n: int = 100, rng_seed: int = 0, min_separation_px: float = 0.0,
+                    refine_rotation: bool = False) -> List[ProposedAction]:
+    """At most `k` distinct pick-and-place proposals from GCTN's maps (module docstring);
+    with `refine_rotation` each carries its `rotation_offset`.
 
     q_pick: (H, W) non-negative; q_place: (H, W, R) non-negative, evaluated at the argmax
     pick. Returns the proposals sorted by value, best first; fewer than `k` when fewer
     than `k` place pixels pass the alpha threshold.
     """
     config = ProposalConfig(k=k, alpha=alpha, top_n=top_n, rng_seed=rng_seed,
-                            min_separation_px=min_separation_px)
+                            min_separation_px=min_separation_px,
+                            refine_rotation=refine_rotation)
     q_pick, q_place = _check_maps(q_pick, q_place)
     pick_px = _argmax_pixel(q_pick)
     best_value = q_place.max(axis=2)  # (H, W): Q~
@@ -165,9 +200,12 @@ def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: floa
     proposals = []
     for flat in chosen:
         row, col = np.unravel_index(int(flat), best_value.shape)
+        rotation = int(best_rotation[row, col])
         proposals.append(ProposedAction(
-            pick_px=pick_px, place_px=(int(row), int(col)),
-            rotation_index=int(best_rotation[row, col]), value=float(best_value[row, col])))
+            pick_px=pick_px, place_px=(int(row), int(col)), rotation_index=rotation,
+            value=float(best_value[row, col]),
+            rotation_offset=rotation_offset(q_place[row, col], rotation)
+            if refine_rotation else 0.0))
     return proposals
 
 
@@ -188,15 +226,19 @@ def propose_with_config(q_pick: np.ndarray, q_place: np.ndarray,
     """`propose_actions` with the parameters of `config`."""
     return propose_actions(q_pick, q_place, config.k, alpha=config.alpha, top_n=config.top_n,
                            rng_seed=config.rng_seed,
-                           min_separation_px=config.min_separation_px)
+                           min_separation_px=config.min_separation_px,
+                           refine_rotation=config.refine_rotation)
 
 
-def argmax_action(q_pick: np.ndarray, q_place: np.ndarray) -> ProposedAction:
+def argmax_action(q_pick: np.ndarray, q_place: np.ndarray,
+                  refine_rotation: bool = False) -> ProposedAction:
     """GCTN's own single action: the argmax pick and the argmax (place pixel, rotation).
     Ties go to the first in (row, col, rotation) order; this is also the first proposal
-    of `propose_actions`."""
+    of `propose_actions` (with the same `refine_rotation`)."""
     q_pick, q_place = _check_maps(q_pick, q_place)
     row, col, rotation = np.unravel_index(int(np.argmax(q_place)), q_place.shape)
     return ProposedAction(pick_px=_argmax_pixel(q_pick), place_px=(int(row), int(col)),
                           rotation_index=int(rotation),
-                          value=float(q_place[row, col, rotation]))
+                          value=float(q_place[row, col, rotation]),
+                          rotation_offset=rotation_offset(q_place[row, col], int(rotation))
+                          if refine_rotation else 0.0)

@@ -82,6 +82,8 @@ class SearchConfig:
     min_separation_px: proposals closer than this to a better one of the same node are
         dropped (ProposalConfig); 0, the default, is the paper's proposal.
     max_batch: largest batch sent to a model at once; None sends each depth as one batch.
+    refine_rotation: the proposals carry their sub-bin rotation peak (ProposalConfig), which
+        the chosen action's world place yaw adds; the search itself uses the bins.
     """
 
     k: int = 3
@@ -95,6 +97,7 @@ class SearchConfig:
     prior_weight: float = 0.0
     min_separation_px: float = 0.0
     max_batch: Optional[int] = None
+    refine_rotation: bool = False
 
     def __post_init__(self):
         require_positive_int('depth', self.depth)
@@ -121,7 +124,8 @@ class SearchConfig:
     def proposal(self) -> ProposalConfig:
         return ProposalConfig(k=self.k, alpha=self.alpha, top_n=self.top_n,
                               rng_seed=self.rng_seed,
-                              min_separation_px=self.min_separation_px)
+                              min_separation_px=self.min_separation_px,
+                              refine_rotation=self.refine_rotation)
 
     def full_tree_counts(self) -> Tuple[int, int]:
         """(GCTN, VF) evaluations of a tree where every node gets all k proposals."""

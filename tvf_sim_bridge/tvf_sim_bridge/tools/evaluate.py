@@ -417,6 +417,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run: 'carry' moves the block rigidly, 'arm' runs "
                              "the executor's motions on the simulated Panda")
+    parser.add_argument('--refine-rotation', action='store_true',
+                        help="place at the sub-bin peak of GCTN's rotation values instead of "
+                             'the bin centre (proposals.rotation_offset)')
     add_sensor_model_arguments(parser)
     return parser
 
@@ -452,7 +455,8 @@ def main(argv=None) -> int:
     with SimWorld(with_robot=args.execution == 'arm', sensor_model=sensor_model) as world:
         try:
             policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf,
-                                     k=args.k, depth=args.depth)
+                                     k=args.k, depth=args.depth,
+                                     refine_rotation=args.refine_rotation)
         except (FileNotFoundError, ValueError) as error:
             return refuse(' '.join(str(error).split()))
         pictures = args.output / 'pictures' if args.pictures else None
@@ -461,6 +465,7 @@ def main(argv=None) -> int:
             results = evaluate_policy(policy, specs, args.episodes, world, base_seed=args.seed,
                                       pictures_dir=pictures, progress=progress,
                                       execution=args.execution)
+    results['refine_rotation'] = bool(args.refine_rotation)
     results['checkpoints'] = {'gctn': str(args.gctn) if args.policy != 'oracle' else None,
                               'vf': str(args.vf) if args.policy.startswith('tvf') else None}
     json_path, md_path = write_results(args.output, {args.policy: results})
