@@ -129,6 +129,7 @@ class PlannerNode(Node):
         self.policy_name = str(declare('policy', 'tvf-large'))
         k = int(declare('k', 0))
         depth = int(declare('depth', 0))
+        refine_rotation = bool(declare('refine_rotation', False))
         gctn_path = str(declare('gctn_checkpoint', str(default_gctn_path())))
         vf_path = str(declare('vf_checkpoint', str(default_vf_path())))
         max_steps = int(declare('max_steps', 8))
@@ -167,7 +168,7 @@ class PlannerNode(Node):
                     self.policy_name, gctn_path=gctn_path, vf_path=vf_path,
                     k=k if self.policy_name == 'tvf' else None,
                     depth=depth if self.policy_name == 'tvf' else None,
-                    workspace=self.workspace)
+                    workspace=self.workspace, refine_rotation=refine_rotation)
             except FileNotFoundError as error:
                 raise ValueError(str(error)) from error
         self._topics = topics
