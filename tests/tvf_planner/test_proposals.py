@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from tvf_planner.search.proposals import (argmax_action, ProposalConfig, propose_actions,
-                                          propose_with_config, rotation_bin_to_radians)
+                                          propose_with_config, rotation_bin_to_radians,
+                                          rotation_offset)
 
 SHAPE = (32, 40)
 ROTATIONS = 8
@@ -165,3 +166,67 @@ def test_min_separation_keeps_distinct_modes():
 def test_bad_min_separation_is_rejected(bad):
     with pytest.raises(ValueError, match='min_separation_px'):
         ProposalConfig(k=2, min_separation_px=bad)
+
+
+def log_parabola_over_bins(rotations, peak):
+    """(R,) values whose logs are a parabola over the bins peaking at `peak` (wrapping)."""
+    bins = np.arange(rotations)
+    distance = (bins - peak + rotations / 2) % rotations - rotations / 2
+    return np.exp(-0.5 * distance ** 2)
+
+
+@pytest.mark.parametrize('peak, chosen', [(5.3, 5), (4.8, 5), (0.2, 0), (35.6, 0), (7.0, 7)])
+def test_the_rotation_offset_finds_the_peak_between_the_bins(peak, chosen):
+    values = log_parabola_over_bins(36, peak)
+    offset = rotation_offset(values, chosen)
+    expected = (peak - chosen + 18) % 36 - 18
+    assert offset == pytest.approx(expected, abs=1e-9)
+
+
+def test_the_rotation_offset_is_zero_without_a_peak():
+    # A bin that is not a peak of its neighbours, a flat or a rising run give nothing.
+    assert rotation_offset(log_parabola_over_bins(36, 7.0), 5) == 0.0
+    assert abs(rotation_offset(log_parabola_over_bins(36, 5.5), 5)) <= 0.5
+    assert rotation_offset(np.ones(36), 3) == 0.0
+    assert rotation_offset(np.arange(1.0, 37.0), 3) == 0.0
+    assert rotation_offset(np.array([0.2, 0.5]), 1) == 0.0
+    # Zero probabilities do not make it non-finite.
+    values = np.zeros(36)
+    values[4] = 1.0
+    assert rotation_offset(values, 4) == 0.0
+
+
+def test_proposals_carry_the_rotation_offset_only_when_asked():
+    q_place = multimodal_place([((10, 12), 3, 1.0), ((24, 30), 6, 0.5)])
+    # Raise the bin after each mode, so that both peaks lie past their bin centres.
+    q_place[..., 4] += 0.6 * q_place[..., 3]
+    q_place[..., 7] += 0.6 * q_place[..., 6]
+    plain = propose_actions(pick_map(), q_place, k=2)
+    refined = propose_actions(pick_map(), q_place, k=2, refine_rotation=True)
+    assert all(p.rotation_offset == 0.0 for p in plain)
+    assert [(p.place_px, p.rotation_index) for p in refined] == \
+        [(p.place_px, p.rotation_index) for p in plain]
+    assert all(0.0 < p.rotation_offset <= 0.5 for p in refined)
+    best = argmax_action(pick_map(), q_place, refine_rotation=True)
+    assert best == refined[0]
+    with pytest.raises(ValueError, match='refine_rotation'):
+        ProposalConfig(refine_rotation='yes')
+
+
+def test_the_world_place_yaw_adds_the_rotation_offset():
+    from tvf_perception.workspace import load_workspace
+    from tvf_planner.search.policies import pixel_action_to_pick_place
+    from tvf_planner.search.proposals import ProposedAction
+    workspace = load_workspace()
+    centred = ProposedAction((10, 10), (40, 40), rotation_index=3, value=0.5)
+    refined = ProposedAction((10, 10), (40, 40), rotation_index=3, value=0.5,
+                             rotation_offset=-0.4)
+    yaw = pixel_action_to_pick_place(centred, 36, workspace).place.yaw
+    assert yaw == pytest.approx(math.radians(30.0))
+    assert pixel_action_to_pick_place(refined, 36, workspace).place.yaw == \
+        pytest.approx(math.radians(26.0))
+    # Past a half turn the yaw wraps like the bins do.
+    wrapped = ProposedAction((10, 10), (40, 40), rotation_index=18, value=0.5,
+                             rotation_offset=-0.5)
+    assert pixel_action_to_pick_place(wrapped, 36, workspace).place.yaw == \
+        pytest.approx(math.radians(175.0))

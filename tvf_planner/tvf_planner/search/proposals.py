@@ -115,8 +115,9 @@ def rotation_bin_to_radians(rotation_index: int, num_rotations: int) -> float:
 def rotation_offset(place_values: np.ndarray, rotation_index: int) -> float:
     """Where Q_place peaks between the rotation bins around `rotation_index`, in bins:
     the vertex of the parabola through the log-values of bins rotation_index - 1,
-    rotation_index and rotation_index + 1 (a full turn wraps), clipped to [-0.5, 0.5]; 0 when
-    the three do not bend down. place_values: (R,) the non-negative Q_place of one pixel.
+    rotation_index and rotation_index + 1 (a full turn wraps), in [-0.5, 0.5]; 0 unless
+    rotation_index is a peak of the three (the argmax at a pixel always is) and they bend
+    down. place_values: (R,) the non-negative Q_place of one pixel.
 
     The bins are 10 degrees apart and a block counts as placed within 15 degrees, so the
     argmax alone leaves up to 5 degrees of error before GCTN's own; the neighbours' values,
@@ -130,7 +131,7 @@ def rotation_offset(place_values: np.ndarray, rotation_index: int) -> float:
         values[[(rotation_index - 1) % rotations, rotation_index,
                 (rotation_index + 1) % rotations]], tiny))
     bend = left - 2.0 * centre + right
-    if not bend < 0.0:
+    if not (bend < 0.0 and centre >= left and centre >= right):
         return 0.0
     return float(np.clip(0.5 * (left - right) / bend, -0.5, 0.5))
 
