@@ -28,7 +28,7 @@ from typing import Any, Dict, List
 import numpy as np
 from tqdm import tqdm
 
-from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_perception.atomic_io import atomic_write_results
 from tvf_perception.workspace import XY_TOLERANCE_M, YAW_TOLERANCE_RAD, Z_TOLERANCE_M
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
@@ -198,10 +198,10 @@ def main(argv=None) -> int:
                'extra_steps_per_block': args.extra_steps_per_block, 'execution': 'carry',
                'refine_rotation': args.refine_rotation,
                'tasks': tasks, 'all': summary(everything)}
-    atomic_write_json(args.output, payload)
     text = markdown(payload)
-    atomic_write_bytes(args.output.with_suffix('.md'), text.encode())
+    markdown_path = atomic_write_results(args.output, payload, text)
     print(text, end='')
+    print(f'wrote {args.output} and {markdown_path}', file=sys.stderr)
     return 0
 
 

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 import torch
 
-from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_results
 from tvf_perception.fusion import fuse_views
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.search.policies import GctnPolicy, TvfPolicy
@@ -329,9 +329,8 @@ def main(argv=None) -> int:
                    name: {'frames': VARIANTS[name][0], 'robust': VARIANTS[name][1]}
                    for name in args.variants},
                'summary': summarise(records, args.variants), 'records': records}
-    atomic_write_json(args.output, payload)
     text = markdown(payload)
-    atomic_write_bytes(args.output.with_suffix('.md'), text.encode())
+    atomic_write_results(args.output, payload, text)
     print(text, end='')
     return 0
 

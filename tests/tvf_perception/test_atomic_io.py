@@ -2,6 +2,7 @@
 changed, the folder is synced after the rename, killed writers' temp files are cleaned,
 output paths are checked before work starts."""
 
+import json
 import os
 import threading
 
@@ -101,3 +102,12 @@ def test_output_paths_are_checked(tmp_path):
         locked.mkdir(mode=0o500)
         with pytest.raises(ValueError, match='is not writable'):
             check_output_dir(locked / 'out', '--output')
+
+
+def test_results_are_written_as_json_with_their_markdown_beside(tmp_path):
+    from tvf_perception.atomic_io import atomic_write_results
+    markdown_path = atomic_write_results(tmp_path / 'bench.json', {'a': [1, 2]}, '# A\n')
+    assert markdown_path == tmp_path / 'bench.md'
+    assert json.loads((tmp_path / 'bench.json').read_text()) == {'a': [1, 2]}
+    assert markdown_path.read_text() == '# A\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['bench.json', 'bench.md']

@@ -78,6 +78,15 @@ def atomic_write_json(path: Union[str, Path], value: Any) -> None:
     atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True) + '\n').encode())
 
 
+def atomic_write_results(path: Union[str, Path], value: Any, markdown: str) -> Path:
+    """A bench's results: `value` as JSON at `path` and `markdown` beside it with .md, each
+    written atomically; returns the Markdown's path."""
+    markdown_path = Path(path).with_suffix('.md')
+    atomic_write_json(path, value)
+    atomic_write_bytes(markdown_path, markdown.encode())
+    return markdown_path
+
+
 def remove_stale_temp_files(folder: Union[str, Path], min_age_s: float = STALE_TEMP_AGE_S,
                             now_s: Optional[float] = None, target_name: str = '*',
                             recursive: bool = False) -> List[Path]:
