@@ -74,6 +74,7 @@ older than STALE_HEIGHTMAP_S), followed by the latest calibration check of each 
 """
 
 from collections import deque
+from dataclasses import replace
 from typing import Deque, Dict, List, Optional
 
 from geometry_msgs.msg import PoseStamped
@@ -248,8 +249,7 @@ class PerceptionNode(Node):
         its window empty."""
         if isinstance(frames, bool) or not isinstance(frames, int):
             raise ValueError(f'parameter temporal_frames must be an integer, got {frames!r}')
-        self.temporal: TemporalFilterConfig = TemporalFilterConfig(
-            **{**default.__dict__, 'frames': frames})
+        self.temporal: TemporalFilterConfig = replace(default, frames=frames)
         self._filters: Dict[str, TemporalDepthFilter] = {}
         self._window_stamps: Deque[int] = deque(maxlen=self.temporal.frames)
         self._window_poses: Dict[str, np.ndarray] = {}

@@ -21,14 +21,13 @@ only in `pixel_action_to_pick_place` (pixel centres, through the workspace).
 
 import abc
 from dataclasses import dataclass, field
-import math
 from pathlib import Path
 from typing import Any, Callable, Dict, Optional, Tuple, Union
 
 import torch
 
 from tvf_perception.observation import Observation
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace, wrap_angle
+from tvf_perception.workspace import load_workspace, PickPlace, Pose2D, Workspace
 from tvf_planner.models.checkpoint import load_model
 from tvf_planner.models.foresight import VisualForesight
 from tvf_planner.models.gctn import GCTN, GoalEncoding
@@ -88,8 +87,7 @@ def pixel_action_to_pick_place(action: ProposedAction, num_rotations: int,
             raise ValueError(f'{name} pixel {(row, col)} lies outside the {workspace.shape} grid')
     pick_x, pick_y = workspace.pixel_to_world(*action.pick_px)
     place_x, place_y = workspace.pixel_to_world(*action.place_px)
-    yaw = float(wrap_angle(rotation_bin_to_radians(action.rotation_index, num_rotations)
-                           + action.rotation_offset * 2.0 * math.pi / num_rotations))
+    yaw = rotation_bin_to_radians(action.rotation_index, num_rotations, action.rotation_offset)
     return PickPlace(pick=Pose2D(pick_x, pick_y, 0.0), place=Pose2D(place_x, place_y, yaw))
 
 

@@ -105,11 +105,13 @@ class ProposedAction:
     rotation_offset: float = 0.0
 
 
-def rotation_bin_to_radians(rotation_index: int, num_rotations: int) -> float:
-    """The place rotation of bin `rotation_index` out of `num_rotations`, in [-pi, pi)."""
+def rotation_bin_to_radians(rotation_index: int, num_rotations: int,
+                            offset_bins: float = 0.0) -> float:
+    """The place rotation of bin `rotation_index` out of `num_rotations`, moved by
+    `offset_bins` (a ProposedAction's rotation_offset), in [-pi, pi)."""
     if num_rotations < 1 or not 0 <= rotation_index < num_rotations:
         raise ValueError(f'rotation bin {rotation_index} is not in 0..{num_rotations - 1}')
-    return float(wrap_angle(2.0 * math.pi * rotation_index / num_rotations))
+    return float(wrap_angle(2.0 * math.pi * (rotation_index + offset_bins) / num_rotations))
 
 
 def rotation_offset(place_values: np.ndarray, rotation_index: int) -> float:
