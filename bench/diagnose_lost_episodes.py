@@ -33,6 +33,7 @@ from tvf_perception.workspace import XY_TOLERANCE_M, YAW_TOLERANCE_RAD, Z_TOLERA
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.search.policies import NoActionError, POLICY_NAMES
+from tvf_planner.search.proposals import REFINE_ROTATION
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.tools.cli import refuse
@@ -157,8 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--episodes', type=int, default=5)
     parser.add_argument('--seed', type=int, default=1000, help='base seed (validation)')
     parser.add_argument('--extra-steps-per-block', type=int, default=1)
-    parser.add_argument('--refine-rotation', action='store_true',
-                        help="place at the sub-bin peak of GCTN's rotation values")
+    parser.add_argument('--refine-rotation', action=argparse.BooleanOptionalAction,
+                        default=REFINE_ROTATION,
+                        help="place at the sub-bin peak of GCTN's rotation values (default)")
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
     return parser
 

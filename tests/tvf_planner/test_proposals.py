@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from tvf_planner.search.proposals import (argmax_action, ProposalConfig, propose_actions,
-                                          propose_with_config, rotation_bin_to_radians,
-                                          rotation_offset)
+                                          propose_with_config, REFINE_ROTATION,
+                                          rotation_bin_to_radians, rotation_offset)
 
 SHAPE = (32, 40)
 ROTATIONS = 8
@@ -196,18 +196,19 @@ def test_the_rotation_offset_is_zero_without_a_peak():
     assert rotation_offset(values, 4) == 0.0
 
 
-def test_proposals_carry_the_rotation_offset_only_when_asked():
+def test_proposals_carry_the_rotation_offset_unless_told_not_to():
     q_place = multimodal_place([((10, 12), 3, 1.0), ((24, 30), 6, 0.5)])
     # Raise the bin after each mode, so that both peaks lie past their bin centres.
     q_place[..., 4] += 0.6 * q_place[..., 3]
     q_place[..., 7] += 0.6 * q_place[..., 6]
-    plain = propose_actions(pick_map(), q_place, k=2)
-    refined = propose_actions(pick_map(), q_place, k=2, refine_rotation=True)
+    plain = propose_actions(pick_map(), q_place, k=2, refine_rotation=False)
+    refined = propose_actions(pick_map(), q_place, k=2)
+    assert REFINE_ROTATION and ProposalConfig().refine_rotation
     assert all(p.rotation_offset == 0.0 for p in plain)
     assert [(p.place_px, p.rotation_index) for p in refined] == \
         [(p.place_px, p.rotation_index) for p in plain]
     assert all(0.0 < p.rotation_offset <= 0.5 for p in refined)
-    best = argmax_action(pick_map(), q_place, refine_rotation=True)
+    best = argmax_action(pick_map(), q_place)
     assert best == refined[0]
     with pytest.raises(ValueError, match='refine_rotation'):
         ProposalConfig(refine_rotation='yes')

@@ -10,6 +10,7 @@ from typing import Optional, Union
 
 from tvf_perception.observation import Observation
 from tvf_planner.search.policies import load_policy, NoActionError, PlanStep, Policy
+from tvf_planner.search.proposals import REFINE_ROTATION
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.world import SimWorld
 
@@ -38,7 +39,8 @@ class OraclePolicy(Policy):
 
 def load_sim_policy(name: str, world: SimWorld, gctn_path: Optional[Union[str, Path]] = None,
                     vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
-                    depth: Optional[int] = None, refine_rotation: bool = False) -> Policy:
+                    depth: Optional[int] = None,
+                    refine_rotation: bool = REFINE_ROTATION) -> Policy:
     """A policy by name for an episode in `world`: the oracle, or a learned policy loaded
     from its checkpoints on the world's workspace grid."""
     if name == 'oracle':

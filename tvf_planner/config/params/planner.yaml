@@ -11,9 +11,9 @@
     # 0: the policy's own K and depth.
     k: 0
     depth: 0
-    # true: place at the sub-bin peak of GCTN's rotation values instead of the bin centre
-    # (better on validation seeds, docs/results.md; not yet the tested default).
-    refine_rotation: false
+    # true: place at the sub-bin peak of GCTN's rotation values; false: at the bin centre,
+    # as the paper does (docs/results.md).
+    refine_rotation: true
     max_steps: 8
     # An observation older than this is not planned on (s).
     max_observation_age_s: 5.0

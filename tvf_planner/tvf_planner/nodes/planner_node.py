@@ -74,6 +74,7 @@ from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, LoopC
                                                TipHeights, WAIT)
 from tvf_planner.search.policies import (load_policy, models_needed, NoActionError,
                                          POLICY_NAMES)
+from tvf_planner.search.proposals import REFINE_ROTATION
 
 _THROTTLE_S = commanding.THROTTLE_S
 # While running, what the loop waits for is logged this often.
@@ -129,7 +130,7 @@ class PlannerNode(Node):
         self.policy_name = str(declare('policy', 'tvf-large'))
         k = int(declare('k', 0))
         depth = int(declare('depth', 0))
-        refine_rotation = bool(declare('refine_rotation', False))
+        refine_rotation = bool(declare('refine_rotation', REFINE_ROTATION))
         gctn_path = str(declare('gctn_checkpoint', str(default_gctn_path())))
         vf_path = str(declare('vf_checkpoint', str(default_vf_path())))
         max_steps = int(declare('max_steps', 8))

@@ -34,7 +34,8 @@ from tvf_planner.models.gctn import GCTN, GoalEncoding
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
 from tvf_planner.models.runtime import use_onnxruntime
 from tvf_planner.models.shipped import missing_model_message
-from tvf_planner.search.proposals import argmax_action, ProposedAction, rotation_bin_to_radians
+from tvf_planner.search.proposals import (argmax_action, ProposedAction, REFINE_ROTATION,
+                                          rotation_bin_to_radians)
 from tvf_planner.search.tree_search import (ActionValueModel, ForesightModel, goal_conditioned,
                                             search, SearchConfig)
 
@@ -214,7 +215,7 @@ class GctnPolicy(_LearnedPolicy):
     name = 'gctn'
 
     def __init__(self, gctn: ActionValueModel, workspace: Optional[Workspace] = None,
-                 refine_rotation: bool = False):
+                 refine_rotation: bool = REFINE_ROTATION):
         super().__init__(gctn, workspace)
         self.refine_rotation = bool(refine_rotation)
 
@@ -267,7 +268,7 @@ class TvfPolicy(_LearnedPolicy):
 
 def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[int] = None,
                 depth: Optional[int] = None, workspace: Optional[Workspace] = None,
-                refine_rotation: bool = False) -> Policy:
+                refine_rotation: bool = REFINE_ROTATION) -> Policy:
     """A policy by name (POLICY_NAMES) from models already in memory.
 
     'gctn' needs `gctn`; 'tvf-small' / 'tvf-large' need both models
@@ -309,7 +310,7 @@ def models_needed(name: str) -> Tuple[str, ...]:
 def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
                 vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
                 depth: Optional[int] = None, workspace: Optional[Workspace] = None,
-                runtime: str = 'onnxruntime', refine_rotation: bool = False) -> Policy:
+                runtime: str = 'onnxruntime', refine_rotation: bool = REFINE_ROTATION) -> Policy:
     """`make_policy` with the models it needs loaded from checkpoint files (CPU).
 
     runtime: 'onnxruntime' (the default, chosen by measurement: models.runtime) runs the

@@ -39,6 +39,9 @@ from tvf_perception.workspace import wrap_angle
 
 # K-means restarts: fixed, with a fixed random_state, so one input gives one answer.
 KMEANS_N_INIT = 10
+# The executed place yaw adds the sub-bin peak of GCTN's rotation values (rotation_offset):
+# the default of every policy, chosen on validation seeds (docs/results.md).
+REFINE_ROTATION = True
 _THREADPOOLS: List[ThreadpoolController] = []
 
 
@@ -61,8 +64,8 @@ class ProposalConfig:
     min_separation_px: a cluster's place pixel closer than this (Euclidean, pixels) to a
         better proposal's is dropped (step 6); 0, the default, keeps every cluster.
     refine_rotation: each proposal carries the sub-bin peak of its rotation
-        (`rotation_offset`), which its world place yaw adds; False, the default, is the
-        paper's bin centre.
+        (`rotation_offset`), which its world place yaw adds (REFINE_ROTATION, the default:
+        on); False is the paper's bin centre.
     """
 
     k: int = 3
@@ -70,7 +73,7 @@ class ProposalConfig:
     top_n: int = 100
     rng_seed: int = 0
     min_separation_px: float = 0.0
-    refine_rotation: bool = False
+    refine_rotation: bool = REFINE_ROTATION
 
     def __post_init__(self):
         require_positive_int('k', self.k)
@@ -164,7 +167,7 @@ def _argmax_pixel(values: np.ndarray) -> Tuple[int, int]:
 
 def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: float = 0.01,
                     top_n: int = 100, rng_seed: int = 0, min_separation_px: float = 0.0,
-                    refine_rotation: bool = False) -> List[ProposedAction]:
+                    refine_rotation: bool = REFINE_ROTATION) -> List[ProposedAction]:
     """At most `k` distinct pick-and-place proposals from GCTN's maps (module docstring);
     with `refine_rotation` each carries its `rotation_offset`.
 
@@ -234,7 +237,7 @@ def propose_with_config(q_pick: np.ndarray, q_place: np.ndarray,
 
 
 def argmax_action(q_pick: np.ndarray, q_place: np.ndarray,
-                  refine_rotation: bool = False) -> ProposedAction:
+                  refine_rotation: bool = REFINE_ROTATION) -> ProposedAction:
     """GCTN's own single action: the argmax pick and the argmax (place pixel, rotation).
     Ties go to the first in (row, col, rotation) order; this is also the first proposal
     of `propose_actions` (with the same `refine_rotation`)."""

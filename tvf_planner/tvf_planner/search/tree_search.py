@@ -44,7 +44,7 @@ import torch
 
 from tvf_perception.validation import require_positive_int
 from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
-                                          rotation_bin_to_radians)
+                                          REFINE_ROTATION, rotation_bin_to_radians)
 
 
 class ActionValueModel(Protocol):
@@ -97,7 +97,7 @@ class SearchConfig:
     prior_weight: float = 0.0
     min_separation_px: float = 0.0
     max_batch: Optional[int] = None
-    refine_rotation: bool = False
+    refine_rotation: bool = REFINE_ROTATION
 
     def __post_init__(self):
         require_positive_int('depth', self.depth)

@@ -40,6 +40,7 @@ from tvf_perception.workspace import PickPlace, Workspace
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.runtime.planning_loop import tip_heights
 from tvf_planner.search.policies import NoActionError, Policy, POLICY_NAMES, TVF_VARIANTS
+from tvf_planner.search.proposals import REFINE_ROTATION
 from tvf_sim_bridge.arm_execution import SimulatedArmExecutor
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
@@ -417,9 +418,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run: 'carry' moves the block rigidly, 'arm' runs "
                              "the executor's motions on the simulated Panda")
-    parser.add_argument('--refine-rotation', action='store_true',
-                        help="place at the sub-bin peak of GCTN's rotation values instead of "
-                             'the bin centre (proposals.rotation_offset)')
+    parser.add_argument('--refine-rotation', action=argparse.BooleanOptionalAction,
+                        default=REFINE_ROTATION,
+                        help="place at the sub-bin peak of GCTN's rotation values (the "
+                             'default); --no-refine-rotation places at the bin centre, as the '
+                             'paper does (proposals.rotation_offset)')
     add_sensor_model_arguments(parser)
     return parser
 
