@@ -34,7 +34,7 @@ the same, with a lock each for commands and for the hand-pose kinematics (one py
 client each), so the node stays correct on a multi-threaded executor.
 """
 
-from dataclasses import fields
+from dataclasses import dataclass
 import signal
 import threading
 import time
@@ -71,7 +71,7 @@ from tvf_executor.trajectory import JointTrajectorySamples
 from tvf_perception.image_messages import image_to_array
 from tvf_perception.node_health import NodeHealth
 from tvf_perception.node_health_messages import NodeHealthPublisher
-from tvf_perception.node_main import STARTUP_ERRORS
+from tvf_perception.node_main import declare_dataclass_parameters, STARTUP_ERRORS
 from tvf_perception.pick_place_messages import message_arrays
 from tvf_perception.ros_interfaces import (COMMAND_QOS, EXECUTOR_PUT_DOWN_SERVICE,
                                            EXECUTOR_RELEASE_SERVICE, EXECUTOR_STATUS_TOPIC,
@@ -121,42 +121,55 @@ class _RosRobotLink:
         return self._node.wait_for_grasp(since_s, timeout_s)
 
 
+@dataclass(frozen=True)
+class ExecutorNodeParameters:
+    """The executor node's parameters besides ExecutorConfig's (module docstring): the arm and
+    its files, topic and service names (default: ros_interfaces'), the status and health
+    periods."""
+
+    pick_place_topic: str = PICK_PLACE_TOPIC
+    trajectory_topic: str = JOINT_TRAJECTORY_TOPIC
+    joint_states_topic: str = JOINT_STATES_TOPIC
+    suction_service: str = SUCTION_SERVICE
+    suction_grasped_topic: str = SUCTION_GRASPED_TOPIC
+    status_topic: str = EXECUTOR_STATUS_TOPIC
+    hand_pose_topic: str = HAND_POSE_TOPIC
+    stop_service: str = EXECUTOR_STOP_SERVICE
+    release_service: str = EXECUTOR_RELEASE_SERVICE
+    put_down_service: str = EXECUTOR_PUT_DOWN_SERVICE
+    heightmap_height_topic: str = HEIGHTMAP_HEIGHT_TOPIC
+    status_period_s: float = 1.0
+    diagnostics_period_s: float = 1.0
+    robot: str = DEFAULT_ROBOT
+    workspace_file: str = ''  # '' = tvf_perception's config/workspace.yaml
+    robot_description_file: str = ''  # '' = config/robots/<robot>.yaml
+
+    def __post_init__(self):
+        if not self.status_period_s > 0:
+            raise ValueError(f'parameter status_period_s must be positive, got '
+                             f'{self.status_period_s}')
+        if self.robot not in ROBOTS:
+            raise ValueError(f'parameter robot must be one of {list(ROBOTS)}, got '
+                             f'{self.robot!r}')
+
+
 class ExecutorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('executor_node', **kwargs)
-        defaults = ExecutorConfig()
-        self.config = ExecutorConfig(**{
-            field.name: self.declare_parameter(field.name, getattr(defaults, field.name)).value
-            for field in fields(ExecutorConfig)})
-        topic = {name: self.declare_parameter(name, default).value for name, default in (
-            ('pick_place_topic', PICK_PLACE_TOPIC), ('trajectory_topic', JOINT_TRAJECTORY_TOPIC),
-            ('joint_states_topic', JOINT_STATES_TOPIC), ('suction_service', SUCTION_SERVICE),
-            ('suction_grasped_topic', SUCTION_GRASPED_TOPIC),
-            ('status_topic', EXECUTOR_STATUS_TOPIC), ('hand_pose_topic', HAND_POSE_TOPIC),
-            ('stop_service', EXECUTOR_STOP_SERVICE),
-            ('release_service', EXECUTOR_RELEASE_SERVICE),
-            ('put_down_service', EXECUTOR_PUT_DOWN_SERVICE),
-            ('heightmap_height_topic', HEIGHTMAP_HEIGHT_TOPIC))}
-        status_period_s = float(self.declare_parameter('status_period_s', 1.0).value)
-        diagnostics_period_s = float(self.declare_parameter('diagnostics_period_s', 1.0).value)
-        robot = str(self.declare_parameter('robot', DEFAULT_ROBOT).value)
-        workspace_file = self.declare_parameter('workspace_file', '').value
-        robot_file = self.declare_parameter('robot_description_file', '').value
-        if not status_period_s > 0:
-            raise ValueError(f'status_period_s must be positive, got {status_period_s}')
-        if robot not in ROBOTS:
-            raise ValueError(f'parameter robot must be one of {list(ROBOTS)}, got {robot!r}')
+        # Not read-only, as every parameter of this node has always been declared.
+        self.config = declare_dataclass_parameters(self, ExecutorConfig(), read_only=False)
+        p = self.parameters = declare_dataclass_parameters(self, ExecutorNodeParameters(),
+                                                           read_only=False)
         # Commands, the status and the hand pose are in the chosen arm's base frame.
-        self.workspace = load_workspace(workspace_file or None, robot=robot)
-        self.description = load_robot_description(robot_file or None, robot=robot)
+        self.workspace = load_workspace(p.workspace_file or None, robot=p.robot)
+        self.description = load_robot_description(p.robot_description_file or None,
+                                                  robot=p.robot)
         if self.config.max_tip_speed_m_s >= self.description.cartesian_speed_max_m_s:
             raise ValueError(f'max_tip_speed_m_s {self.config.max_tip_speed_m_s} m/s is not '
-                             f'below the {robot} limit '
+                             f'below the {p.robot} limit '
                              f'{self.description.cartesian_speed_max_m_s} m/s')
-        topic['trajectory_topic'] = topic['trajectory_topic'].format(
-            robot_type=self.description.robot_type)
-        self.suction_grasped_topic = topic['suction_grasped_topic']
+        self.suction_grasped_topic = p.suction_grasped_topic
         self.shutting_down = threading.Event()
         self._joint_lock = threading.Lock()
         self._joint_reading: Optional[JointReading] = None
@@ -169,52 +182,58 @@ class ExecutorNode(Node):
         # One pybullet client per callback group that uses one: they never run concurrently.
         self.planning_kinematics = PandaKinematics(self.description)
         self._hand_kinematics = PandaKinematics(self.description)
-
-        # Reentrant, with locks for what must not run twice at once (module docstring).
-        callbacks = ReentrantCallbackGroup()
         self._command_lock = threading.Lock()
         self._run_lock = threading.Lock()
         self._hand_lock = threading.Lock()
-        self._trajectory_publisher = self.create_publisher(
-            JointTrajectory, topic['trajectory_topic'], 10)
-        self._status_publisher = self.create_publisher(
-            DiagnosticArray, topic['status_topic'], LATCHED_QOS)
-        self._hand_publisher = self.create_publisher(PoseStamped, topic['hand_pose_topic'], 10)
-        self._suction_client = self.create_client(SetBool, topic['suction_service'],
-                                                  callback_group=callbacks)
-        self._joint_state_subscription = self.create_subscription(
-            JointState, topic['joint_states_topic'], self._on_joint_state, SENSOR_QOS,
-            callback_group=callbacks)
-        self.create_subscription(Bool, self.suction_grasped_topic, self._on_grasped, SENSOR_QOS,
-                                 callback_group=callbacks)
-        self.create_subscription(PoseArray, topic['pick_place_topic'], self._on_command,
-                                 COMMAND_QOS, callback_group=callbacks)
-        self.create_service(Trigger, topic['stop_service'], self._on_stop,
-                            callback_group=callbacks)
-        self.create_service(Trigger, topic['release_service'], self._on_release,
-                            callback_group=callbacks)
-        self.create_service(Trigger, topic['put_down_service'], self._on_put_down,
-                            callback_group=callbacks)
         self._heightmap = None  # (heights (H, W) in m, Stamp) of the latest map
-        self._heightmap_subscription = self.create_subscription(
-            Image, topic['heightmap_height_topic'], self._on_heightmap, LATCHED_QOS,
-            callback_group=callbacks)
         # What the health report reads: the board's status as last published (the board
         # calls back under its lock, so the report must not ask the board).
         self._current_status = ExecutorStatus()
         self._last_failure = ''
-        self.health = NodeHealthPublisher(self, self._health_report, robot,
-                                          diagnostics_period_s)
-        self.board = StatusBoard(self._publish_status)
-        self.board.republish()
-        self.create_timer(status_period_s, self.board.republish, callback_group=callbacks)
+        self._connect(p)
         self._link = _RosRobotLink(self)
         self.get_logger().info(
-            f'executor ready ({robot}, base frame {self.workspace.frame_id}): commands on '
-            f'{topic["pick_place_topic"]}, '
+            f'executor ready ({p.robot}, base frame {self.workspace.frame_id}): commands on '
+            f'{p.pick_place_topic}, '
             f'trajectories on {self.trajectory_topic}, joint states on '
-            f'{self.joint_states_topic}, suction {topic["suction_service"]}, stop '
-            f'{topic["stop_service"]}')
+            f'{self.joint_states_topic}, suction {p.suction_service}, stop '
+            f'{p.stop_service}')
+
+    def _connect(self, p: ExecutorNodeParameters) -> None:
+        """Create the publishers, subscriptions, client, services and timer on the names of
+        `p`, the health publisher and the status board (which publishes at once)."""
+        # Reentrant, with locks for what must not run twice at once (module docstring).
+        callbacks = ReentrantCallbackGroup()
+        # `{robot_type}` in the topic (the default) names the chosen arm's controller.
+        self._trajectory_publisher = self.create_publisher(
+            JointTrajectory, p.trajectory_topic.format(robot_type=self.description.robot_type),
+            10)
+        self._status_publisher = self.create_publisher(
+            DiagnosticArray, p.status_topic, LATCHED_QOS)
+        self._hand_publisher = self.create_publisher(PoseStamped, p.hand_pose_topic, 10)
+        self._suction_client = self.create_client(SetBool, p.suction_service,
+                                                  callback_group=callbacks)
+        self._joint_state_subscription = self.create_subscription(
+            JointState, p.joint_states_topic, self._on_joint_state, SENSOR_QOS,
+            callback_group=callbacks)
+        self.create_subscription(Bool, p.suction_grasped_topic, self._on_grasped, SENSOR_QOS,
+                                 callback_group=callbacks)
+        self.create_subscription(PoseArray, p.pick_place_topic, self._on_command,
+                                 COMMAND_QOS, callback_group=callbacks)
+        self.create_service(Trigger, p.stop_service, self._on_stop,
+                            callback_group=callbacks)
+        self.create_service(Trigger, p.release_service, self._on_release,
+                            callback_group=callbacks)
+        self.create_service(Trigger, p.put_down_service, self._on_put_down,
+                            callback_group=callbacks)
+        self._heightmap_subscription = self.create_subscription(
+            Image, p.heightmap_height_topic, self._on_heightmap, LATCHED_QOS,
+            callback_group=callbacks)
+        self.health = NodeHealthPublisher(self, self._health_report, p.robot,
+                                          p.diagnostics_period_s)
+        self.board = StatusBoard(self._publish_status)
+        self.board.republish()
+        self.create_timer(p.status_period_s, self.board.republish, callback_group=callbacks)
 
     def _publish_status(self, status: ExecutorStatus) -> None:
         self._status_publisher.publish(status_message(status))

@@ -11,11 +11,14 @@ instead of a traceback.
 
 `declare_dataclass_parameters(node, defaults)` declares one parameter per field of a config
 dataclass instance, with the field's value as the default, and returns the dataclass built
-from the values the node was started with (the dataclass validates them).
+from the values the node was started with (the dataclass validates them). `defaults` may also
+be the dataclass itself: its fields' defaults (default_factory included) are then the
+parameters' defaults, and the dataclass is only built, and so checked, with the values the
+node was given (for one whose defaults alone are not valid, such as a required file name).
 """
 
-from dataclasses import fields, is_dataclass, replace
-from typing import Any, Callable, Optional, TypeVar
+from dataclasses import fields, is_dataclass, MISSING, replace
+from typing import Any, Callable, Optional, Type, TypeVar, Union
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
@@ -29,19 +32,31 @@ ConfigT = TypeVar('ConfigT')
 STARTUP_ERRORS = (ValueError, FileNotFoundError)
 
 
-def declare_dataclass_parameters(node, defaults: ConfigT, read_only: bool = True,
-                                 prefix: str = '') -> ConfigT:
-    """Declare `prefix + field` for every field of the dataclass instance `defaults`; the
-    result is `defaults` with the values the node was given."""
+def _field_default(defaults, field):
+    """The default of `field` of the dataclass instance or class `defaults`."""
+    if not isinstance(defaults, type):
+        return getattr(defaults, field.name)
+    if field.default is not MISSING:
+        return field.default
+    if field.default_factory is not MISSING:
+        return field.default_factory()
+    raise TypeError(f'{defaults.__name__}.{field.name} has no default: a parameter needs one')
+
+
+def declare_dataclass_parameters(node, defaults: Union[ConfigT, Type[ConfigT]],
+                                 read_only: bool = True, prefix: str = '') -> ConfigT:
+    """Declare `prefix + field` for every field of the dataclass instance or class `defaults`
+    (module docstring); the result is the dataclass with the values the node was given."""
     if not is_dataclass(defaults):
-        raise TypeError(f'defaults must be a dataclass instance, got {type(defaults).__name__}')
-    descriptor = ParameterDescriptor(read_only=read_only)
+        raise TypeError(f'defaults must be a dataclass, got {type(defaults).__name__}')
     values = {}
     for field in fields(defaults):
-        default = getattr(defaults, field.name)
+        default = _field_default(defaults, field)
+        # One descriptor per parameter: rclpy keeps the object and writes the type into it.
+        descriptor = ParameterDescriptor(read_only=read_only)
         value = node.declare_parameter(prefix + field.name, default, descriptor).value
         values[field.name] = type(default)(value) if isinstance(default, float) else value
-    return replace(defaults, **values)
+    return defaults(**values) if isinstance(defaults, type) else replace(defaults, **values)
 
 
 def read_only_parameters(node) -> Callable[[str, Any], Any]:

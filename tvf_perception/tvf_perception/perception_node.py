@@ -74,7 +74,7 @@ older than STALE_HEIGHTMAP_S), followed by the latest calibration check of each 
 """
 
 from collections import deque
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Deque, Dict, List, Optional
 
 from geometry_msgs.msg import PoseStamped
@@ -96,7 +96,7 @@ from tvf_perception.image_messages import (array_to_image, color_to_rgb, depth_t
 from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN,
                                         NodeHealth)
 from tvf_perception.node_health_messages import diagnostic_status, NodeHealthPublisher
-from tvf_perception.node_main import read_only_parameters, run_node
+from tvf_perception.node_main import declare_dataclass_parameters, run_node
 from tvf_perception.temporal_filter import (load_temporal_filter, TemporalDepthFilter,
                                             TemporalFilterConfig)
 from tvf_perception.workspace import DEFAULT_ROBOT, load_robot_frames, load_workspace
@@ -135,121 +135,138 @@ def perception_health(published_count: int, rejected_count: int, last_error: str
                          cameras_with_info=','.join(cameras_with_info))
 
 
+@dataclass(frozen=True)
+class PerceptionParameters:
+    """The perception node's parameters (module docstring), every one read-only. Defaults
+    that belong to a config keep it as their one owner: the background filter's thresholds
+    and the temporal window from config/perception.yaml, the robust fusion on where that file
+    enables it, the self-check thresholds from SelfCheckConfig, topic and service names from
+    ros_interfaces."""
+
+    calibration_file: str = ''
+    workspace_file: str = ''
+    robot: str = DEFAULT_ROBOT
+    color_topic: str = ros_interfaces.CAMERA_COLOR_TOPIC
+    depth_topic: str = ros_interfaces.CAMERA_DEPTH_TOPIC
+    camera_info_topic: str = ros_interfaces.CAMERA_INFO_TOPIC
+    hand_pose_topic: str = ros_interfaces.HAND_POSE_TOPIC
+    sync_tolerance_s: float = 0.05
+    hand_pose_tolerance_s: float = 0.05
+    camera_info_grace_s: float = 1.0
+    reliable_images: bool = False
+    sync_queue_size: int = 8
+    min_height_m: float = field(default_factory=lambda: load_background_filter().min_height_m)
+    min_value: float = field(default_factory=lambda: load_background_filter().min_value)
+    heightmap_color_topic: str = ros_interfaces.HEIGHTMAP_COLOR_TOPIC
+    heightmap_height_topic: str = ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC
+    robust_fusion: bool = field(default_factory=lambda: load_robust_fusion() is not None)
+    self_check_on_start: bool = True
+    self_check_max_tilt_deg: float = SelfCheckConfig.max_tilt_deg
+    self_check_max_height_offset_m: float = SelfCheckConfig.max_height_offset_m
+    check_service: str = ros_interfaces.CALIBRATION_CHECK_SERVICE
+    refine_service: str = ros_interfaces.CALIBRATION_REFINE_SERVICE
+    diagnostics_topic: str = ros_interfaces.DIAGNOSTICS_TOPIC
+    diagnostics_period_s: float = 1.0
+    temporal_frames: int = field(default_factory=lambda: load_temporal_filter().frames)
+
+    def __post_init__(self):
+        if not self.calibration_file:
+            raise ValueError('parameter calibration_file is required: the camera calibration '
+                             'YAML of this cell (tvf_sim_bridge/config/sim_cameras.yaml in '
+                             'simulation)')
+        for name in ('reliable_images', 'robust_fusion', 'self_check_on_start'):
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise ValueError(f'parameter {name} must be a bool, got {value!r}')
+        for name in ('sync_tolerance_s', 'hand_pose_tolerance_s', 'camera_info_grace_s'):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f'parameter {name} must be a finite number >= 0, got {value}')
+        frames = self.temporal_frames
+        if isinstance(frames, bool) or not isinstance(frames, int):
+            raise ValueError(f'parameter temporal_frames must be an integer, got {frames!r}')
+
+
 class FrameSetError(ValueError):
     """A synchronised set of images that cannot be fused; the message names the camera."""
 
 
+def _seconds_to_ns(seconds: float) -> int:
+    return int(round(seconds * ros_interfaces.NS_PER_S))
+
+
 class PerceptionNode(Node):
     """See the module docstring. `published_count`, `rejected_count`, `accepted_sets` (sets
-    that passed the checks) and `last_error` are public for tests and diagnostics."""
+    that passed the checks) and `last_error` are public for tests and diagnostics;
+    `parameters` holds the PerceptionParameters the node was started with."""
 
     def __init__(self, **kwargs):
         super().__init__('perception', **kwargs)
-        default_filter = load_background_filter()
+        p = self.parameters = declare_dataclass_parameters(self, PerceptionParameters)
         default_robust = load_robust_fusion()
-        default_check = SelfCheckConfig()
-        default_temporal = load_temporal_filter()
-
-        declare = read_only_parameters(self)
-
-        calibration_file = str(declare('calibration_file', ''))
-        workspace_file = str(declare('workspace_file', ''))
-        robot = str(declare('robot', DEFAULT_ROBOT))
-        color_topic = declare('color_topic', ros_interfaces.CAMERA_COLOR_TOPIC)
-        depth_topic = declare('depth_topic', ros_interfaces.CAMERA_DEPTH_TOPIC)
-        info_topic = declare('camera_info_topic', ros_interfaces.CAMERA_INFO_TOPIC)
-        hand_pose_topic = declare('hand_pose_topic', ros_interfaces.HAND_POSE_TOPIC)
-        sync_tolerance_s = float(declare('sync_tolerance_s', 0.05))
-        hand_pose_tolerance_s = float(declare('hand_pose_tolerance_s', 0.05))
-        info_grace_s = float(declare('camera_info_grace_s', 1.0))
-        reliable_images = declare('reliable_images', False)
-        sync_queue_size = int(declare('sync_queue_size', 8))
-        min_height_m = float(declare('min_height_m', default_filter.min_height_m))
-        min_value = float(declare('min_value', default_filter.min_value))
-        color_out = declare('heightmap_color_topic', ros_interfaces.HEIGHTMAP_COLOR_TOPIC)
-        height_out = declare('heightmap_height_topic', ros_interfaces.HEIGHTMAP_HEIGHT_TOPIC)
-        robust_fusion = declare('robust_fusion', default_robust is not None)
-        self_check_on_start = declare('self_check_on_start', True)
-        max_tilt_deg = float(declare('self_check_max_tilt_deg', default_check.max_tilt_deg))
-        max_offset_m = float(declare('self_check_max_height_offset_m',
-                                     default_check.max_height_offset_m))
-        check_service = declare('check_service', ros_interfaces.CALIBRATION_CHECK_SERVICE)
-        refine_service = declare('refine_service', ros_interfaces.CALIBRATION_REFINE_SERVICE)
-        diagnostics_topic = declare('diagnostics_topic', ros_interfaces.DIAGNOSTICS_TOPIC)
-        diagnostics_period_s = float(declare('diagnostics_period_s', 1.0))
-        temporal_frames = declare('temporal_frames', default_temporal.frames)
-
-        if not calibration_file:
-            raise ValueError('parameter calibration_file is required: the camera calibration '
-                             'YAML of this cell (tvf_sim_bridge/config/sim_cameras.yaml in '
-                             'simulation)')
-        for name, value in (('reliable_images', reliable_images),
-                            ('robust_fusion', robust_fusion),
-                            ('self_check_on_start', self_check_on_start)):
-            if not isinstance(value, bool):
-                raise ValueError(f'parameter {name} must be a bool, got {value!r}')
-        for name, value in (('sync_tolerance_s', sync_tolerance_s),
-                            ('hand_pose_tolerance_s', hand_pose_tolerance_s),
-                            ('camera_info_grace_s', info_grace_s)):
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f'parameter {name} must be a finite number >= 0, got {value}')
-        self._init_temporal_window(temporal_frames, default_temporal)
+        self._init_temporal_window(replace(load_temporal_filter(), frames=p.temporal_frames))
         self.map_stamp_ns: Optional[int] = None
         self.accepted_sets = 0
-        self.calibration_file = calibration_file
-        self.cameras: List[CameraModel] = load_calibration(calibration_file)
-        self.robust = (default_robust or RobustFusionConfig()) if robust_fusion else None
-        self.self_check_config = SelfCheckConfig(max_tilt_deg=max_tilt_deg,
-                                                 max_height_offset_m=max_offset_m)
-        self._check_pending = self_check_on_start
+        self.calibration_file = p.calibration_file
+        self.cameras: List[CameraModel] = load_calibration(p.calibration_file)
+        self.robust = (default_robust or RobustFusionConfig()) if p.robust_fusion else None
+        self.self_check_config = SelfCheckConfig(
+            max_tilt_deg=p.self_check_max_tilt_deg,
+            max_height_offset_m=p.self_check_max_height_offset_m)
+        self._check_pending = p.self_check_on_start
         self._last_views: Optional[List[CameraView]] = None
         self.last_checks = []
         # The maps are in the chosen arm's base frame; a camera hangs from it (fixed) or
         # from the arm's hand frame (wrist), whose pose comes on the hand pose topic.
-        self.workspace = load_workspace(workspace_file or None, robot=robot)
-        check_parent_frames(self.cameras, load_robot_frames(robot, workspace_file or None),
-                            calibration_file, robot)
-        self.background = BackgroundFilter(min_height_m=min_height_m, min_value=min_value)
-        base = self.workspace.frame_id
-        wrist_parents = sorted({c.parent_frame for c in self.cameras if c.parent_frame != base})
+        self.workspace = load_workspace(p.workspace_file or None, robot=p.robot)
+        check_parent_frames(self.cameras, load_robot_frames(p.robot, p.workspace_file or None),
+                            p.calibration_file, p.robot)
+        self.background = BackgroundFilter(min_height_m=p.min_height_m, min_value=p.min_value)
         self._sync = FrameSync([(c.name, kind) for c in self.cameras for kind in (_COLOR, _DEPTH)],
-                               tolerance_ns=int(round(sync_tolerance_s * ros_interfaces.NS_PER_S)),
-                               queue_size=sync_queue_size)
-        self._hand_pose_tolerance_ns = int(round(hand_pose_tolerance_s * ros_interfaces.NS_PER_S))
+                               tolerance_ns=_seconds_to_ns(p.sync_tolerance_s),
+                               queue_size=p.sync_queue_size)
+        self._hand_pose_tolerance_ns = _seconds_to_ns(p.hand_pose_tolerance_s)
         self._hand_poses = StampedHistory()
         self._infos: Dict[str, CameraInfo] = {}
-        self._info_grace_ns = int(round(info_grace_s * ros_interfaces.NS_PER_S))
+        self._info_grace_ns = _seconds_to_ns(p.camera_info_grace_s)
         self._started_ns = self.get_clock().now().nanoseconds
-        self._info_topics = {c.name: info_topic.format(camera=c.name) for c in self.cameras}
+        self._info_topics = {c.name: p.camera_info_topic.format(camera=c.name)
+                             for c in self.cameras}
         self.published_count = 0
         self.rejected_count = 0
         self.last_error = ''
         self._last_set_refused = False
         self._published_ns: Optional[int] = None
+        self._connect(p)
+        self.get_logger().info(
+            f'fusing {[c.name for c in self.cameras]} into a {self.workspace.rows} x '
+            f'{self.workspace.cols} map on {p.heightmap_color_topic} and '
+            f'{p.heightmap_height_topic}')
 
-        self._color_pub = self.create_publisher(Image, color_out, ros_interfaces.LATCHED_QOS)
-        self._height_pub = self.create_publisher(Image, height_out, ros_interfaces.LATCHED_QOS)
+    def _connect(self, p: PerceptionParameters) -> None:
+        """Create the publishers, services and subscriptions on the names of `p`, and the
+        health publisher."""
+        self._color_pub = self.create_publisher(Image, p.heightmap_color_topic,
+                                                ros_interfaces.LATCHED_QOS)
+        self._height_pub = self.create_publisher(Image, p.heightmap_height_topic,
+                                                 ros_interfaces.LATCHED_QOS)
         self.health = NodeHealthPublisher(self, self._health_report, ','.join(
-            c.name for c in self.cameras), diagnostics_period_s, diagnostics_topic,
+            c.name for c in self.cameras), p.diagnostics_period_s, p.diagnostics_topic,
             extra=self._check_statuses)
-        self.create_service(Trigger, check_service, self._on_check)
-        self.create_service(Trigger, refine_service, self._on_refine)
-        self._subscribe_cameras(color_topic, depth_topic, reliable_images)
+        self.create_service(Trigger, p.check_service, self._on_check)
+        self.create_service(Trigger, p.refine_service, self._on_refine)
+        self._subscribe_cameras(p.color_topic, p.depth_topic, p.reliable_images)
+        base = self.workspace.frame_id
+        wrist_parents = sorted({c.parent_frame for c in self.cameras if c.parent_frame != base})
         self._hand_parent: Optional[str] = wrist_parents[0] if wrist_parents else None
         self._wrist_cameras = {c.name for c in self.cameras if c.parent_frame != base}
         if self._hand_parent is not None:
-            self.create_subscription(PoseStamped, hand_pose_topic, self._on_hand_pose,
+            self.create_subscription(PoseStamped, p.hand_pose_topic, self._on_hand_pose,
                                      ros_interfaces.SENSOR_QOS)
-        self.get_logger().info(
-            f'fusing {[c.name for c in self.cameras]} into a {self.workspace.rows} x '
-            f'{self.workspace.cols} map on {color_out} and {height_out}')
 
-    def _init_temporal_window(self, frames, default: TemporalFilterConfig) -> None:
-        """The temporal filter of `frames` frames per camera (ValueError if not an integer),
-        its window empty."""
-        if isinstance(frames, bool) or not isinstance(frames, int):
-            raise ValueError(f'parameter temporal_frames must be an integer, got {frames!r}')
-        self.temporal: TemporalFilterConfig = replace(default, frames=frames)
+    def _init_temporal_window(self, temporal: TemporalFilterConfig) -> None:
+        """The temporal filter `temporal` of each camera, its window empty."""
+        self.temporal: TemporalFilterConfig = temporal
         self._filters: Dict[str, TemporalDepthFilter] = {}
         self._window_stamps: Deque[int] = deque(maxlen=self.temporal.frames)
         self._window_poses: Dict[str, np.ndarray] = {}

@@ -77,7 +77,7 @@ change.
 """
 
 import collections
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 import json
 import math
 import time
@@ -86,7 +86,6 @@ import warnings
 
 from geometry_msgs.msg import PoseArray
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -102,7 +101,8 @@ from tvf_perception.image_messages import array_to_image
 from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN,
                                         NodeHealth)
 from tvf_perception.node_health_messages import NodeHealthPublisher
-from tvf_perception.node_main import refuse_bad_parameter_changes, run_node
+from tvf_perception.node_main import (declare_dataclass_parameters,
+                                      refuse_bad_parameter_changes, run_node)
 from tvf_perception.pick_place_messages import pick_place_message
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace
 from tvf_sim_bridge.oracle import oracle_action
@@ -218,79 +218,114 @@ def depth_to_millimetres(depth_m: np.ndarray) -> np.ndarray:
     return np.where(valid, millimetres, 0).astype(np.uint16)
 
 
+def dynamic_parameter_problem(name: str, value) -> str:
+    """Why `value` is not acceptable for the dynamic parameter `name` ('' when it is): the
+    check of a new value, and of the value the node starts with."""
+    if name == 'task':
+        try:
+            load_packaged_task(str(value))
+        except ValueError as error:
+            return f'parameter task: {error} (a spec file goes in parameter task_file)'
+    elif name == 'task_file':
+        if not isinstance(value, str):
+            return f'parameter task_file must be a path string, got {type(value).__name__}'
+        try:
+            if value:
+                load_task_spec(value)
+        except ValueError as error:
+            return f'parameter task_file: {error}'
+    elif name == 'seed':
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            return f'parameter seed must be an integer >= 0, got {value!r}'
+    elif name == 'depth_encoding':
+        if value not in DEPTH_ENCODINGS:
+            return f'parameter depth_encoding must be one of {DEPTH_ENCODINGS}, got {value!r}'
+    elif name == 'silent':
+        if not isinstance(value, bool):
+            return f'parameter silent must be a bool, got {value!r}'
+    return ''
+
+
+@dataclass(frozen=True)
+class SimBridgeParameters:
+    """The sim bridge's read-only parameters (module docstring); topic and service names
+    default to ros_interfaces'."""
+
+    calibration_file: str = ''  # '' = tvf_sim_bridge's config/sim_cameras.yaml
+    robot: str = SIM_ROBOT
+    joint_states_topic: str = ros_interfaces.JOINT_STATES_TOPIC
+    trajectory_topic: str = ros_interfaces.JOINT_TRAJECTORY_TOPIC
+    suction_service: str = ros_interfaces.SUCTION_SERVICE
+    suction_grasped_topic: str = ros_interfaces.SUCTION_GRASPED_TOPIC
+    color_topic: str = ros_interfaces.CAMERA_COLOR_TOPIC
+    depth_topic: str = ros_interfaces.CAMERA_DEPTH_TOPIC
+    camera_info_topic: str = ros_interfaces.CAMERA_INFO_TOPIC
+    camera_rate_hz: float = 2.0
+    max_camera_duty: float = 0.5
+    joint_state_rate_hz: float = 100.0
+    suction_state_rate_hz: float = 10.0
+    max_catch_up_s: float = 0.25
+    reset_service: str = ros_interfaces.SIM_RESET_SERVICE
+    show_goal_service: str = ros_interfaces.SIM_SHOW_GOAL_SERVICE
+    evaluate_service: str = ros_interfaces.SIM_EVALUATE_SERVICE
+    set_silent_service: str = SIM_SET_SILENT_SERVICE
+    oracle_action_topic: str = ros_interfaces.SIM_ORACLE_ACTION_TOPIC
+    sensor_model: str = 'off'
+    sensor_seed: int = -1  # -1: the profile's seed
+    diagnostics_period_s: float = 1.0
+
+    def __post_init__(self):
+        if self.robot not in ROBOTS:
+            raise ValueError(f'parameter robot must be one of {list(ROBOTS)}, got '
+                             f'{self.robot!r}')
+        for name in ('camera_rate_hz', 'joint_state_rate_hz', 'suction_state_rate_hz'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0) or \
+                    (value == 0 and name == 'joint_state_rate_hz'):
+                raise ValueError(f'parameter {name} must be a finite rate > 0 (camera and '
+                                 f'suction rates: >= 0, 0 = off), got {value}')
+        if not (math.isfinite(self.max_camera_duty) and 0 < self.max_camera_duty <= 1):
+            raise ValueError(f'parameter max_camera_duty must be in (0, 1], got '
+                             f'{self.max_camera_duty}')
+        if not (math.isfinite(self.max_catch_up_s) and self.max_catch_up_s > 0):
+            raise ValueError(f'parameter max_catch_up_s must be > 0, got {self.max_catch_up_s}')
+
+
+@dataclass(frozen=True)
+class SimBridgeDynamicParameters:
+    """The sim bridge's parameters that may change while it runs (module docstring), each
+    value checked by dynamic_parameter_problem."""
+
+    task: str = 'tower'
+    task_file: str = ''
+    seed: int = 0
+    depth_encoding: str = '32FC1'
+    silent: bool = False
+
+    def __post_init__(self):
+        for name in (f.name for f in fields(self)):
+            problem = dynamic_parameter_problem(name, getattr(self, name))
+            if problem:
+                raise ValueError(problem)
+
+
 class SimBridgeNode(Node):
     """See the module docstring. `world` is public for in-process tests."""
 
     def __init__(self, **kwargs):
         super().__init__('sim_bridge', **kwargs)
-        read_only = ParameterDescriptor(read_only=True)
-        declare = self.declare_parameter
-        self._task = str(declare('task', 'tower').value)
-        self._task_file = str(declare('task_file', '').value)
-        self._seed = int(declare('seed', 0).value)
-        calibration_file = declare('calibration_file', '', read_only).value
-        robot_name = str(declare('robot', SIM_ROBOT, read_only).value)
-        if robot_name not in ROBOTS:
-            raise ValueError(f'parameter robot must be one of {list(ROBOTS)}, got '
-                             f'{robot_name!r}')
-        joint_states_topic = declare('joint_states_topic', ros_interfaces.JOINT_STATES_TOPIC,
-                                     read_only).value
-        trajectory_topic = declare('trajectory_topic', ros_interfaces.JOINT_TRAJECTORY_TOPIC,
-                                   read_only).value
-        suction_service = declare('suction_service', ros_interfaces.SUCTION_SERVICE,
-                                  read_only).value
-        grasped_topic = declare('suction_grasped_topic', ros_interfaces.SUCTION_GRASPED_TOPIC,
-                                read_only).value
-        color_topic = declare('color_topic', ros_interfaces.CAMERA_COLOR_TOPIC, read_only).value
-        depth_topic = declare('depth_topic', ros_interfaces.CAMERA_DEPTH_TOPIC, read_only).value
-        info_topic = declare('camera_info_topic', ros_interfaces.CAMERA_INFO_TOPIC,
-                             read_only).value
-        camera_rate_hz = float(declare('camera_rate_hz', 2.0, read_only).value)
-        self._max_camera_duty = float(declare('max_camera_duty', 0.5, read_only).value)
-        self._depth_encoding = str(declare('depth_encoding', '32FC1').value)
-        joint_state_rate_hz = float(declare('joint_state_rate_hz', 100.0, read_only).value)
-        suction_rate_hz = float(declare('suction_state_rate_hz', 10.0, read_only).value)
-        self._max_catch_up_s = float(declare('max_catch_up_s', 0.25, read_only).value)
-        services = {
-            name: declare(name, default, read_only).value for name, default in (
-                ('reset_service', ros_interfaces.SIM_RESET_SERVICE),
-                ('show_goal_service', ros_interfaces.SIM_SHOW_GOAL_SERVICE),
-                ('evaluate_service', ros_interfaces.SIM_EVALUATE_SERVICE),
-                ('set_silent_service', SIM_SET_SILENT_SERVICE))}
-        oracle_topic = declare('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC,
-                               read_only).value
-        self._silent = bool(declare('silent', False).value)
-
-        for name, value in (('camera_rate_hz', camera_rate_hz),
-                            ('joint_state_rate_hz', joint_state_rate_hz),
-                            ('suction_state_rate_hz', suction_rate_hz)):
-            if not (math.isfinite(value) and value >= 0) or \
-                    (value == 0 and name == 'joint_state_rate_hz'):
-                raise ValueError(f'parameter {name} must be a finite rate > 0 (camera and '
-                                 f'suction rates: >= 0, 0 = off), got {value}')
-        if not (math.isfinite(self._max_camera_duty) and 0 < self._max_camera_duty <= 1):
-            raise ValueError(f'parameter max_camera_duty must be in (0, 1], got '
-                             f'{self._max_camera_duty}')
-        if not (math.isfinite(self._max_catch_up_s) and self._max_catch_up_s > 0):
-            raise ValueError(f'parameter max_catch_up_s must be > 0, got {self._max_catch_up_s}')
-        problem = self._check_parameter('task', self._task) or \
-            self._check_parameter('task_file', self._task_file) or \
-            self._check_parameter('seed', self._seed) or \
-            self._check_parameter('depth_encoding', self._depth_encoding)
-        if problem:
-            raise ValueError(problem)
-
-        sensor_profile = str(declare('sensor_model', 'off', read_only).value)
-        sensor_seed = int(declare('sensor_seed', -1, read_only).value)
+        p = self.parameters = declare_dataclass_parameters(self, SimBridgeParameters)
+        dynamic = declare_dataclass_parameters(self, SimBridgeDynamicParameters, read_only=False)
+        self._task, self._task_file, self._seed = dynamic.task, dynamic.task_file, dynamic.seed
+        self._depth_encoding, self._silent = dynamic.depth_encoding, dynamic.silent
         sensor_model = load_sensor_model_config(
-            sensor_profile, seed=None if sensor_seed < 0 else sensor_seed)
+            p.sensor_model, seed=None if p.sensor_seed < 0 else p.sensor_seed)
 
-        cameras = load_calibration(calibration_file) if calibration_file else load_sim_cameras()
-        self.world = SimWorld(cameras=cameras, robot=robot_name, sensor_model=sensor_model)
+        cameras = load_calibration(p.calibration_file) if p.calibration_file \
+            else load_sim_cameras()
+        self.world = SimWorld(cameras=cameras, robot=p.robot, sensor_model=sensor_model)
         self.last_error = ''
         robot = self.world.robot
-        # `{robot_type}` in the topic (the default) names the chosen arm's controller.
-        trajectory_topic = trajectory_topic.format(robot_type=robot.robot_type)
         self._joint_names = robot.arm_joint_names
         self._follower = TrajectoryFollower(self._joint_names, robot.joint_limits,
                                             robot.home_joint_positions)
@@ -307,71 +342,66 @@ class SimBridgeNode(Node):
             self.world.close()
             raise
 
-        self._connect(dict(joint_states=joint_states_topic, grasped=grasped_topic,
-                           oracle=oracle_topic, info=info_topic, color=color_topic,
-                           depth=depth_topic, trajectory=trajectory_topic,
-                           suction=suction_service, **services),
-                      joint_state_rate_hz, camera_rate_hz, suction_rate_hz)
+        # `{robot_type}` in the topic (the default) names the chosen arm's controller.
+        trajectory_topic = p.trajectory_topic.format(robot_type=robot.robot_type)
+        self._connect(p, trajectory_topic)
         self._publish_grasped()
         self._publish_oracle_action()
         self.get_logger().info(
             f'sim bridge up: task {self.world.spec.name!r} seed {self._seed}, '
-            f'{len(self.world.cameras)} cameras at {camera_rate_hz} Hz, joint states at '
-            f'{joint_state_rate_hz} Hz on {joint_states_topic}, trajectories on '
+            f'{len(self.world.cameras)} cameras at {p.camera_rate_hz} Hz, joint states at '
+            f'{p.joint_state_rate_hz} Hz on {p.joint_states_topic}, trajectories on '
             f'{trajectory_topic}')
 
-    def _connect(self, names, joint_state_rate_hz: float, camera_rate_hz: float,
-                 suction_rate_hz: float) -> None:
+    def _connect(self, p: SimBridgeParameters, trajectory_topic: str) -> None:
         """Create the publishers, subscriptions, services, parameter callbacks and timers on
-        the resolved topic and service `names`, and the health publisher."""
+        the topic and service names of `p` (the trajectory topic resolved), and the health
+        publisher."""
         # (callback name, start, end) in monotonic seconds of the latest callbacks (_timed).
         self.callback_times: Deque[Tuple[str, float, float]] = collections.deque(maxlen=600)
         self._camera_not_before_s = 0.0
         self._capture: Optional[_Capture] = None
-        period_s = self.declare_parameter('diagnostics_period_s', 1.0,
-                                          ParameterDescriptor(read_only=True)).value
         self._camera_tick_s: Optional[float] = None  # the last capture's duration
         self._physics_lag_s = 0.0  # how far physics was behind real time at the last tick
         self.health = NodeHealthPublisher(self, self._health_report, 'pybullet',
-                                          float(period_s))
-        self._joint_state_pub = self.create_publisher(JointState, names['joint_states'],
+                                          p.diagnostics_period_s)
+        self._joint_state_pub = self.create_publisher(JointState, p.joint_states_topic,
                                                       DRIVER_QOS)
-        self._grasped_pub = self.create_publisher(Bool, names['grasped'],
+        self._grasped_pub = self.create_publisher(Bool, p.suction_grasped_topic,
                                                   ros_interfaces.LATCHED_QOS)
-        self._oracle_pub = self.create_publisher(PoseArray, names['oracle'],
+        self._oracle_pub = self.create_publisher(PoseArray, p.oracle_action_topic,
                                                  ros_interfaces.LATCHED_QOS)
         self._camera_pubs = [
             (camera,
-             self.create_publisher(CameraInfo, names['info'].format(camera=camera.name),
+             self.create_publisher(CameraInfo, p.camera_info_topic.format(camera=camera.name),
                                    DRIVER_QOS),
-             self.create_publisher(Image, names['color'].format(camera=camera.name),
+             self.create_publisher(Image, p.color_topic.format(camera=camera.name),
                                    DRIVER_QOS),
-             self.create_publisher(Image, names['depth'].format(camera=camera.name),
+             self.create_publisher(Image, p.depth_topic.format(camera=camera.name),
                                    DRIVER_QOS))
             for camera in self.world.cameras]
         timed = self._timed
-        self.create_subscription(JointTrajectory, names['trajectory'],
+        self.create_subscription(JointTrajectory, trajectory_topic,
                                  timed('trajectory', self._on_trajectory),
                                  ros_interfaces.COMMAND_QOS)
-        self.create_service(SetBool, names['suction'], timed('suction', self._on_suction))
-        self.create_service(Trigger, names['reset_service'], timed('reset', self._on_reset))
-        self.create_service(Trigger, names['show_goal_service'],
+        self.create_service(SetBool, p.suction_service, timed('suction', self._on_suction))
+        self.create_service(Trigger, p.reset_service, timed('reset', self._on_reset))
+        self.create_service(Trigger, p.show_goal_service,
                             timed('show_goal', self._on_show_goal))
-        self.create_service(Trigger, names['evaluate_service'],
-                            timed('evaluate', self._on_evaluate))
-        self.create_service(SetBool, names['set_silent_service'], self._on_set_silent)
-        refuse_bad_parameter_changes(self, self._check_parameter)
+        self.create_service(Trigger, p.evaluate_service, timed('evaluate', self._on_evaluate))
+        self.create_service(SetBool, p.set_silent_service, self._on_set_silent)
+        refuse_bad_parameter_changes(self, dynamic_parameter_problem)
         self.add_post_set_parameters_callback(self._after_set_parameters)
 
-        self.create_timer(1.0 / joint_state_rate_hz, timed('physics', self._on_physics_tick))
-        if camera_rate_hz > 0:
-            self.create_timer(1.0 / camera_rate_hz, timed('camera', self._on_camera_tick))
+        self.create_timer(1.0 / p.joint_state_rate_hz, timed('physics', self._on_physics_tick))
+        if p.camera_rate_hz > 0:
+            self.create_timer(1.0 / p.camera_rate_hz, timed('camera', self._on_camera_tick))
         # Renders the next camera of a capture in progress; started by the camera tick.
         self._capture_timer = self.create_timer(_CAPTURE_CHUNK_PERIOD_S,
                                                 timed('render', self._on_capture_chunk))
         self._capture_timer.cancel()
-        if suction_rate_hz > 0:
-            self.create_timer(1.0 / suction_rate_hz, self._publish_grasped)
+        if p.suction_state_rate_hz > 0:
+            self.create_timer(1.0 / p.suction_state_rate_hz, self._publish_grasped)
 
     def _timed(self, name: str, callback):
         """`callback` recording (name, start, end) in `callback_times` (monotonic s): what
@@ -393,33 +423,6 @@ class SimBridgeNode(Node):
                 if now_s - began <= window_s and end - began >= min_s]
 
     # --- parameters ---------------------------------------------------------------------
-    @staticmethod
-    def _check_parameter(name: str, value) -> str:
-        """Why `value` is not acceptable for parameter `name` ('' when it is)."""
-        if name == 'task':
-            try:
-                load_packaged_task(str(value))
-            except ValueError as error:
-                return f'parameter task: {error} (a spec file goes in parameter task_file)'
-        elif name == 'task_file':
-            if not isinstance(value, str):
-                return f'parameter task_file must be a path string, got {type(value).__name__}'
-            try:
-                if value:
-                    load_task_spec(value)
-            except ValueError as error:
-                return f'parameter task_file: {error}'
-        elif name == 'seed':
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                return f'parameter seed must be an integer >= 0, got {value!r}'
-        elif name == 'depth_encoding':
-            if value not in DEPTH_ENCODINGS:
-                return f'parameter depth_encoding must be one of {DEPTH_ENCODINGS}, got {value!r}'
-        elif name == 'silent':
-            if not isinstance(value, bool):
-                return f'parameter silent must be a bool, got {value!r}'
-        return ''
-
     def _after_set_parameters(self, parameters) -> None:
         for parameter in parameters:
             if parameter.name == 'task':
@@ -437,7 +440,7 @@ class SimBridgeNode(Node):
     def _health_report(self) -> NodeHealth:
         return sim_bridge_health(self.world.spec.name, self._seed, self._silent,
                                  self._camera_tick_s, self._physics_lag_s,
-                                 self._max_catch_up_s, self.last_error)
+                                 self.parameters.max_catch_up_s, self.last_error)
 
     def _physics_ns(self) -> int:
         return (self._physics_epoch_ns
@@ -453,7 +456,7 @@ class SimBridgeNode(Node):
         now_ns = self.get_clock().now().nanoseconds
         due = (now_ns - self._physics_ns()) * _STEPS_PER_S // ros_interfaces.NS_PER_S
         self._physics_lag_s = max(int(due), 0) * TIME_STEP_S
-        max_steps = max(1, int(self._max_catch_up_s * _STEPS_PER_S))
+        max_steps = max(1, int(self.parameters.max_catch_up_s * _STEPS_PER_S))
         if due > max_steps:
             self.get_logger().warn(
                 f'physics fell {due * TIME_STEP_S:.3f} s behind real time; skipping ahead',
@@ -624,7 +627,7 @@ class SimBridgeNode(Node):
         done = time.monotonic()
         busy_s = capture.render_s + (done - published)
         self._camera_tick_s = done - capture.began_s
-        self._camera_not_before_s = capture.began_s + busy_s / self._max_camera_duty
+        self._camera_not_before_s = capture.began_s + busy_s / self.parameters.max_camera_duty
         if done - capture.began_s > _SLOW_CAMERA_TICK_S:
             self.get_logger().warn(f'camera capture took {done - capture.began_s:.2f} s '
                                    f'(render {capture.render_s:.2f} s, publish '
