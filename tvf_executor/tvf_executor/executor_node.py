@@ -154,6 +154,8 @@ class ExecutorNodeParameters:
 
 
 class ExecutorNode(Node):
+    """See the module docstring. `config` (ExecutorConfig) and `parameters`
+    (ExecutorNodeParameters) hold the parameters it was started with."""
 
     def __init__(self, **kwargs):
         super().__init__('executor_node', **kwargs)

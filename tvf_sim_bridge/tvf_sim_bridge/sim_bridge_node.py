@@ -310,7 +310,8 @@ class SimBridgeDynamicParameters:
 
 
 class SimBridgeNode(Node):
-    """See the module docstring. `world` is public for in-process tests."""
+    """See the module docstring. `world` is public for in-process tests; `parameters` holds
+    the SimBridgeParameters it was started with (the dynamic ones are node parameters)."""
 
     def __init__(self, **kwargs):
         super().__init__('sim_bridge', **kwargs)
