@@ -44,18 +44,22 @@ def _field_default(defaults, field):
 
 
 def declare_dataclass_parameters(node, defaults: Union[ConfigT, Type[ConfigT]],
-                                 read_only: bool = True, prefix: str = '') -> ConfigT:
+                                 read_only: bool = True, prefix: str = '',
+                                 dynamic_typing: bool = False) -> ConfigT:
     """Declare `prefix + field` for every field of the dataclass instance or class `defaults`
-    (module docstring); the result is the dataclass with the values the node was given."""
+    (module docstring); the result is the dataclass with the values the node was given.
+    With `dynamic_typing` a parameter takes a value of any type, passed on as given (the
+    dataclass checks it); otherwise a double's value comes as a float."""
     if not is_dataclass(defaults):
         raise TypeError(f'defaults must be a dataclass, got {type(defaults).__name__}')
     values = {}
     for field in fields(defaults):
         default = _field_default(defaults, field)
         # One descriptor per parameter: rclpy keeps the object and writes the type into it.
-        descriptor = ParameterDescriptor(read_only=read_only)
+        descriptor = ParameterDescriptor(read_only=read_only, dynamic_typing=dynamic_typing)
         value = node.declare_parameter(prefix + field.name, default, descriptor).value
-        values[field.name] = type(default)(value) if isinstance(default, float) else value
+        values[field.name] = type(default)(value) \
+            if isinstance(default, float) and not dynamic_typing else value
     return defaults(**values) if isinstance(defaults, type) else replace(defaults, **values)
 
 

@@ -61,7 +61,7 @@ from tvf_perception import ros_interfaces
 from tvf_perception.image_messages import array_to_image, ImageEncodingError
 from tvf_perception.node_health import NodeHealth
 from tvf_perception.node_health_messages import NodeHealthPublisher
-from tvf_perception.node_main import read_only_parameters, run_node
+from tvf_perception.node_main import declare_dataclass_parameters, run_node
 from tvf_perception.observation import Observation
 from tvf_perception.pick_place_messages import action_of
 from tvf_perception.workspace import PickPlace
@@ -105,18 +105,54 @@ class PlannedCommand:
     alternatives: Tuple[MarkedAction, ...] = ()
 
 
-# The planner's own topic and service parameters (name, default), beside COMMANDING_TOPICS.
-PLANNER_TOPICS = (
-    ('oracle_action_topic', ros_interfaces.SIM_ORACLE_ACTION_TOPIC),
-    ('imagined_color_topic', ros_interfaces.IMAGINED_COLOR_TOPIC),
-    ('imagined_height_topic', ros_interfaces.IMAGINED_HEIGHT_TOPIC),
-    ('goal_color_topic', ros_interfaces.GOAL_COLOR_TOPIC),
-    ('goal_height_topic', ros_interfaces.GOAL_HEIGHT_TOPIC),
-    ('status_topic', ros_interfaces.PLANNER_STATUS_TOPIC),
-    ('markers_topic', ros_interfaces.PLANNER_MARKERS_TOPIC),
-    ('capture_goal_service', ros_interfaces.CAPTURE_GOAL_SERVICE),
-    ('start_service', ros_interfaces.START_SERVICE),
-    ('stop_service', ros_interfaces.STOP_SERVICE))
+@dataclass(frozen=True)
+class PlannerTopics(commanding.CommandingTopics):
+    """The planner's topic and service parameters: the shared ones and its own."""
+
+    oracle_action_topic: str = ros_interfaces.SIM_ORACLE_ACTION_TOPIC
+    imagined_color_topic: str = ros_interfaces.IMAGINED_COLOR_TOPIC
+    imagined_height_topic: str = ros_interfaces.IMAGINED_HEIGHT_TOPIC
+    goal_color_topic: str = ros_interfaces.GOAL_COLOR_TOPIC
+    goal_height_topic: str = ros_interfaces.GOAL_HEIGHT_TOPIC
+    status_topic: str = ros_interfaces.PLANNER_STATUS_TOPIC
+    markers_topic: str = ros_interfaces.PLANNER_MARKERS_TOPIC
+    capture_goal_service: str = ros_interfaces.CAPTURE_GOAL_SERVICE
+    start_service: str = ros_interfaces.START_SERVICE
+    stop_service: str = ros_interfaces.STOP_SERVICE
+
+
+@dataclass(frozen=True)
+class PlannerParameters:
+    """The planner's own read-only parameters (module docstring; docs/interfaces.md), beside
+    the commanding ones (commanding.declare_commanding_parameters) and its topics. The
+    checkpoints default to the shipped models as found when the node starts."""
+
+    policy: str = 'tvf-large'
+    k: int = 0
+    depth: int = 0
+    refine_rotation: bool = REFINE_ROTATION
+    gctn_checkpoint: str = field(default_factory=lambda: str(default_gctn_path()))
+    vf_checkpoint: str = field(default_factory=lambda: str(default_vf_path()))
+    max_steps: int = 8
+    max_observation_age_s: float = 5.0
+    capture_goal_timeout_s: float = 10.0
+    command_ack_timeout_s: float = 5.0
+    replan_after_failure: bool = False
+    max_moves: int = 0
+    oracle_timeout_s: float = 5.0
+    decide_period_s: float = 0.05
+    goal_xy_tolerance_m: float = 0.0
+    goal_max_pixels: int = GoalTest.max_pixels
+
+    def __post_init__(self):
+        if self.policy not in POLICY_NAMES:
+            raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
+                             f'{self.policy!r}')
+        for name in ('max_observation_age_s', 'capture_goal_timeout_s', 'oracle_timeout_s',
+                     'decide_period_s'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'parameter {name} must be positive, got {value}')
 
 
 class PlannerNode(Node):
@@ -124,55 +160,19 @@ class PlannerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('planner', **kwargs)
-
-        declare = read_only_parameters(self)
-
-        self.policy_name = str(declare('policy', 'tvf-large'))
-        k = int(declare('k', 0))
-        depth = int(declare('depth', 0))
-        refine_rotation = bool(declare('refine_rotation', REFINE_ROTATION))
-        gctn_path = str(declare('gctn_checkpoint', str(default_gctn_path())))
-        vf_path = str(declare('vf_checkpoint', str(default_vf_path())))
-        max_steps = int(declare('max_steps', 8))
-        self._max_age_s = float(declare('max_observation_age_s', 5.0))
-        self._capture_timeout_s = float(declare('capture_goal_timeout_s', 10.0))
-        ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
-        replan_after_failure = bool(declare('replan_after_failure', False))
-        max_moves = int(declare('max_moves', 0))
-        self._oracle_timeout_s = float(declare('oracle_timeout_s', 5.0))
-        decide_period_s = float(declare('decide_period_s', 0.05))
-        goal_xy_tolerance_m = float(declare('goal_xy_tolerance_m', 0.0))
-        goal_max_pixels = int(declare('goal_max_pixels', GoalTest.max_pixels))
-        common = commanding.declare_commanding_parameters(self, declare, PLANNER_TOPICS)
-        topics, diagnostics_period_s = common.topics, common.diagnostics_period_s
-
-        if self.policy_name not in POLICY_NAMES:
-            raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
-                             f'{self.policy_name!r}')
-        for name, value in (('max_observation_age_s', self._max_age_s),
-                            ('capture_goal_timeout_s', self._capture_timeout_s),
-                            ('oracle_timeout_s', self._oracle_timeout_s),
-                            ('decide_period_s', decide_period_s)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f'parameter {name} must be positive, got {value}')
-        self.workspace = common.workspace
-        self.heights = common.heights
+        self.parameters = params = declare_dataclass_parameters(self, PlannerParameters())
+        self.policy_name = params.policy
+        common = commanding.declare_commanding_parameters(self, PlannerTopics())
+        self.workspace, self.heights = common.workspace, common.heights
+        self._topics = common.topics
         self.loop = PlanningLoop(
-            LoopConfig(max_steps=max_steps, command_ack_timeout_s=ack_timeout_s,
-                       replan_after_failure=replan_after_failure, max_moves=max_moves),
-            GoalTest.for_workspace(self.workspace, goal_xy_tolerance_m,
-                                   max_pixels=goal_max_pixels))
-        self.policy = None
-        if self.policy_name != 'oracle':
-            try:
-                self.policy = load_policy(
-                    self.policy_name, gctn_path=gctn_path, vf_path=vf_path,
-                    k=k if self.policy_name == 'tvf' else None,
-                    depth=depth if self.policy_name == 'tvf' else None,
-                    workspace=self.workspace, refine_rotation=refine_rotation)
-            except FileNotFoundError as error:
-                raise ValueError(str(error)) from error
-        self._topics = topics
+            LoopConfig(max_steps=params.max_steps,
+                       command_ack_timeout_s=params.command_ack_timeout_s,
+                       replan_after_failure=params.replan_after_failure,
+                       max_moves=params.max_moves),
+            GoalTest.for_workspace(self.workspace, params.goal_xy_tolerance_m,
+                                   max_pixels=params.goal_max_pixels))
+        self.policy = self._load_policy(params)
         self._lock = threading.Lock()
         self._oracle_condition = threading.Condition()
         self._oracle: Optional[PoseArray] = None
@@ -183,18 +183,31 @@ class PlannerNode(Node):
         self.last_error = ''
         self.last_plan_s: Optional[float] = None
 
-        self._connect(topics)
+        self._connect(self._topics)
         self.health = NodeHealthPublisher(self, self._health_report, f'policy {self.policy_name}',
-                                          diagnostics_period_s)
-        self.create_timer(decide_period_s, self._on_decide)
+                                          common.diagnostics_period_s)
+        self.create_timer(params.decide_period_s, self._on_decide)
         self._set_status(STATUS_WAITING)
-        paths = {'gctn': gctn_path, 'vf': vf_path}
+        paths = {'gctn': params.gctn_checkpoint, 'vf': params.vf_checkpoint}
         models = ', '.join(f'{kind} {paths[kind]}' for kind in models_needed(self.policy_name))
         self.get_logger().info(
             f'planner up: policy {self.policy_name} (models: {models or "none"}), at most '
-            f'{max_steps} steps, commands on {topics["pick_place_topic"]}')
+            f'{params.max_steps} steps, commands on {self._topics.pick_place_topic}')
 
-    def _connect(self, topics) -> None:
+    def _load_policy(self, params: PlannerParameters):
+        """The policy of `params` (None for the oracle); ValueError for a missing model."""
+        if params.policy == 'oracle':
+            return None
+        tvf = params.policy == 'tvf'
+        try:
+            return load_policy(params.policy, gctn_path=params.gctn_checkpoint,
+                               vf_path=params.vf_checkpoint, k=params.k if tvf else None,
+                               depth=params.depth if tvf else None, workspace=self.workspace,
+                               refine_rotation=params.refine_rotation)
+        except FileNotFoundError as error:
+            raise ValueError(str(error)) from error
+
+    def _connect(self, topics: PlannerTopics) -> None:
         """Create the publishers, subscriptions, services and the executor-stop client on the
         resolved `topics`."""
         link = commanding.connect(self, topics, self.workspace, self._on_map,
@@ -203,20 +216,20 @@ class PlannerNode(Node):
         self._status_pub, self._executor_stop = link.status_pub, link.executor_stop
         latched = ros_interfaces.LATCHED_QOS
         self._imagined_pubs = (
-            self.create_publisher(Image, topics['imagined_color_topic'], latched),
-            self.create_publisher(Image, topics['imagined_height_topic'], latched))
-        self._goal_pubs = (self.create_publisher(Image, topics['goal_color_topic'], latched),
-                           self.create_publisher(Image, topics['goal_height_topic'], latched))
-        self._markers_pub = self.create_publisher(MarkerArray, topics['markers_topic'], latched)
+            self.create_publisher(Image, topics.imagined_color_topic, latched),
+            self.create_publisher(Image, topics.imagined_height_topic, latched))
+        self._goal_pubs = (self.create_publisher(Image, topics.goal_color_topic, latched),
+                           self.create_publisher(Image, topics.goal_height_topic, latched))
+        self._markers_pub = self.create_publisher(MarkerArray, topics.markers_topic, latched)
         if self.policy_name == 'oracle':
-            self.create_subscription(PoseArray, topics['oracle_action_topic'],
+            self.create_subscription(PoseArray, topics.oracle_action_topic,
                                      self._on_oracle_action, latched)
         # Its own group: while a capture waits for a fresh map, the map callbacks (default
         # group) still run on a single-threaded executor.
-        self.create_service(Trigger, topics['capture_goal_service'], self._on_capture_goal,
+        self.create_service(Trigger, topics.capture_goal_service, self._on_capture_goal,
                             callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_service(Trigger, topics['start_service'], self._on_start)
-        self.create_service(Trigger, topics['stop_service'], self._on_stop)
+        self.create_service(Trigger, topics.start_service, self._on_start)
+        self.create_service(Trigger, topics.stop_service, self._on_stop)
 
     # --- status -------------------------------------------------------------------------
     def _now_ns(self) -> int:
@@ -237,8 +250,9 @@ class PlannerNode(Node):
     def _health_report(self) -> NodeHealth:
         # Reads the loop without the lock: callers may hold it, and each field read is
         # atomic (a report mixing two moments is still right at one of them).
-        return planner_health(self.loop, self._status, self._now_ns(), self._max_age_s,
-                              self.last_plan_s, self.last_error, self.policy_name)
+        return planner_health(self.loop, self._status, self._now_ns(),
+                              self.parameters.max_observation_age_s, self.last_plan_s,
+                              self.last_error, self.policy_name)
 
     def _clear_markers(self) -> None:
         self._markers_pub.publish(clear_markers(self.workspace.frame_id,
@@ -285,21 +299,23 @@ class PlannerNode(Node):
 
     # --- services -----------------------------------------------------------------------
     async def _on_capture_goal(self, request: Trigger.Request, response: Trigger.Response):
-        deadline = time.monotonic() + self._capture_timeout_s
+        max_age_s, timeout_s = (self.parameters.max_observation_age_s,
+                                self.parameters.capture_goal_timeout_s)
+        deadline = time.monotonic() + timeout_s
         while True:
             with self._lock:
                 age = self.loop.observation_age_s(self._now_ns())
-                if age is not None and age <= self._max_age_s:
+                if age is not None and age <= max_age_s:
                     self._capture(response)
                     break
             if time.monotonic() >= deadline:
                 response.success = False
                 response.message = (
-                    f'no observation received yet on {self._topics["heightmap_height_topic"]}'
+                    f'no observation received yet on {self._topics.heightmap_height_topic}'
                     if age is None else
                     f'the latest observation is {age:.1f} s old (at most '
-                    f'{self._max_age_s:.1f} s): is perception running?')
-                response.message += f' (waited {self._capture_timeout_s:.1f} s)'
+                    f'{max_age_s:.1f} s): is perception running?')
+                response.message += f' (waited {timeout_s:.1f} s)'
                 break
             await _NextTurn()
         if not response.success:
@@ -430,11 +446,11 @@ class PlannerNode(Node):
         with self._oracle_condition:
             fresh = self._oracle_condition.wait_for(
                 lambda: self._oracle is not None and self._oracle_received_ns > needed_after,
-                timeout=self._oracle_timeout_s)
+                timeout=self.parameters.oracle_timeout_s)
             message = self._oracle
         if not fresh:
-            raise RuntimeError(f'no oracle action on {self._topics["oracle_action_topic"]} '
-                               f'within {self._oracle_timeout_s:.1f} s')
+            raise RuntimeError(f'no oracle action on {self._topics.oracle_action_topic} '
+                               f'within {self.parameters.oracle_timeout_s:.1f} s')
         if not message.poses:
             raise NoActionError('the sim bridge oracle has nothing left to do')
         try:

@@ -21,12 +21,12 @@ writer left in the task folder are removed. Health on /diagnostics
 `diagnostics_period_s` and on change.
 """
 
+from dataclasses import dataclass, fields, replace
 import math
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, PointStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
@@ -36,8 +36,8 @@ from std_srvs.srv import SetBool, Trigger
 from tvf_perception import ros_interfaces
 from tvf_perception.node_health import NodeHealth
 from tvf_perception.node_health_messages import NodeHealthPublisher
-from tvf_perception.node_main import (read_only_parameters, refuse_bad_parameter_changes,
-                                      run_node)
+from tvf_perception.node_main import (declare_dataclass_parameters,
+                                      refuse_bad_parameter_changes, run_node)
 from tvf_planner.learning.dataset import episode_path, write_episode
 from tvf_planner.nodes import commanding
 from tvf_planner.teleop.session import (image_click_pixel, next_free_seed, PickStored,
@@ -49,20 +49,74 @@ _THROTTLE_S = commanding.THROTTLE_S
 _TIMER_PERIOD_S = 0.5
 # A temporary episode file untouched this long has no live writer (a write takes < 1 s).
 STALE_TEMP_AGE_S = 60.0
-_DYNAMIC = ('place_yaw_deg', 'max_image_age_s')
 
 
-# Teleop's own topic and service parameters (name, default), beside COMMANDING_TOPICS;
-# pixel_click_topic '' = the heightmap colour topic + IMAGE_CLICK_SUFFIX.
-TELEOP_TOPICS = (
-    ('pixel_click_topic', ''),
-    ('clicked_point_topic', ros_interfaces.CLICKED_POINT_TOPIC),
-    ('place_yaw_topic', ros_interfaces.TELEOP_PLACE_YAW_TOPIC),
-    ('status_topic', ros_interfaces.TELEOP_STATUS_TOPIC),
-    ('finish_service', ros_interfaces.TELEOP_FINISH_SERVICE),
-    ('abort_service', ros_interfaces.TELEOP_ABORT_SERVICE),
-    ('undo_service', ros_interfaces.TELEOP_UNDO_SERVICE),
-    ('mark_random_service', ros_interfaces.TELEOP_MARK_RANDOM_SERVICE))
+@dataclass(frozen=True)
+class TeleopTopics(commanding.CommandingTopics):
+    """Teleop's topic and service parameters: the shared ones and its own;
+    pixel_click_topic '' = the heightmap colour topic + IMAGE_CLICK_SUFFIX (`resolved`)."""
+
+    pixel_click_topic: str = ''
+    clicked_point_topic: str = ros_interfaces.CLICKED_POINT_TOPIC
+    place_yaw_topic: str = ros_interfaces.TELEOP_PLACE_YAW_TOPIC
+    status_topic: str = ros_interfaces.TELEOP_STATUS_TOPIC
+    finish_service: str = ros_interfaces.TELEOP_FINISH_SERVICE
+    abort_service: str = ros_interfaces.TELEOP_ABORT_SERVICE
+    undo_service: str = ros_interfaces.TELEOP_UNDO_SERVICE
+    mark_random_service: str = ros_interfaces.TELEOP_MARK_RANDOM_SERVICE
+
+    def resolved(self) -> 'TeleopTopics':
+        """These names with the pixel click topic resolved."""
+        if self.pixel_click_topic:
+            return self
+        return replace(self, pixel_click_topic=(self.heightmap_color_topic
+                                                + ros_interfaces.IMAGE_CLICK_SUFFIX))
+
+
+@dataclass(frozen=True)
+class TeleopParameters:
+    """Teleop's own read-only parameters (module docstring; docs/interfaces.md), beside the
+    commanding ones and its topics. output_dir has no default: the node declares them from
+    the class, and TeleopParameters() alone is refused."""
+
+    output_dir: str = ''
+    task: str = ''
+    split: str = 'train'
+    seed: int = -1
+    command_ack_timeout_s: float = 5.0
+
+    def __post_init__(self):
+        if not self.output_dir:
+            raise ValueError('parameter output_dir (the dataset root folder) is required')
+
+
+@dataclass(frozen=True)
+class TeleopDynamicParameters:
+    """The parameters that take effect when changed while the node runs. They take a value
+    of any type; `problem` refuses a bad one, at start-up and on a change. A value may be an
+    int: the node uses float(value)."""
+
+    place_yaw_deg: float = 0.0
+    max_image_age_s: float = 5.0
+
+    def __post_init__(self):
+        for field in fields(self):
+            problem = self.problem(field.name, getattr(self, field.name))
+            if problem:
+                raise ValueError(problem)
+
+    @staticmethod
+    def problem(name: str, value) -> str:
+        """Why `value` cannot be the parameter `name`; '' when it can or when `name` is
+        none of these."""
+        if name not in {field.name for field in fields(TeleopDynamicParameters)}:
+            return ''
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            return f'parameter {name} must be a finite number, got {value!r}'
+        if name == 'max_image_age_s' and value <= 0:
+            return f'parameter {name} must be positive, got {value!r}'
+        return ''
 
 
 class TeleopNode(Node):
@@ -70,69 +124,63 @@ class TeleopNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('teleop', **kwargs)
-
-        declare = read_only_parameters(self)
-
-        output_dir = str(declare('output_dir', ''))
-        task = str(declare('task', ''))
-        split = str(declare('split', 'train'))
-        seed = int(declare('seed', -1))
-        ack_timeout_s = float(declare('command_ack_timeout_s', 5.0))
-        common = commanding.declare_commanding_parameters(self, declare, TELEOP_TOPICS)
-        topics, diagnostics_period_s = common.topics, common.diagnostics_period_s
-        if not topics['pixel_click_topic']:
-            topics['pixel_click_topic'] = (topics['heightmap_color_topic']
-                                           + ros_interfaces.IMAGE_CLICK_SUFFIX)
-        dynamic = ParameterDescriptor(dynamic_typing=True)
-        place_yaw_deg = self.declare_parameter('place_yaw_deg', 0.0, dynamic).value
-        max_image_age_s = self.declare_parameter('max_image_age_s', 5.0, dynamic).value
-
-        if not output_dir:
-            raise ValueError('parameter output_dir (the dataset root folder) is required')
-        for name, value in (('place_yaw_deg', place_yaw_deg),
-                            ('max_image_age_s', max_image_age_s)):
-            problem = self._dynamic_problem(name, value)
-            if problem:
-                raise ValueError(problem)
+        params = declare_dataclass_parameters(self, TeleopParameters)
+        common = commanding.declare_commanding_parameters(self, TeleopTopics())
+        dynamic = declare_dataclass_parameters(self, TeleopDynamicParameters(), read_only=False,
+                                               dynamic_typing=True)
         self.workspace = common.workspace
-        config = TeleopConfig(task=task, split=split, max_image_age_s=float(max_image_age_s),
-                              command_ack_timeout_s=ack_timeout_s, heights=common.heights)
-        self.output_dir = Path(output_dir)
-        folder = episode_path(self.output_dir, task, split, 0).parent
-        for path in remove_stale_temp_files(folder, STALE_TEMP_AGE_S):
-            self.get_logger().warn(f'removed {path}, left by a writer that was killed')
-        if seed < 0:
-            seed = next_free_seed(self.output_dir, task, split)
-        elif episode_path(self.output_dir, task, split, seed).exists():
-            raise ValueError(f'{episode_path(self.output_dir, task, split, seed)} exists '
-                             f'already: choose another seed, or leave seed unset (-1)')
+        self._topics = topics = common.topics.resolved()
+        config = TeleopConfig(task=params.task, split=params.split,
+                              max_image_age_s=float(dynamic.max_image_age_s),
+                              command_ack_timeout_s=params.command_ack_timeout_s,
+                              heights=common.heights)
+        self.output_dir = Path(params.output_dir)
+        seed = self._first_seed(config, params.seed)
         self.session = TeleopSession(self.workspace, config, seed)
-        self.session.set_place_yaw(math.radians(float(place_yaw_deg)))
-        self._topics = topics
+        self.session.set_place_yaw(math.radians(float(dynamic.place_yaw_deg)))
         self._status = ''
         self._lost_command = ''  # why the last command was given up on, until the next one
         self.health = NodeHealthPublisher(self, self._health_report, 'tvf_teleop',
-                                          diagnostics_period_s)
+                                          common.diagnostics_period_s)
+        self._connect(topics)
+        refuse_bad_parameter_changes(self, TeleopDynamicParameters.problem)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.create_timer(_TIMER_PERIOD_S, self._on_timer)
+        self._publish_status()
+        folder = episode_path(self.output_dir, config.task, config.split, 0).parent
+        self.get_logger().info(
+            f'teleop up: task {config.task!r}, split {config.split}, episode {seed} into '
+            f'{folder}; clicks on {topics.clicked_point_topic} and {topics.pixel_click_topic}')
 
+    def _first_seed(self, config: TeleopConfig, seed: int) -> int:
+        """Remove what killed writers left in the task folder; `seed`, or the next free seed
+        when it is -1 (ValueError when its episode exists)."""
+        folder = episode_path(self.output_dir, config.task, config.split, 0).parent
+        for path in remove_stale_temp_files(folder, STALE_TEMP_AGE_S):
+            self.get_logger().warn(f'removed {path}, left by a writer that was killed')
+        if seed < 0:
+            return next_free_seed(self.output_dir, config.task, config.split)
+        path = episode_path(self.output_dir, config.task, config.split, seed)
+        if path.exists():
+            raise ValueError(f'{path} exists already: choose another seed, or leave seed '
+                             f'unset (-1)')
+        return seed
+
+    def _connect(self, topics: TeleopTopics) -> None:
+        """Create the publishers, subscriptions, services and the executor-stop client on the
+        resolved `topics`."""
         link = commanding.connect(self, topics, self.workspace, self._on_map,
                                   self._on_executor_status)
         self._maps, self._command_pub = link.maps, link.command_pub
         self._status_pub, self._executor_stop = link.status_pub, link.executor_stop
-        self.create_subscription(PointStamped, topics['clicked_point_topic'],
+        self.create_subscription(PointStamped, topics.clicked_point_topic,
                                  self._on_clicked_point, 10)
-        self.create_subscription(Point, topics['pixel_click_topic'], self._on_pixel_click, 10)
-        self.create_subscription(Float64, topics['place_yaw_topic'], self._on_place_yaw, 10)
-        self.create_service(Trigger, topics['finish_service'], self._on_finish)
-        self.create_service(Trigger, topics['abort_service'], self._on_abort)
-        self.create_service(Trigger, topics['undo_service'], self._on_undo)
-        self.create_service(SetBool, topics['mark_random_service'], self._on_mark_random)
-        refuse_bad_parameter_changes(self, self._dynamic_problem)
-        self.add_post_set_parameters_callback(self._after_set_parameters)
-        self.create_timer(_TIMER_PERIOD_S, self._on_timer)
-        self._publish_status()
-        self.get_logger().info(
-            f'teleop up: task {task!r}, split {split}, episode {seed} into {folder}; clicks on '
-            f'{topics["clicked_point_topic"]} and {topics["pixel_click_topic"]}')
+        self.create_subscription(Point, topics.pixel_click_topic, self._on_pixel_click, 10)
+        self.create_subscription(Float64, topics.place_yaw_topic, self._on_place_yaw, 10)
+        self.create_service(Trigger, topics.finish_service, self._on_finish)
+        self.create_service(Trigger, topics.abort_service, self._on_abort)
+        self.create_service(Trigger, topics.undo_service, self._on_undo)
+        self.create_service(SetBool, topics.mark_random_service, self._on_mark_random)
 
     # --- status -------------------------------------------------------------------------
     def _now_ns(self) -> int:
@@ -158,17 +206,6 @@ class TeleopNode(Node):
         self._publish_status(f'rejected: {reason} -- ')
 
     # --- parameters ---------------------------------------------------------------------
-    @staticmethod
-    def _dynamic_problem(name: str, value) -> str:
-        if name not in _DYNAMIC:
-            return ''
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value):
-            return f'parameter {name} must be a finite number, got {value!r}'
-        if name == 'max_image_age_s' and value <= 0:
-            return f'parameter {name} must be positive, got {value!r}'
-        return ''
-
     def _after_set_parameters(self, parameters) -> None:
         for parameter in parameters:
             if parameter.name == 'place_yaw_deg':
