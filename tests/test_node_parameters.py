@@ -14,6 +14,11 @@ from tvf_executor.execution import ExecutorConfig
 from tvf_executor.executor_node import ExecutorNode, ExecutorNodeParameters
 from tvf_perception.config_files import load_parameter_file, package_config_path
 from tvf_perception.perception_node import PerceptionNode, PerceptionParameters
+from tvf_planner.nodes.commanding import CellParameters
+from tvf_planner.nodes.planner_node import PlannerNode, PlannerParameters, PlannerTopics
+from tvf_planner.nodes.teleop_node import (TeleopDynamicParameters, TeleopNode,
+                                           TeleopParameters, TeleopTopics)
+from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_sim_bridge.sim_bridge_node import (SimBridgeDynamicParameters, SimBridgeNode,
                                             SimBridgeParameters)
 
@@ -26,6 +31,11 @@ NODES = {
     # Every executor parameter is declared without a read-only descriptor.
     'executor': ('tvf_executor/config/params/executor*.yaml',
                  (), (ExecutorConfig, ExecutorNodeParameters)),
+    'planner': ('tvf_planner/config/params/planner*.yaml',
+                (PlannerParameters, PlannerTopics, HeightConfig, CellParameters), ()),
+    'teleop': ('tvf_planner/config/params/teleop*.yaml',
+               (TeleopParameters, TeleopTopics, HeightConfig, CellParameters),
+               (TeleopDynamicParameters,)),
 }
 CALIBRATION = str(package_config_path('tvf_sim_bridge', 'sim_cameras.yaml'))
 
@@ -90,6 +100,15 @@ BAD_VALUES = [
     (ExecutorNodeParameters, {'status_period_s': 0.0},
      'parameter status_period_s must be positive, got 0.0'),
     (ExecutorNodeParameters, {'robot': 'ur5'}, 'parameter robot must be one of'),
+    (PlannerParameters, {'policy': 'tvf-huge'},
+     r"parameter policy must be one of \[.*'tvf-large'.*\], got 'tvf-huge'"),
+    (PlannerParameters, {'decide_period_s': 0.0},
+     'parameter decide_period_s must be positive, got 0.0'),
+    (TeleopParameters, {}, r'parameter output_dir \(the dataset root folder\) is required'),
+    (TeleopDynamicParameters, {'place_yaw_deg': 'ninety'},
+     "parameter place_yaw_deg must be a finite number, got 'ninety'"),
+    (TeleopDynamicParameters, {'max_image_age_s': 0},
+     'parameter max_image_age_s must be positive, got 0'),
 ]
 
 
@@ -110,18 +129,23 @@ def test_the_boundary_values_are_accepted():
     SimBridgeDynamicParameters(task_file='', seed=0, depth_encoding='16UC1', silent=True)
 
 
-def _nodes(ros):
+def _nodes(ros, tmp_path):
     yield 'perception', PerceptionNode(context=ros.context, parameter_overrides=[
         Parameter('calibration_file', value=CALIBRATION), Parameter('robot', value='panda')])
     yield 'sim_bridge', SimBridgeNode(context=ros.context, parameter_overrides=[
         Parameter('camera_rate_hz', value=0.0)])
     yield 'executor', ExecutorNode(context=ros.context)
+    yield 'planner', PlannerNode(context=ros.context, parameter_overrides=[
+        Parameter('policy', value='oracle')])
+    yield 'teleop', TeleopNode(context=ros.context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path)), Parameter('task', value='tower')])
 
 
 @pytest.mark.ros
-def test_each_node_declares_its_dataclass_fields_read_only_or_dynamic_with_their_types():
+def test_each_node_declares_its_dataclass_fields_read_only_or_dynamic_with_their_types(
+        tmp_path):
     with RosHarness() as ros:
-        for name, node in _nodes(ros):
+        for name, node in _nodes(ros, tmp_path):
             ros.add_node(node)
             _, read_only, dynamic = NODES[name]
             declared = set(node._parameters) - {'use_sim_time', 'start_type_description_service'}
