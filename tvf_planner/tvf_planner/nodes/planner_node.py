@@ -156,7 +156,8 @@ class PlannerParameters:
 
 
 class PlannerNode(Node):
-    """See the module docstring. `loop` (the planning state) is public for tests."""
+    """See the module docstring. `loop` (the planning state) is public for tests;
+    `parameters` holds the PlannerParameters it was started with."""
 
     def __init__(self, **kwargs):
         super().__init__('planner', **kwargs)

@@ -120,11 +120,13 @@ class TeleopDynamicParameters:
 
 
 class TeleopNode(Node):
-    """See the module docstring. `session` (the core state) is public for tests."""
+    """See the module docstring. `session` (the core state) is public for tests;
+    `parameters` holds the TeleopParameters it was started with (the dynamic ones are node
+    parameters)."""
 
     def __init__(self, **kwargs):
         super().__init__('teleop', **kwargs)
-        params = declare_dataclass_parameters(self, TeleopParameters)
+        params = self.parameters = declare_dataclass_parameters(self, TeleopParameters)
         common = commanding.declare_commanding_parameters(self, TeleopTopics())
         dynamic = declare_dataclass_parameters(self, TeleopDynamicParameters(), read_only=False,
                                                dynamic_typing=True)
