@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_evaluate.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--policies gctn tvf-small tvf-large] [--tasks all] [--episodes 20] [--seed 0]
         [--output-dir bench/results] [--stem evaluation] [--execution carry]
+        [--beam-width N]
     .venv/bin/python bench/bench_evaluate.py --merge runs/a/evaluation.json runs/b/evaluation.json
 
 Runs tvf-evaluate's loop (`evaluate_policy`) once per policy on the same test seeds and
@@ -54,6 +55,9 @@ def main(argv=None) -> int:
     parser.add_argument('--min-separation-px', type=float, default=None,
                         help='TVF proposals closer than this to a better one are dropped '
                              "(default: SearchConfig's)")
+    parser.add_argument('--beam-width', type=int, default=None,
+                        help='TVF search: expand only this many best nodes per depth '
+                             "(default: SearchConfig's, the full tree)")
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")
     parser.add_argument('--merge', type=Path, nargs='+', default=None,
@@ -84,7 +88,8 @@ def main(argv=None) -> int:
                                                      ('height_weight', args.height_weight),
                                                      ('prior_weight', args.prior_weight),
                                                      ('min_separation_px',
-                                                      args.min_separation_px))
+                                                      args.min_separation_px),
+                                                     ('beam_width', args.beam_width))
                        if value is not None}
             if changes and isinstance(policy, TvfPolicy):
                 policy.config = dataclasses.replace(policy.config, **changes)

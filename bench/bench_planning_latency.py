@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/bench_planning_latency.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--tasks tower row stair-3 pyramid] [--episodes 2] [--min-steps 20]
-        [--max-states N] [--threads 1 2] [--output bench/results/planning_latency.json]
+        [--max-states N] [--threads 1 2] [--beam-widths 3]
+        [--output bench/results/planning_latency.json]
 
 The states are the observations of oracle rollouts of the test seeds, each with its
 episode's goal, so every policy plans from exactly the same inputs. The policies take
@@ -23,6 +24,7 @@ the same action and plan as its policy.
 """
 
 import argparse
+import dataclasses
 import os
 from pathlib import Path
 import platform
@@ -176,6 +178,9 @@ def main(argv=None) -> int:
                              'one per core)')
     parser.add_argument('--plain', action='store_true',
                         help="also time each learned policy's plain twin (module docstring)")
+    parser.add_argument('--beam-widths', type=int, nargs='+', default=[],
+                        help='also time TVF-Large with each of these beam widths '
+                             "('tvf-large-beam<N>', SearchConfig.beam_width)")
     parser.add_argument('--output', type=Path,
                         default=Path('bench/results/planning_latency.json'))
     args = parser.parse_args(argv)
@@ -191,6 +196,10 @@ def main(argv=None) -> int:
         if args.plain:
             policies.update({f'{name}-plain': plain_twin(name, args.gctn, args.vf)
                              for name in POLICIES})
+        for width in args.beam_widths:
+            beam = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
+            beam.config = dataclasses.replace(beam.config, beam_width=width)
+            policies[f'tvf-large-beam{width}'] = beam
         states = collect_states(world, args.tasks, args.episodes)
     if args.max_states is not None and len(states) > args.max_states > 0:
         stride = len(states) / args.max_states

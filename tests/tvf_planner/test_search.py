@@ -320,3 +320,42 @@ def test_bad_inputs_are_rejected():
         search(gctn, BlockMover(), obs, obs[:, :-1])
     with pytest.raises(ValueError):
         search(gctn, BlockMover(), obs, torch.full_like(obs, float('nan')))
+
+
+def test_a_beam_expands_only_the_best_nodes_of_each_depth():
+    modes = [((4, 4), 0, 1.0), ((4, 19), 1, 0.9), ((19, 4), 2, 0.8), ((19, 19), 3, 0.7)]
+    gctn, foresight = GaussianGctn((12, 12), modes), BlockMover()
+    result = search(gctn, foresight, scene_with_blocks((12, 12)), scene_with_blocks((4, 4)),
+                    SearchConfig(k=3, depth=3, beam_width=3))
+    assert gctn.batches == [1, 3, 3] and foresight.batches == [3, 9, 9]
+    assert (result.gctn_evaluations, result.vf_evaluations) == (7, 21)
+
+
+@pytest.mark.parametrize('seed, k, depth', [(2, 3, 3), (3, 2, 3), (5, 3, 2)])
+def test_a_beam_as_wide_as_the_tree_is_the_full_search(seed, k, depth):
+    obs, goal = random_pair(seed)
+    full = search(RandomGctn(seed), RandomForesight(), obs, goal,
+                  SearchConfig(k=k, depth=depth, prior_weight=0.05))
+    wide = search(RandomGctn(seed), RandomForesight(), obs, goal,
+                  SearchConfig(k=k, depth=depth, prior_weight=0.05,
+                               beam_width=k ** (depth - 1)))
+    assert wide.plan == full.plan and wide.value == full.value
+    assert (wide.gctn_evaluations, wide.vf_evaluations) == SearchConfig(
+        k=k, depth=depth).full_tree_counts()
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2, 3])
+def test_a_beam_of_one_keeps_the_best_first_action(seed):
+    # Every deeper node descends from the best depth-1 node, so that node's action is chosen.
+    obs, goal = random_pair(seed)
+    greedy = search(RandomGctn(seed), RandomForesight(), obs, goal, SearchConfig(k=3, depth=1))
+    narrow = search(RandomGctn(seed), RandomForesight(), obs, goal,
+                    SearchConfig(k=3, depth=3, beam_width=1))
+    assert narrow.action == greedy.action
+    assert (narrow.gctn_evaluations, narrow.vf_evaluations) == (3, 9)
+
+
+@pytest.mark.parametrize('width', [0, -1, 1.5, True])
+def test_a_beam_width_must_be_a_positive_integer(width):
+    with pytest.raises(ValueError, match='beam_width'):
+        SearchConfig(beam_width=width)

@@ -84,6 +84,8 @@ class SearchConfig:
     max_batch: largest batch sent to a model at once; None sends each depth as one batch.
     refine_rotation: the proposals carry their sub-bin rotation peak (ProposalConfig), which
         the chosen action's world place yaw adds; the search itself uses the bins.
+    beam_width: expand only this many nodes of each depth, those of highest value (every
+        node still counts for the best); None, the default, expands all (the paper's tree).
     """
 
     k: int = 3
@@ -98,9 +100,12 @@ class SearchConfig:
     min_separation_px: float = 0.0
     max_batch: Optional[int] = None
     refine_rotation: bool = REFINE_ROTATION
+    beam_width: Optional[int] = None
 
     def __post_init__(self):
         require_positive_int('depth', self.depth)
+        if self.beam_width is not None:
+            require_positive_int('beam_width', self.beam_width)
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f'gamma must lie in (0, 1], got {self.gamma!r}')
         if not self.value_constant > 0.0:
@@ -275,6 +280,15 @@ def _result(best: _Best, num_rotations: int, root_proposals, root_values, first_
                         nodes_expanded=expanded, gctn_evaluations=expanded, vf_evaluations=vf)
 
 
+def _beam(values: List[float], width: Optional[int]) -> Optional[List[int]]:
+    """Indices of the `width` highest values in breadth-first order (ties to the first);
+    None when every node is kept."""
+    if width is None or width >= len(values):
+        return None
+    ranked = sorted(range(len(values)), key=lambda i: (-values[i], i))
+    return sorted(ranked[:width])
+
+
 def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch.Tensor,
            goal: torch.Tensor, config: SearchConfig = SearchConfig()) -> SearchResult:
     """Batched tree search from `observation` (4, H, W) towards `goal` (4, H, W)."""
@@ -327,8 +341,11 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
                 root_values[root] = max(root_values[root], value)
                 if best is None or value > best.value:
                     best = _Best(value, depth, path, root)
-            frontier, frontier_paths, frontier_roots = children, paths, roots
-            frontier_priors = priors
+            keep = _beam(values, config.beam_width)
+            frontier = children if keep is None else children[keep]
+            frontier_paths, frontier_roots, frontier_priors = (
+                (paths, roots, priors) if keep is None else
+                ([paths[i] for i in keep], [roots[i] for i in keep], [priors[i] for i in keep]))
     return _result(best, num_rotations, root_proposals, root_values, first_children, expanded,
                    vf_evaluations)
 
