@@ -7,6 +7,8 @@ the goal repeated per node, torch's kernels), and the decisions the shipped mode
 real simulator states before these paths existed (data/shipped_model_decisions.json).
 """
 
+import copy
+import dataclasses
 import json
 from pathlib import Path
 
@@ -180,7 +182,10 @@ def test_fast_and_plain_planning_decide_alike_on_synthetic_episodes(shipped_poli
 def test_planning_repeats_the_recorded_decisions_on_real_states(shipped_policies):
     fast, _ = shipped_policies
     recorded = json.loads((DATA / 'shipped_model_decisions.json').read_text())['decisions']
-    for name, policy in fast.items():
+    # The decisions were recorded with every node expanded; TVF-Large's beam is its own test.
+    full_tree = copy.copy(fast['tvf-large'])
+    full_tree.config = dataclasses.replace(full_tree.config, beam_width=None)
+    for name, policy in {**fast, 'tvf-large': full_tree}.items():
         policy.reset()
         for (observation, goal), expected in zip(shipped_states(), recorded[name], strict=True):
             step = policy.select_action(observation, goal)

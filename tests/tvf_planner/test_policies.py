@@ -116,7 +116,9 @@ def test_tvf_policy_takes_the_action_whose_foresight_matches_the_goal(name):
     # one's peak): a clear foresight win still beats the prior.
     prior = {'tvf-small': 0.01, 'tvf-large': 0.005}[name] * math.log(0.6)
     assert step.info['value'] == pytest.approx(1.0 + prior, abs=1e-4)
-    expected = {'tvf-small': (1, 2), 'tvf-large': (13, 39)}[name]
+    # TVF-Large: K = 3, depth 3, the 2 best nodes of each depth expanded: 1 + 2 + 2 GCTN
+    # and 3 + 6 + 6 VF evaluations.
+    expected = {'tvf-small': (1, 2), 'tvf-large': (5, 15)}[name]
     assert (step.info['gctn_evaluations'], step.info['vf_evaluations']) == expected
     # The depth-1 proposals it compared (K of them), GCTN's favourite first, the chosen one
     # among them.
@@ -210,7 +212,7 @@ def test_tvf_large_runs_on_the_project_models():
     gctn, foresight = tiny_models()
     policy = make_policy('tvf-large', gctn=gctn, foresight=foresight, workspace=WORKSPACE)
     step = policy.select_action(scene(BLOCK), scene(RIGHT))
-    assert (step.info['gctn_evaluations'], step.info['vf_evaluations']) == (13, 39)
+    assert (step.info['gctn_evaluations'], step.info['vf_evaluations']) == (5, 15)
     assert WORKSPACE.contains(step.action.place.x, step.action.place.y)
     assert step.imagined_next.shape == (GRID, GRID)
 

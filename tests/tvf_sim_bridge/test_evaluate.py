@@ -13,8 +13,8 @@ from tvf_planner.search.policies import GctnPolicy, PlanStep, Policy
 from tvf_sim_bridge.oracle_policy import OraclePolicy
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.tools.evaluate import (combine_task_results, evaluate_policy, main,
-                                           results_markdown, split_averages, timing_summary,
-                                           write_results)
+                                           oracle_goal, results_markdown, split_averages,
+                                           timing_summary, write_results)
 from tvf_sim_bridge.world import SimWorld
 
 
@@ -146,6 +146,17 @@ def fake_results(policy, rates):
     return {'policy': policy, 'episodes_per_task': 20, 'base_seed': 0, 'tasks': tasks,
             'averages': split_averages(tasks),
             'planning_time_s': timing_summary([0.1, 0.2, 0.3])}
+
+
+def test_a_goal_is_the_same_whatever_ran_before_it_in_the_process(world):
+    # The oracle's build settles blocks on blocks; with the broadphase's pairs unsorted, the
+    # bodies of earlier scenes changed the contact order and the goal by about 1e-5 m.
+    pallet, building = load_task('pallet'), load_task('building')
+    first, _ = oracle_goal(world, pallet, 1)
+    oracle_goal(world, building, 0)
+    again, _ = oracle_goal(world, pallet, 1)
+    assert np.array_equal(first.height_m, again.height_m)
+    assert np.array_equal(first.color, again.color)
 
 
 def test_markdown_table_groups_tasks_by_split_with_averages(tmp_path):

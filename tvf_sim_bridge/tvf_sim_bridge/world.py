@@ -154,6 +154,10 @@ class SimWorld:
         client = self.client_id
         p.setTimeStep(TIME_STEP_S, physicsClientId=client)
         p.setGravity(0.0, 0.0, GRAVITY_M_S2, physicsClientId=client)
+        # Contacts solved in a sorted order, not in the order of the broadphase's pair cache,
+        # which keeps the bodies removed by earlier resets: an episode then plays out the
+        # same whatever episodes ran before it in the process.
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=client)
         self._table_id = p.createMultiBody(
             baseMass=0.0,
             baseCollisionShapeIndex=p.createCollisionShape(

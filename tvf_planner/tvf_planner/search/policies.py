@@ -44,10 +44,12 @@ POLICY_NAMES = ('oracle', 'gctn', 'tvf-small', 'tvf-large', 'tvf')
 TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3, 3)}
 # Search options of the variants that differ from SearchConfig's (the paper's) defaults:
 # GCTN's log prior in the node value, so that a near tie in imagined L1 does not let
-# foresight error override GCTN's best action. Weights chosen on validation seeds
-# (docs/results.md, "Validation sweeps").
-TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {'tvf-small': {'prior_weight': 0.01},
-                                                  'tvf-large': {'prior_weight': 0.005}}
+# foresight error override GCTN's best action; TVF-Large expands only the 2 best nodes of
+# each depth (5 GCTN and 15 VF evaluations a step instead of 13 and 39). Chosen on
+# validation seeds (docs/results.md, "Validation sweeps" and "Planning latency").
+TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {
+    'tvf-small': {'prior_weight': 0.01},
+    'tvf-large': {'prior_weight': 0.005, 'beam_width': 2}}
 
 
 class NoActionError(RuntimeError):
