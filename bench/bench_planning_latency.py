@@ -180,7 +180,8 @@ def main(argv=None) -> int:
                         help="also time each learned policy's plain twin (module docstring)")
     parser.add_argument('--beam-widths', type=int, nargs='+', default=[],
                         help='also time TVF-Large with each of these beam widths '
-                             "('tvf-large-beam<N>', SearchConfig.beam_width)")
+                             "('tvf-large-beam<N>', SearchConfig.beam_width; 0: the full "
+                             "tree, 'tvf-large-full')")
     parser.add_argument('--output', type=Path,
                         default=Path('bench/results/planning_latency.json'))
     args = parser.parse_args(argv)
@@ -189,6 +190,8 @@ def main(argv=None) -> int:
         print(f'error: missing checkpoint(s) {missing}: train GCTN and the foresight model '
               f'first (tvf-train), or pass --gctn / --vf', file=sys.stderr)
         return 2
+    if any(width < 0 for width in args.beam_widths):
+        return refuse(f'--beam-widths must be >= 0 (0: the full tree), got {args.beam_widths}')
     started = time.monotonic()
     with SimWorld(with_robot=False) as world:
         policies = {name: load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf)
@@ -198,8 +201,8 @@ def main(argv=None) -> int:
                              for name in POLICIES})
         for width in args.beam_widths:
             beam = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
-            beam.config = dataclasses.replace(beam.config, beam_width=width)
-            policies[f'tvf-large-beam{width}'] = beam
+            beam.config = dataclasses.replace(beam.config, beam_width=width or None)
+            policies[f'tvf-large-beam{width}' if width else 'tvf-large-full'] = beam
         states = collect_states(world, args.tasks, args.episodes)
     if args.max_states is not None and len(states) > args.max_states > 0:
         stride = len(states) / args.max_states
