@@ -15,6 +15,8 @@
     # as the paper does (docs/results.md).
     refine_rotation: true
     max_steps: 8
+    # torch (and ONNX Runtime) threads for planning; 0: one per core.
+    torch_threads: 1
     # An observation older than this is not planned on (s).
     max_observation_age_s: 5.0
     command_ack_timeout_s: 5.0

@@ -54,6 +54,7 @@ from rclpy.time import Time
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+import torch
 from visualization_msgs.msg import MarkerArray
 
 from tvf_executor.status import ExecutorReport, STATE_SUCCEEDED
@@ -143,8 +144,15 @@ class PlannerParameters:
     decide_period_s: float = 0.05
     goal_xy_tolerance_m: float = 0.0
     goal_max_pixels: int = GoalTest.max_pixels
+    # One thread plans fastest on a 2-core machine (docs/results.md, "Planning latency");
+    # 0 leaves torch's default, one per core.
+    torch_threads: int = 1
 
     def __post_init__(self):
+        if isinstance(self.torch_threads, bool) or not isinstance(self.torch_threads, int) \
+                or self.torch_threads < 0:
+            raise ValueError(f'parameter torch_threads must be an integer >= 0 (0: one per '
+                             f'core), got {self.torch_threads!r}')
         if self.policy not in POLICY_NAMES:
             raise ValueError(f'parameter policy must be one of {list(POLICY_NAMES)}, got '
                              f'{self.policy!r}')
@@ -200,6 +208,8 @@ class PlannerNode(Node):
         if params.policy == 'oracle':
             return None
         tvf = params.policy == 'tvf'
+        if params.torch_threads:
+            torch.set_num_threads(params.torch_threads)  # before ONNX Runtime's sessions
         try:
             return load_policy(params.policy, gctn_path=params.gctn_checkpoint,
                                vf_path=params.vf_checkpoint, k=params.k if tvf else None,
