@@ -136,19 +136,16 @@ def perception_health(published_count: int, rejected_count: int, last_error: str
 
 
 @dataclass(frozen=True)
-class PerceptionParameters:
-    """The perception node's parameters (module docstring), every one read-only. Defaults
-    that belong to a config keep it as their one owner: the background filter's thresholds
-    and the temporal window from config/perception.yaml, the robust fusion on where that file
-    enables it, the self-check thresholds from SelfCheckConfig, topic and service names from
-    ros_interfaces."""
+class PerceptionParameters(ros_interfaces.CameraTopics):
+    """The perception node's parameters (module docstring), every one read-only, the camera
+    topics (CameraTopics) first. Defaults that belong to a config keep it as their one owner:
+    the background filter's thresholds and the temporal window from config/perception.yaml,
+    the robust fusion on where that file enables it, the self-check thresholds from
+    SelfCheckConfig, topic and service names from ros_interfaces."""
 
     calibration_file: str = ''
     workspace_file: str = ''
     robot: str = DEFAULT_ROBOT
-    color_topic: str = ros_interfaces.CAMERA_COLOR_TOPIC
-    depth_topic: str = ros_interfaces.CAMERA_DEPTH_TOPIC
-    camera_info_topic: str = ros_interfaces.CAMERA_INFO_TOPIC
     hand_pose_topic: str = ros_interfaces.HAND_POSE_TOPIC
     sync_tolerance_s: float = 0.05
     hand_pose_tolerance_s: float = 0.05

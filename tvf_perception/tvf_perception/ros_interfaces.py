@@ -8,6 +8,8 @@ Every name is relative (no leading '/'): a node started without a namespace reso
 and services under /cell1, so one namespace moves a whole cell.
 """
 
+from dataclasses import dataclass
+
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
 
@@ -15,6 +17,17 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data,
 CAMERA_COLOR_TOPIC = '{camera}/color/image_raw'
 CAMERA_DEPTH_TOPIC = '{camera}/aligned_depth_to_color/image_raw'
 CAMERA_INFO_TOPIC = '{camera}/color/camera_info'
+
+
+@dataclass(frozen=True)
+class CameraTopics:
+    """The camera topic parameters of the nodes that publish (sim bridge) or read
+    (perception) the camera streams, `{camera}` in each."""
+
+    color_topic: str = CAMERA_COLOR_TOPIC
+    depth_topic: str = CAMERA_DEPTH_TOPIC
+    camera_info_topic: str = CAMERA_INFO_TOPIC
+
 
 # Perception output: the fused top-down maps, one stamp for both.
 HEIGHTMAP_COLOR_TOPIC = 'tvf/heightmap/color'

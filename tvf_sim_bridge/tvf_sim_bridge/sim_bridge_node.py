@@ -247,9 +247,9 @@ def dynamic_parameter_problem(name: str, value) -> str:
 
 
 @dataclass(frozen=True)
-class SimBridgeParameters:
-    """The sim bridge's read-only parameters (module docstring); topic and service names
-    default to ros_interfaces'."""
+class SimBridgeParameters(ros_interfaces.CameraTopics):
+    """The sim bridge's read-only parameters (module docstring), the camera topics
+    (CameraTopics) first; topic and service names default to ros_interfaces'."""
 
     calibration_file: str = ''  # '' = tvf_sim_bridge's config/sim_cameras.yaml
     robot: str = SIM_ROBOT
@@ -257,9 +257,6 @@ class SimBridgeParameters:
     trajectory_topic: str = ros_interfaces.JOINT_TRAJECTORY_TOPIC
     suction_service: str = ros_interfaces.SUCTION_SERVICE
     suction_grasped_topic: str = ros_interfaces.SUCTION_GRASPED_TOPIC
-    color_topic: str = ros_interfaces.CAMERA_COLOR_TOPIC
-    depth_topic: str = ros_interfaces.CAMERA_DEPTH_TOPIC
-    camera_info_topic: str = ros_interfaces.CAMERA_INFO_TOPIC
     camera_rate_hz: float = 2.0
     max_camera_duty: float = 0.5
     joint_state_rate_hz: float = 100.0
