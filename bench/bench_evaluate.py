@@ -17,6 +17,7 @@ their result files into one evaluation.json and table.
 import argparse
 import dataclasses
 from pathlib import Path
+import subprocess
 import sys
 import time
 
@@ -98,13 +99,30 @@ def main(argv=None) -> int:
                                             base_seed=args.seed, progress=progress,
                                             execution=args.execution)
             results[name]['checkpoints'] = {'gctn': str(args.gctn), 'vf': str(args.vf)}
+            results[name]['code_commit'] = code_commit()
             if isinstance(policy, TvfPolicy):
                 results[name]['search_config'] = dataclasses.asdict(policy.config)
+            elif hasattr(policy, 'refine_rotation'):
+                results[name]['refine_rotation'] = policy.refine_rotation
     json_path, md_path = write_results(args.output_dir, results, stem=args.stem)
     print(results_markdown(results), end='')
     print(f'wrote {json_path} and {md_path} in {time.monotonic() - started:.0f} s',
           file=sys.stderr)
     return 0
+
+
+def code_commit() -> str:
+    """The git commit of this checkout, '+' appended when files differ from it; '' outside a
+    git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=here, capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
+                               cwd=here, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return ''
+    return commit + ('+' if dirty.strip() else '')
 
 
 def merge(paths, output_dir: Path, stem: str) -> int:

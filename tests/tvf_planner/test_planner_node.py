@@ -403,3 +403,16 @@ def test_stop_asks_the_executor_to_stop_even_when_idle(ros, workspace, gctn_chec
     assert response.success and response.message.startswith('was not running; ')
     assert 'executor stop requested' in response.message
     assert ros.spin_until(lambda: len(requests) == 1)
+
+
+@pytest.mark.parametrize('torch_threads, expected', [(1, 1), (0, 2)])
+def test_the_planner_plans_with_the_torch_threads_it_is_given(ros, workspace, gctn_checkpoint,
+                                                              torch_threads, expected):
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        Graph(ros, workspace, policy='gctn', gctn_checkpoint=str(gctn_checkpoint),
+              torch_threads=torch_threads)
+        assert torch.get_num_threads() == expected  # 0 leaves torch's setting alone
+    finally:
+        torch.set_num_threads(before)

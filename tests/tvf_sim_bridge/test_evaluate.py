@@ -2,6 +2,7 @@
 
 import json
 import runpy
+import subprocess
 
 import cv2
 import numpy as np
@@ -276,3 +277,13 @@ def test_latency_bench_times_every_policy_on_the_same_states(repo_root, world):
                for row in timings.values())
     assert timings['gctn']['model_evaluations_last_step'] == {'gctn_evaluations': 1,
                                                               'vf_evaluations': 0}
+
+
+def test_the_evaluation_bench_records_the_commit_it_ran_on(repo_root):
+    commit = runpy.run_path(str(repo_root / 'bench' / 'bench_evaluate.py'))['code_commit']()
+    head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=repo_root, capture_output=True,
+                          text=True)
+    if head.returncode != 0:
+        assert commit == ''
+    else:
+        assert commit.rstrip('+') == head.stdout.strip()
