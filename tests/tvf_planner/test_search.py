@@ -359,3 +359,10 @@ def test_a_beam_of_one_keeps_the_best_first_action(seed):
 def test_a_beam_width_must_be_a_positive_integer(width):
     with pytest.raises(ValueError, match='beam_width'):
         SearchConfig(beam_width=width)
+
+
+def test_the_one_by_one_reference_refuses_a_beam():
+    obs, goal = random_pair(0)
+    with pytest.raises(ValueError, match='full tree'):
+        search_unbatched(RandomGctn(0), RandomForesight(), obs, goal,
+                         SearchConfig(k=2, depth=2, beam_width=1))

@@ -14,7 +14,8 @@ prior on the actions along the path, each against its node's argmax a*
 returns the first action on the path to the best node, with that action's imagined next
 observation (the depth-1 node on the path). A full tree with K proposals everywhere
 costs sum_{d=0..D-1} K^d GCTN and sum_{d=1..D} K^d VF evaluations (K = 3, D = 3: 13 and
-39).
+39). With a beam (`beam_width` B) only the B best nodes of each depth are expanded (every
+node still competes for the best): K = 3, D = 3, B = 2 costs 5 and 15.
 
 `search` sends all nodes of one depth through GCTN as one batch and all their children
 through the foresight model as one batch (optionally split into chunks of `max_batch`).
@@ -357,8 +358,12 @@ def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
 
     Every node is collected with its depth and the proposal ranks along its path; the
     best is the highest value, ties going to the lowest (depth, ranks), which is the
-    breadth-first order `search` visits nodes in.
+    breadth-first order `search` visits nodes in. It searches the full tree only: a
+    `beam_width` is refused (ValueError).
     """
+    if config.beam_width is not None:
+        raise ValueError('search_unbatched searches the full tree; beam_width must be None, '
+                         f'got {config.beam_width}')
     _check_pair(observation, goal)
     proposal_config = config.proposal
     nodes = []  # (value, depth, ranks, path, imagined observation)
