@@ -17,12 +17,12 @@ their result files into one evaluation.json and table.
 import argparse
 import dataclasses
 from pathlib import Path
-import subprocess
 import sys
 import time
 
 from tqdm import tqdm
 
+from tvf_planner.learning.train import git_commit
 from tvf_planner.search.policies import POLICY_NAMES, TvfPolicy
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.tools.cli import read_json, refuse
@@ -99,7 +99,7 @@ def main(argv=None) -> int:
                                             base_seed=args.seed, progress=progress,
                                             execution=args.execution)
             results[name]['checkpoints'] = {'gctn': str(args.gctn), 'vf': str(args.vf)}
-            results[name]['code_commit'] = code_commit()
+            results[name]['code_commit'] = git_commit()
             if isinstance(policy, TvfPolicy):
                 results[name]['search_config'] = dataclasses.asdict(policy.config)
             elif hasattr(policy, 'refine_rotation'):
@@ -109,20 +109,6 @@ def main(argv=None) -> int:
     print(f'wrote {json_path} and {md_path} in {time.monotonic() - started:.0f} s',
           file=sys.stderr)
     return 0
-
-
-def code_commit() -> str:
-    """The git commit of this checkout, '+' appended when files differ from it; '' outside a
-    git checkout."""
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=here, capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
-                               cwd=here, capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return ''
-    return commit + ('+' if dirty.strip() else '')
 
 
 def merge(paths, output_dir: Path, stem: str) -> int:

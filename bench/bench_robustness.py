@@ -27,7 +27,6 @@ from dataclasses import replace
 import fcntl
 import json
 from pathlib import Path
-import subprocess
 import sys
 import time
 
@@ -35,6 +34,7 @@ from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
 from tvf_perception.temporal_filter import load_temporal_filter
+from tvf_planner.learning.train import git_commit
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, sensor_model_profiles
 from tvf_sim_bridge.tools.cli import read_json, refuse
@@ -45,19 +45,6 @@ from tvf_sim_bridge.world import SimWorld
 DEFAULT_OUTPUT = Path(__file__).resolve().parent / 'results' / 'robustness.json'
 POLICIES = ('gctn', 'tvf-small', 'tvf-large')
 CLEAN = 'clean'
-
-
-def _commit() -> str:
-    """The checkout's commit (with '+' when it has uncommitted changes), for the record."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        commit = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=root, capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
-                               cwd=root, capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return 'unknown'
-    return commit + ('+' if dirty.strip() else '')
 
 
 def _row_summary(results: dict, row: str, exact: bool, sensor, commit: str) -> dict:
@@ -209,7 +196,7 @@ def main(argv=None) -> int:
                    load_sensor_model_config(row, seed=args.sensor_seed) for row in args.rows}
     except ValueError as error:
         return refuse(error)
-    commit = _commit()
+    commit = git_commit()
     command = 'bench/bench_robustness.py ' + ' '.join(sys.argv[1:] if argv is None else argv)
     with tqdm(total=len(args.policies) * len(args.rows) * len(specs) * args.episodes,
               unit='episode', file=sys.stderr) as progress:

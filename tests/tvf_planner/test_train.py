@@ -30,7 +30,7 @@ def test_gctn_cli_writes_a_loadable_checkpoint_and_resumes(data_dir, tmp_path, w
                                         'test/synthetic-tower/episode_000001.npz']
     paths = [data_dir / p for p in metadata['episodes']]
     assert metadata['episode_list_hash'] == episode_list_hash(paths, data_dir)
-    assert len(metadata['git_commit']) == 40 or metadata['git_commit'] == 'unknown'
+    assert len(metadata['git_commit'].rstrip('+')) == 40 or metadata['git_commit'] == 'unknown'
     assert [v['step'] for v in metadata['validation_history']] == [2, 3]
     assert 0.0 <= metadata['validation']['pick_accuracy'] <= 1.0
     assert metadata['wall_time_s'] > 0

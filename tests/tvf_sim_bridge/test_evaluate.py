@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from tvf_perception.observation import Observation
+from tvf_planner.learning.train import git_commit
 from tvf_planner.search.policies import GctnPolicy, PlanStep, Policy
 from tvf_sim_bridge.oracle_policy import OraclePolicy
 from tvf_sim_bridge.tasks import load_task
@@ -279,11 +280,11 @@ def test_latency_bench_times_every_policy_on_the_same_states(repo_root, world):
                                                               'vf_evaluations': 0}
 
 
-def test_the_evaluation_bench_records_the_commit_it_ran_on(repo_root):
-    commit = runpy.run_path(str(repo_root / 'bench' / 'bench_evaluate.py'))['code_commit']()
+def test_the_record_names_the_commit_it_ran_on(repo_root):
     head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=repo_root, capture_output=True,
                           text=True)
+    commit = git_commit()
     if head.returncode != 0:
-        assert commit == ''
+        assert commit == 'unknown'
     else:
         assert commit.rstrip('+') == head.stdout.strip()

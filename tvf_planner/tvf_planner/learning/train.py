@@ -125,14 +125,20 @@ def resolve_device(name: str) -> torch.device:
 
 
 def git_commit() -> str:
-    """The commit of this source tree, or 'unknown' (installed copy, no git)."""
+    """The commit of this source tree, '+' appended when tracked files differ from it, or
+    'unknown' (installed copy, no git). The record of every training run and bench."""
+    def git(*args):
+        return subprocess.run(['git', *args], cwd=Path(__file__).parent, capture_output=True,
+                              text=True, timeout=10, check=False)
     try:
-        result = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=Path(__file__).parent,
-                                capture_output=True, text=True, timeout=10, check=False)
+        result, status = git('rev-parse', 'HEAD'), git('status', '--porcelain',
+                                                       '--untracked-files=no')
     except (OSError, subprocess.SubprocessError):
         return 'unknown'
     commit = result.stdout.strip()
-    return commit if result.returncode == 0 and commit else 'unknown'
+    if result.returncode != 0 or not commit:
+        return 'unknown'
+    return commit + ('+' if status.returncode == 0 and status.stdout.strip() else '')
 
 
 def learning_rate(step: int, total_steps: int, peak: float) -> float:
