@@ -63,15 +63,6 @@ def declare_dataclass_parameters(node, defaults: Union[ConfigT, Type[ConfigT]],
     return defaults(**values) if isinstance(defaults, type) else replace(defaults, **values)
 
 
-def read_only_parameters(node) -> Callable[[str, Any], Any]:
-    """`declare(name, default) -> value` of a read-only parameter of `node`."""
-    descriptor = ParameterDescriptor(read_only=True)
-
-    def declare(name: str, default):
-        return node.declare_parameter(name, default, descriptor).value
-    return declare
-
-
 def refuse_bad_parameter_changes(node, problem: Callable[[str, Any], str]) -> None:
     """Make `node` refuse a parameter change, all of it, when `problem(name, value)` of a
     parameter in it gives a reason (a non-empty string; the reason the caller sees)."""

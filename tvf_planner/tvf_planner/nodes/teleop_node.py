@@ -76,8 +76,8 @@ class TeleopTopics(commanding.CommandingTopics):
 @dataclass(frozen=True)
 class TeleopParameters:
     """Teleop's own read-only parameters (module docstring; docs/interfaces.md), beside the
-    commanding ones and its topics. output_dir has no default: the node declares them from
-    the class, and TeleopParameters() alone is refused."""
+    commanding ones and its topics. output_dir is required (its default '' is refused), so
+    the node declares them from the class, and TeleopParameters() alone is refused."""
 
     output_dir: str = ''
     task: str = ''
