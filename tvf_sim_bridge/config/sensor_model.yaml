@@ -49,3 +49,8 @@ profiles:
   d4xx_combined:
     <<: [*d435, *holes, *color]
     calibration_errors: [{camera: left, translation_m: 0.01, rotation_deg: 1.0}]
+  # The same camera with an exact calibration: what training demonstrations are recorded
+  # through (with a sensor seed other than the test rows'), so that a model never sees
+  # the calibration error it is tested against.
+  d4xx_noise:
+    <<: [*d435, *holes, *color]
