@@ -36,12 +36,13 @@ from tvf_planner.search.tree_search import search, SearchConfig
 from tvf_sim_bridge.action_validity import one_step_validity
 from tvf_sim_bridge.tasks import load_task, task_names
 from tvf_sim_bridge.tools.cli import refuse
+from tvf_sim_bridge.tools.evaluate import DEFAULT_GCTN, DEFAULT_VF
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--gctn', type=Path, default=Path('models/gctn.pt'))
-    parser.add_argument('--vf', type=Path, default=Path('models/vf.pt'))
+    parser.add_argument('--gctn', type=Path, default=DEFAULT_GCTN)
+    parser.add_argument('--vf', type=Path, default=DEFAULT_VF)
     parser.add_argument('--data', type=Path, default=Path('data/demos'))
     parser.add_argument('--episodes-per-task', type=int, default=20)
     parser.add_argument('--k', type=int, nargs='+', default=[2, 3])

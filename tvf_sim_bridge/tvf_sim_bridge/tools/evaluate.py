@@ -38,6 +38,7 @@ from tvf_perception.atomic_io import (atomic_write_bytes, atomic_write_json, che
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import PickPlace, Workspace
 from tvf_planner.learning.dataset import episode_seed
+from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.runtime.planning_loop import tip_heights
 from tvf_planner.search.policies import NoActionError, Policy, POLICY_NAMES, TVF_VARIANTS
 from tvf_planner.search.proposals import REFINE_ROTATION
@@ -51,8 +52,9 @@ from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.generate_demos import MAX_CONSECUTIVE_REJECTIONS, resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
-DEFAULT_GCTN = Path('models/gctn.pt')
-DEFAULT_VF = Path('models/vf.pt')
+# The shipped checkpoints, found as the planner node finds them (tvf_planner.models.shipped).
+DEFAULT_GCTN = default_gctn_path()
+DEFAULT_VF = default_vf_path()
 # Pictures: each map is drawn this many times larger, heights on a fixed colour scale.
 PICTURE_SCALE = 3
 PICTURE_HEIGHT_MAX_M = 0.15
