@@ -46,6 +46,7 @@ from tqdm import tqdm
 
 from tvf_perception import ros_interfaces
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_perception.frame_sync import NS_PER_S
 from tvf_perception.pick_place_messages import action_of
 from tvf_perception.workspace import load_workspace, Workspace
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
@@ -74,7 +75,6 @@ PROTOCOL_KEYS = {'paper': GRAPH, 'product': 'graph_product'}
 # pick-and-place is about 5 s of motion; on a loaded machine fresh maps and IK add more).
 EPISODE_TIMEOUT_BASE_S = 60.0
 EPISODE_TIMEOUT_PER_BLOCK_S = 40.0
-_NS_PER_S = 1_000_000_000
 # The simulated cell's workspace (sim_bridge.yaml's robot), for the commands' pixels.
 _WORKSPACE = load_workspace(robot=SIM_ROBOT)
 
@@ -146,18 +146,18 @@ def step_timings(maps: Sequence[StampedArrival], commands: Sequence[StampedArriv
                      and m.arrival_ns <= command.arrival_ns), None)
         final = finals.get(command.stamp_ns)
         steps.append(StepTiming(
-            perception_s=None if used is None else (used.arrival_ns - used.stamp_ns) / _NS_PER_S,
+            perception_s=None if used is None else (used.arrival_ns - used.stamp_ns) / NS_PER_S,
             planning_s=None if used is None else (command.arrival_ns - used.arrival_ns)
-            / _NS_PER_S,
+            / NS_PER_S,
             execution_s=None if final is None else (final.arrival_ns - command.arrival_ns)
-            / _NS_PER_S,
+            / NS_PER_S,
             executor_state=None if final is None else final.state,
             executor_phase=None if final is None else final.phase,
             executor_message=None if final is None else final.message,
             failure_check=None if final is None
             else failure_check(final.state, final.message),
             rendered_s=None if used is None or used.stamp_ns not in rendered
-            else (rendered[used.stamp_ns] - used.stamp_ns) / _NS_PER_S))
+            else (rendered[used.stamp_ns] - used.stamp_ns) / NS_PER_S))
         if final is not None and final.completion_ns is not None:
             fresh_after_ns = max(fresh_after_ns, final.completion_ns)
         else:
@@ -195,7 +195,7 @@ def graph_episode(run: Optional[EpisodeRun], steps: Sequence[StepTiming], wall_t
     records = [asdict(step) for step in steps]
     for record, command in zip(records, commands):
         record['command'] = dict(command)
-    latencies = [(m.arrival_ns - m.stamp_ns) / _NS_PER_S for m in maps]
+    latencies = [(m.arrival_ns - m.stamp_ns) / NS_PER_S for m in maps]
     return {'seed': int(seed), 'success': bool(score.get('success', False)),
             'progress': float(score.get('progress', 0.0)),
             'matched': score.get('matched'), 'blocks': score.get('blocks'),

@@ -30,6 +30,7 @@ import time
 from typing import Any, Dict, List, Optional
 
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_perception.frame_sync import NS_PER_S
 from tvf_sim_bridge.tools.demo import (_child_specs, DEFAULT_SEED, DEFAULT_TASK, DemoDriver,
                                        ros_environment, running_graph)
 from tvf_sim_bridge.tools.evaluate import timing_summary
@@ -39,7 +40,6 @@ DEFAULT_LOG_DIR = Path('runs/bench_perception_latency/logs')
 CONDITIONS = ('as-is', 'loaded')
 STAGES = ('rendered', 'to_map', 'total')
 TRANSPORTS = ('large-shm', 'default')
-_NS_PER_S = 1e9
 
 
 def capture_stages(rendered_ns: Dict[int, int], map_arrivals: List[Any]) -> Dict[str, Any]:
@@ -51,10 +51,10 @@ def capture_stages(rendered_ns: Dict[int, int], map_arrivals: List[Any]) -> Dict
         first_map.setdefault(arrival.stamp_ns, arrival.arrival_ns)
     times: Dict[str, List[float]] = {stage: [] for stage in STAGES}
     for stamp, map_ns in first_map.items():
-        times['total'].append((map_ns - stamp) / _NS_PER_S)
+        times['total'].append((map_ns - stamp) / NS_PER_S)
         if stamp in rendered_ns:
-            times['rendered'].append((rendered_ns[stamp] - stamp) / _NS_PER_S)
-            times['to_map'].append((map_ns - rendered_ns[stamp]) / _NS_PER_S)
+            times['rendered'].append((rendered_ns[stamp] - stamp) / NS_PER_S)
+            times['to_map'].append((map_ns - rendered_ns[stamp]) / NS_PER_S)
     result = {stage: timing_summary(values) for stage, values in times.items()}
     result['captures'] = len(rendered_ns)
     result['maps'] = len(first_map)
@@ -84,7 +84,7 @@ def run_condition(condition: str, duration_s: float, log_dir: Path,
                               'the end of the run')
             # Maps of the last captures may still be on their way.
             rendered = {stamp: ns for stamp, ns in driver.rendered_ns.items()
-                        if ns <= driver.now_ns() - 2 * _NS_PER_S}
+                        if ns <= driver.now_ns() - 2 * NS_PER_S}
             stages = capture_stages(rendered, list(driver.maps.arrivals))
     finally:
         if hog is not None:

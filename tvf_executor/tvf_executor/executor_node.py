@@ -68,6 +68,7 @@ from tvf_executor.status import (executor_health, STATE_FAILED, STATE_REJECTED,
                                  STATE_STOPPED)
 from tvf_executor.status_messages import status_message
 from tvf_executor.trajectory import JointTrajectorySamples
+from tvf_perception.frame_sync import NS_PER_S
 from tvf_perception.image_messages import image_to_array
 from tvf_perception.node_health import NodeHealth
 from tvf_perception.node_health_messages import NodeHealthPublisher
@@ -88,7 +89,7 @@ def trajectory_message(samples: JointTrajectorySamples, joint_names, stamp: Time
     message.header.stamp = stamp
     message.joint_names = list(joint_names)
     for k, t in enumerate(samples.times):
-        sec, nanosec = divmod(int(round(float(t) * 1e9)), 1_000_000_000)
+        sec, nanosec = divmod(int(round(float(t) * NS_PER_S)), NS_PER_S)
         message.points.append(JointTrajectoryPoint(
             positions=samples.positions[k].tolist(), velocities=samples.velocities[k].tolist(),
             accelerations=samples.accelerations[k].tolist(),

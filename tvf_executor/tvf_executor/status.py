@@ -9,11 +9,10 @@ executor node's report on /diagnostics (tvf_perception.node_health), a separate 
 from dataclasses import dataclass
 from typing import Optional
 
+from tvf_perception.frame_sync import NS_PER_S  # noqa: F401 (re-exported)
 # diagnostic_msgs/DiagnosticStatus levels, as plain numbers (re-exported for the executor).
 from tvf_perception.node_health import (format_age, LEVEL_ERROR, LEVEL_OK,  # noqa: F401
                                         LEVEL_WARN, NodeHealth)
-
-NS_PER_S = 1_000_000_000
 
 STATE_IDLE = 'idle'
 STATE_EXECUTING = 'executing'

@@ -15,6 +15,10 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Deque, Dict, Hashable, Mapping, Optional, Sequence, Tuple
 
+# Stamps everywhere in the project are integer nanoseconds (this is their one conversion
+# factor; ros_interfaces.stamp_to_ns reads a builtin_interfaces/Time into one).
+NS_PER_S = 1_000_000_000
+
 
 def _check_stamp(stamp_ns) -> int:
     if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, int):

@@ -6,7 +6,7 @@ import numpy as np
 from sensor_msgs.msg import Image
 
 from tvf_perception.observation import Observation
-from tvf_perception.ros_interfaces import stamp_to_ns
+from tvf_perception.ros_interfaces import NS_PER_S, stamp_to_ns
 
 _ENCODINGS = {
     # encoding: (dtype, channels)
@@ -119,7 +119,7 @@ class HeightmapPairs:
         self._depth = depth
         self._now_ns = now_ns
         self._max_height_m = max_height_m
-        self._max_future_ns = int(max_future_s * 1e9)
+        self._max_future_ns = int(max_future_s * NS_PER_S)
         self._pending: Dict[str, Dict[int, np.ndarray]] = {'color': {}, 'height': {}}
         self.latest_color_stamp_ns: Optional[int] = None
 
@@ -135,9 +135,9 @@ class HeightmapPairs:
         if self._now_ns is not None:
             ahead_ns = stamp - int(self._now_ns())
             if ahead_ns > self._max_future_ns:
-                raise ImageEncodingError(f'heightmap {kind} stamped {ahead_ns / 1e9:.2f} s in '
-                                         f'the future (at most {self._max_future_ns / 1e9:g} '
-                                         f's): is the sender clock wrong?')
+                raise ImageEncodingError(
+                    f'heightmap {kind} stamped {ahead_ns / NS_PER_S:.2f} s in the future (at '
+                    f'most {self._max_future_ns / NS_PER_S:g} s): is the sender clock wrong?')
         if kind == 'height':
             self._check_heights(array)
         if kind == 'color':

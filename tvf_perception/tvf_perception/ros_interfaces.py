@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
 
+from tvf_perception.frame_sync import NS_PER_S  # noqa: F401 (re-exported for the nodes)
+
 # Cameras, as RealSense drivers name them; `{camera}` is the calibration file's camera_name.
 CAMERA_COLOR_TOPIC = '{camera}/color/image_raw'
 CAMERA_DEPTH_TOPIC = '{camera}/aligned_depth_to_color/image_raw'
@@ -125,8 +127,6 @@ DIAGNOSTICS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
 # Executor statuses as their readers subscribe: reliable and latched like the publisher, deep
 # enough to keep a refusal published right before the status of the command that executes.
 EXECUTOR_STATUS_QOS = _reliable(10, DurabilityPolicy.TRANSIENT_LOCAL)
-
-NS_PER_S = 1_000_000_000
 
 
 def stamp_to_ns(stamp) -> int:

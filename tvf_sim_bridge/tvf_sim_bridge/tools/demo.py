@@ -523,10 +523,11 @@ def run_demo(args, driver: DemoDriver) -> Dict[str, object]:
                        'longest_gap_s': driver.maps.longest_gap_s,
                        # Capture stamp to arrival at the driver, over the run's maps.
                        'latency_s': timing_summary(
-                           [(m.arrival_ns - m.stamp_ns) / 1e9 for m in driver.maps.arrivals]),
+                           [(m.arrival_ns - m.stamp_ns) / ros_interfaces.NS_PER_S
+                            for m in driver.maps.arrivals]),
                        # Of that, capture stamp to the capture's camera_info (the bridge).
                        'rendered_s': timing_summary(
-                           [(driver.rendered_ns[m.stamp_ns] - m.stamp_ns) / 1e9
+                           [(driver.rendered_ns[m.stamp_ns] - m.stamp_ns) / ros_interfaces.NS_PER_S
                             for m in driver.maps.arrivals if m.stamp_ns in driver.rendered_ns])},
         'timings_s': timings, 'picture': str(picture_path)}
     atomic_write_json(args.output / 'summary.json', summary)
