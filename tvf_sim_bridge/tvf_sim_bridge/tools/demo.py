@@ -50,7 +50,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from tvf_executor.parameter_files import sim_executor_parameters
-from tvf_executor.status import DONE_STATES, KEY_PHASE
+from tvf_executor.status import DONE_STATES, KEY_PHASE, STATE_EXECUTING, STATE_IDLE
 from tvf_executor.status_messages import executor_report
 from tvf_perception import ros_interfaces
 from tvf_perception.atomic_io import atomic_write_json, check_output_dir, check_output_file
@@ -364,7 +364,7 @@ class DemoDriver(Node):
             phase = next((item.value for item in status.values if item.key == KEY_PHASE), '')
             self.executor_finals[stamp] = ExecutorFinal(report.state, report.completion_ns,
                                                         arrival_ns, report.message, phase)
-        final = not status.message.startswith('executing') and status.message != 'idle'
+        final = not status.message.startswith(STATE_EXECUTING) and status.message != STATE_IDLE
         if final and self._executor_said.get(stamp) != status.message:
             self._executor_said[stamp] = status.message
             self.say(f'executor: {status.message}')
