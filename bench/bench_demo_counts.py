@@ -15,7 +15,9 @@ gctn --steps 3000`, `tvf-train --model vf`, seed 0), one torch thread per model 
 models side by side, without held-out validation (it only reports); then
 `bench_evaluate.py` runs GCTN and TVF-Small in one process beside TVF-Large in another
 (`OMP_NUM_THREADS=1`) on the unseen tasks, paper protocol, and merges them. A stage whose
-output exists is not run again, so an interrupted run goes on where it stopped. The column
+output exists is not run again, so an interrupted run goes on where it stopped; two runs
+with different `--counts` can share a work folder (the table holds every count evaluated
+there). The column
 of `--shipped-count` is the shipped models and `bench/results/evaluation.json` (the same
 recipe and seeds), not retrained.
 
@@ -102,6 +104,14 @@ def evaluate_count(args, count: int, checkpoints: Mapping[str, Path]) -> Path:
     return merged
 
 
+def evaluated_counts(work_dir: Path) -> set:
+    """The demo counts whose merged evaluation is in the work folder."""
+    if not work_dir.is_dir():
+        return set()
+    return {int(folder.name) for folder in work_dir.iterdir()
+            if folder.name.isdigit() and (folder / 'evaluation.json').is_file()}
+
+
 def count_row(count: int, evaluation: Mapping[str, Any], checkpoints: Mapping[str, Path],
               shipped: bool) -> Dict[str, Any]:
     """One column of the table: per policy the unseen average and per-task success."""
@@ -169,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--output-dir', type=Path, default=BENCH / 'results')
     parser.add_argument('--stem', default='demo_counts')
     parser.add_argument('--summarize', action='store_true',
-                        help='only write the table from the counts already evaluated')
+                        help='only write the table of the counts already evaluated')
     return parser
 
 
@@ -181,22 +191,21 @@ def main(argv=None) -> int:
     started = time.monotonic()
     rows: List[Dict[str, Any]] = []
     try:
-        for count in sorted(set(args.counts) | ({args.shipped_count} - {0})):
+        if not args.summarize:
+            for count in sorted(set(args.counts) - {args.shipped_count}):
+                evaluate_count(args, count, train_count(args, count))
+        # The table holds every count evaluated in the work folder (another run of this
+        # script may have done some), and the shipped column.
+        for count in sorted(evaluated_counts(args.work_dir) | ({args.shipped_count} - {0})):
             if count == args.shipped_count:
                 evaluation = read_json(args.shipped_evaluation, 'shipped evaluation')
                 checkpoints = {model: args.models / f'{model}.pt' for model in TRAIN_ARGUMENTS}
-                rows.append(count_row(count, evaluation, checkpoints, shipped=True))
-                continue
-            folder = args.work_dir / str(count)
-            if args.summarize:
-                if not (folder / 'evaluation.json').is_file():
-                    continue
-                checkpoints = {model: folder / f'{model}.pt' for model in TRAIN_ARGUMENTS}
             else:
-                checkpoints = train_count(args, count)
-                evaluate_count(args, count, checkpoints)
-            evaluation = read_json(folder / 'evaluation.json', 'evaluation')
-            rows.append(count_row(count, evaluation, checkpoints, shipped=False))
+                folder = args.work_dir / str(count)
+                evaluation = read_json(folder / 'evaluation.json', 'evaluation')
+                checkpoints = {model: folder / f'{model}.pt' for model in TRAIN_ARGUMENTS}
+            rows.append(count_row(count, evaluation, checkpoints,
+                                  shipped=count == args.shipped_count))
     except (RuntimeError, ValueError, KeyError) as error:
         return refuse(error)
     if not rows:

@@ -69,6 +69,10 @@ def test_summarize_tables_what_is_evaluated_and_refuses_when_nothing_is(
     written = json.loads((out / 'demo_counts.json').read_text())
     assert [row['demos_per_task'] for row in written['counts']] == [1]
     assert '| tvf-small | 75.0 |' in (out / 'demo_counts.md').read_text()
+    # Counts evaluated by another run in the same folder are in the table too.
     assert bench['main'](['--summarize', '--counts', '100', '--shipped-count', '0',
-                          '--work-dir', str(work), '--output-dir', str(out)]) == 2
+                          '--work-dir', str(work), '--output-dir', str(out)]) == 0
+    assert '| 1 demos |' in (out / 'demo_counts.md').read_text()
+    assert bench['main'](['--summarize', '--counts', '100', '--shipped-count', '0',
+                          '--work-dir', str(tmp_path / 'empty'), '--output-dir', str(out)]) == 2
     assert 'no demo count evaluated yet' in capsys.readouterr().err
