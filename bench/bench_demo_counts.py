@@ -66,15 +66,26 @@ def _run_together(commands: Sequence[Sequence[str]], logs: Sequence[Path]) -> No
             raise RuntimeError(f'{" ".join(command[:4])} ... exited {code}; see {log}')
 
 
+def training_done(path: Path) -> bool:
+    """Whether `path` holds a finished training (tvf-train also writes the checkpoint
+    at every validation step on the way)."""
+    if not path.is_file():
+        return False
+    metadata = read_checkpoint(path).metadata
+    return metadata.get('steps_done', 0) >= metadata.get('steps_target', float('inf'))
+
+
 def train_count(args, count: int) -> Dict[str, Path]:
-    """The count's two checkpoints, trained unless they exist."""
+    """The count's two checkpoints, trained unless done (an unfinished one resumed)."""
     folder = args.work_dir / str(count)
     paths = {model: folder / f'{model}.pt' for model in TRAIN_ARGUMENTS}
-    wanted = [model for model, path in paths.items() if not path.is_file()]
+    wanted = [model for model, path in paths.items() if not training_done(path)]
     commands = [[sys.executable, '-m', 'tvf_planner.learning.train', '--model', model,
                  '--data', str(args.data), '--demos-per-task', str(count), '--seed', '0',
                  '--threads', '1', '--val-episodes', '0', '--no-progress',
-                 '--output', str(paths[model]), *TRAIN_ARGUMENTS[model]] for model in wanted]
+                 '--output', str(paths[model]), *TRAIN_ARGUMENTS[model],
+                 *(['--resume', str(paths[model])] if paths[model].is_file() else [])]
+                for model in wanted]
     if commands:
         print(f'{count} demos per task: training {", ".join(wanted)}', file=sys.stderr)
         _run_together(commands, [folder / f'train_{model}.log' for model in wanted])

@@ -76,3 +76,13 @@ def test_summarize_tables_what_is_evaluated_and_refuses_when_nothing_is(
     assert bench['main'](['--summarize', '--counts', '100', '--shipped-count', '0',
                           '--work-dir', str(tmp_path / 'empty'), '--output-dir', str(out)]) == 2
     assert 'no demo count evaluated yet' in capsys.readouterr().err
+
+
+def test_a_checkpoint_written_on_the_way_is_not_a_finished_training(bench, tmp_path):
+    model = GCTN(GCTNConfig())
+    on_the_way = save_checkpoint(tmp_path / 'a.pt', model, {'steps_done': 500,
+                                                            'steps_target': 3000})
+    finished = save_checkpoint(tmp_path / 'b.pt', model, {'steps_done': 3000,
+                                                          'steps_target': 3000})
+    assert not bench['training_done'](on_the_way) and bench['training_done'](finished)
+    assert not bench['training_done'](tmp_path / 'missing.pt')
