@@ -49,6 +49,7 @@ from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
 from tvf_perception.frame_sync import NS_PER_S
 from tvf_perception.pick_place_messages import action_of
 from tvf_perception.workspace import load_workspace, Workspace
+from tvf_planner.learning.train import git_commit
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.nodes.planner_node import STATUS_WAITING
 from tvf_planner.search.policies import POLICY_NAMES, TVF_VARIANTS
@@ -514,7 +515,7 @@ def main(argv=None) -> int:
     evaluated = reference if reference is not None else run_reference(args, specs)
     payload: Dict[str, Any] = {
         'policy': args.policy, 'tasks': [spec.name for spec in specs],
-        'episodes_per_task': args.episodes, 'base_seed': args.seed,
+        'episodes_per_task': args.episodes, 'base_seed': args.seed, 'code_commit': git_commit(),
         'tvf_evaluate_execution': args.execution,
         'tvf_evaluate_from': 'this run' if args.reference is None else str(args.reference),
         'checkpoints': {'gctn': str(args.gctn.resolve()), 'vf': str(args.vf.resolve())},
