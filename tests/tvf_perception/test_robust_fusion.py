@@ -294,6 +294,46 @@ def test_self_check_names_the_camera_and_refinement_relevels_it(renderer, camera
     assert [check.level for check in rechecked] == [OK, OK, OK]
 
 
+def shift_error(camera, x_m, y_m):
+    """The camera mounted (x_m, y_m) away sideways in the base frame from its calibration."""
+    in_optical = camera.optical_in_parent[:3, :3].T @ np.array([x_m, y_m, 0.0])
+    return CalibrationError(camera.name, translation_m=tuple(in_optical))
+
+
+def test_self_check_finds_a_sideways_shift_on_the_blocks_and_refinement_undoes_it(
+        renderer, cameras, scene, workspace):
+    left = cameras[1]
+    views = render(renderer, cameras, scene, noisy_sensor(shift_error(left, 0.008, -0.006),
+                                                          seed=5))
+    checks = check_views(views, workspace)
+    # The table cannot show it: tilt and height are fine, the blocks are not.
+    assert checks[1].tilt_deg < 0.15 and abs(checks[1].height_offset_m) < 0.002
+    assert [check.level for check in checks] == [OK, WARN, OK]
+    assert "camera 'left': off front, right by" in checks[1].message
+    # Mounted 8 mm, -6 mm from its calibration, the camera puts the blocks -8, +6 mm off
+    # where they are: the correction moves them back.
+    assert checks[1].horizontal_m == pytest.approx((0.008, -0.006), abs=0.002)
+    assert checks[0].horizontal_m is None and checks[2].horizontal_m is None
+
+    refined = refine_camera(left, checks[1], workspace.frame_id)
+    rechecked = check_views([CameraView(refined if view.camera.name == 'left' else view.camera,
+                                        view.color, view.depth_m) for view in views], workspace)
+    assert [check.level for check in rechecked] == [OK, OK, OK]
+    assert 'agrees with' in rechecked[1].message
+
+
+def test_self_check_without_blocks_leaves_the_horizontal_part_alone(renderer, cameras,
+                                                                    workspace):
+    table = [renderer['Box'](0.45, 0.05, 0.0, 0.10, 0.10, STAND_TOP_M, (115, 120, 128))]
+    left = cameras[1]
+    views = render(renderer, cameras, table, noisy_sensor(shift_error(left, 0.008, 0.0),
+                                                          seed=6))
+    checks = check_views(views, workspace)
+    assert [check.level for check in checks] == [OK, OK, OK]
+    assert all('fewer than' in check.message and check.horizontal_m is None
+               for check in checks)
+
+
 def test_self_check_reports_a_camera_without_a_table_as_an_error(cameras, workspace):
     view = CameraView(cameras[0], np.zeros((480, 640, 3), dtype=np.uint8),
                       np.full((480, 640), 0.9, dtype=np.float32))

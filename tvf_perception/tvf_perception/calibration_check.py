@@ -9,20 +9,27 @@ and the camera's height offset say how far the calibration is from the camera as
 - height_offset_m: how far the table sits above z = 0 once the tilt is taken out by a
   rotation about the optical centre (a camera calibrated 1 cm too high sees the table
   1 cm high).
-A camera past `max_tilt_deg` or `max_height_offset_m` is a warning; one that sees no table
-is an error. `refine_camera` re-levels a camera to its table (the pose the plane says), and
+A plane cannot see a horizontal shift or a turn about the vertical. Those come from the
+objects: with blocks in view of every camera, `check_views` registers the re-levelled
+cameras against each other on the blocks' tops (tvf_perception.registration); a camera off
+the agreeing others by more than `max_horizontal_shift_m` is a warning too, with its
+correction. Without blocks, or when no two cameras agree, the check says so and the
+horizontal part is left as it is.
+
+A camera past `max_tilt_deg`, `max_height_offset_m` or `max_horizontal_shift_m` is a
+warning; one that sees no table is an error. `refine_camera` re-levels a camera to its
+table (the pose the plane says) and then applies its horizontal correction, and
 `write_refined_calibration` writes the calibration file with the refined poses atomically,
-keeping the old file as a backup. A plane cannot see a horizontal shift or a turn about the
-vertical: those stay as they were.
+keeping the old file as a backup.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import datetime
 import math
 import numbers
 from pathlib import Path
 import shutil
-from typing import Dict, List, Mapping, Optional, Sequence, Union
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import yaml
@@ -30,6 +37,8 @@ import yaml
 from tvf_perception.atomic_io import atomic_write_bytes
 from tvf_perception.camera import CameraModel, matrix_to_quat_xyzw
 from tvf_perception.fusion import CameraView, view_points_in_base
+from tvf_perception.registration import (CameraRegistration, register_cameras,
+                                         RegistrationConfig, shift_matrix)
 from tvf_perception.table_plane import fit_table_plane, TablePlane, TablePlaneConfig
 from tvf_perception.workspace import Workspace
 
@@ -38,14 +47,17 @@ OK, WARN, ERROR = 'ok', 'warn', 'error'
 
 @dataclass(frozen=True)
 class SelfCheckConfig:
-    """Warning thresholds of the self-check and how the table plane is found."""
+    """Warning thresholds of the self-check, how the table plane is found and how the
+    cameras are registered against each other."""
 
     max_tilt_deg: float = 0.5
     max_height_offset_m: float = 0.005
+    max_horizontal_shift_m: float = 0.005
     table: TablePlaneConfig = TablePlaneConfig()
+    registration: RegistrationConfig = RegistrationConfig()
 
     def __post_init__(self):
-        for name in ('max_tilt_deg', 'max_height_offset_m'):
+        for name in ('max_tilt_deg', 'max_height_offset_m', 'max_horizontal_shift_m'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real) \
                     or not math.isfinite(value) or value <= 0:
@@ -53,11 +65,16 @@ class SelfCheckConfig:
             object.__setattr__(self, name, float(value))
         if not isinstance(self.table, TablePlaneConfig):
             raise ValueError('SelfCheckConfig.table must be a TablePlaneConfig')
+        if not isinstance(self.registration, RegistrationConfig):
+            raise ValueError('SelfCheckConfig.registration must be a RegistrationConfig')
 
 
 @dataclass(frozen=True)
 class CameraCheck:
-    """The self-check of one camera; the numbers are None when it sees no table."""
+    """The self-check of one camera; the numbers are None when it sees no table.
+    `horizontal_m`: the (x, y) shift that moves its points onto the cameras it disagrees
+    with, when it is off them by more than the threshold (None otherwise, or when the
+    registration could not tell, or did not run)."""
 
     camera: str
     level: str
@@ -66,6 +83,7 @@ class CameraCheck:
     residual_m: Optional[float]
     message: str
     plane: Optional[TablePlane] = None
+    horizontal_m: Optional[Tuple[float, float]] = None
 
     @property
     def ok(self) -> bool:
@@ -103,14 +121,47 @@ def check_view(view: CameraView, workspace: Workspace,
                        f'camera {name!r}: {numbers_text}', plane)
 
 
+def leveled_points(view: CameraView, check: CameraCheck, workspace: Workspace) -> np.ndarray:
+    """(3, N) the view's base-frame points once its camera is re-levelled to its table."""
+    leveling = check.plane.leveling_transform(view.camera.optical_in_base()[:3, 3])
+    points = view_points_in_base(view, workspace)
+    return leveling[:3, :3] @ points + leveling[:3, 3:4]
+
+
 def check_views(views: Sequence[CameraView], workspace: Workspace,
-                config: SelfCheckConfig = SelfCheckConfig()) -> List[CameraCheck]:
-    """The self-check of every view, in order."""
-    return [check_view(view, workspace, config) for view in views]
+                config: SelfCheckConfig = SelfCheckConfig(),
+                register: bool = True) -> List[CameraCheck]:
+    """The self-check of every view, in order; with `register`, the cameras that see the
+    table are also registered against each other on the objects (module docstring)."""
+    checks = [check_view(view, workspace, config) for view in views]
+    seen = [(view, check) for view, check in zip(views, checks) if check.plane is not None]
+    if not register or len(seen) < 2:
+        return checks
+    registrations = {result.camera: result for result in register_cameras(
+        {view.camera.name: leveled_points(view, check, workspace) for view, check in seen},
+        workspace, config.registration)}
+    return [_with_registration(check, registrations.get(check.camera), config)
+            for check in checks]
+
+
+def _with_registration(check: CameraCheck, registration: Optional[CameraRegistration],
+                       config: SelfCheckConfig) -> CameraCheck:
+    if registration is None:
+        return check
+    level, message = check.level, f'{check.message}; horizontally: {registration.message}'
+    off = registration.correction_norm_m is not None and \
+        registration.correction_norm_m > config.max_horizontal_shift_m
+    if off:
+        level = WARN if level == OK else level
+        message += (f' (above {config.max_horizontal_shift_m * 1e3:g} mm: refine it or '
+                    f'recalibrate)')
+    return replace(check, level=level, message=message,
+                   horizontal_m=registration.correction_m if off else None)
 
 
 def refine_camera(camera: CameraModel, check: CameraCheck, base_frame: str) -> CameraModel:
-    """`camera` (fixed in `base_frame`) re-levelled to the table its check saw."""
+    """`camera` (fixed in `base_frame`) re-levelled to the table its check saw, then moved
+    by the check's horizontal correction if it has one."""
     if check.plane is None:
         raise ValueError(f'camera {camera.name!r}: cannot refine without a table plane '
                          f'({check.message})')
@@ -119,6 +170,8 @@ def refine_camera(camera: CameraModel, check: CameraCheck, base_frame: str) -> C
                          f'refined, this one rides on {camera.parent_frame!r}')
     pose = camera.optical_in_base()
     leveled = check.plane.leveling_transform(pose[:3, 3]) @ pose
+    if check.horizontal_m is not None:
+        leveled = shift_matrix(check.horizontal_m) @ leveled
     return CameraModel(name=camera.name, frame_id=camera.frame_id,
                        intrinsics=camera.intrinsics, parent_frame=camera.parent_frame,
                        optical_in_parent=leveled, depth_range_m=camera.depth_range_m)

@@ -60,11 +60,13 @@ is published and the last map stays latched.
 
 Calibration self-check (tvf_perception.calibration_check): on the first fused set after
 start (`self_check_on_start`) and on a std_srvs/Trigger call of `check_service`, each
-camera's table plane is compared with its calibration: tilt, height offset and residual
-per camera go to the log (a warning past `self_check_max_tilt_deg` /
-`self_check_max_height_offset_m`, naming the camera) and to diagnostic_msgs/DiagnosticArray
-on `diagnostics_topic`. A Trigger call of `refine_service` re-levels every camera that
-warns to its table, writes the calibration file with the refined poses atomically (the old
+camera's table plane is compared with its calibration, and with blocks in view the cameras
+are registered against each other horizontally: tilt, height offset, residual and any
+sideways offset per camera go to the log (a warning past `self_check_max_tilt_deg` /
+`self_check_max_height_offset_m` / 5 mm sideways, naming the camera) and to
+diagnostic_msgs/DiagnosticArray on `diagnostics_topic`. A Trigger call of `refine_service`
+re-levels every camera that warns to its table (and shifts it back when it is off the
+others sideways), writes the calibration file with the refined poses atomically (the old
 one kept beside it as `<file>.<UTC time>.bak`) and fuses with them from then on.
 
 Health (tvf_perception.node_health_messages, on `diagnostics_topic` every

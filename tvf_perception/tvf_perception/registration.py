@@ -1,27 +1,28 @@
 """Horizontal registration of the cameras against each other on the objects they all see.
 
 The table plane (tvf_perception.table_plane) gives each camera's tilt and height against
-its calibration, but not a horizontal shift or a turn about the vertical: a camera
-calibrated 1 cm off sideways still sees a level table at z = 0, and puts every block 1 cm
-away from where the other cameras put it. Where only that camera sees a cell beside a
-block, the fusion cannot outvote it, so the block grows a rim. The tops of the objects,
-seen by every overhead camera, show the shift.
+its calibration, but not a horizontal shift: a camera calibrated 1 cm off sideways still
+sees a level table at z = 0, and puts every block 1 cm away from where the other cameras
+put it. Where only that camera sees a cell beside a block, the fusion cannot outvote it, so
+the block grows a rim. The tops of the objects, seen by every overhead camera, show the
+shift.
 
-Per camera, its re-levelled points higher than `object_height_m` are binned into a top map
-at `grid_m` (the highest point per cell). For each pair of cameras (a, b), the planar motion
-that best puts a's object tops onto b's is searched over shifts within `max_shift_m` and
-turns within `max_yaw_deg` about the workspace centre, coarse then fine: the score is the
-number of a's object cells that land on a cell of b's top map within `height_tolerance_m`
-of their own height. The pairwise motions say how the cameras disagree, not which one is
-off; the cameras that agree with each other (pairwise within `agree_shift_m` and
-`agree_yaw_deg`) form the reference, the largest such group, and every other camera's
-correction is the mean of its motions onto the reference's cameras. With no group of two
-or more that agree (two cameras that disagree, or three that all do), nothing can be said
-about which camera is off and no correction is given.
+Per camera, its re-levelled points higher than `object_height_m` are binned at `grid_m`
+into a map of their mean height (0 where there is none), smoothed by a Gaussian of
+`smoothing_m` so that a depth camera's sparse, noisy points make a continuous surface. For
+each pair of cameras (a, b) the shift that best puts a's map onto b's is the peak of their
+cross-correlation (by FFT) within `max_shift_m`, refined to a fraction of a cell by a
+parabola through the peak and its neighbours; the peak's normalised correlation says how
+alike the two maps are (below `min_correlation`: too few or too different objects, no
+shift). The pairwise shifts say how the cameras disagree, not which one is off; the
+cameras that agree with each other (pairwise within `agree_m`) form the reference, the
+largest such group, and every other camera's correction is the mean of its shifts onto
+the reference's cameras. With no group of two or more that agree (two cameras that
+disagree, or three that all do), nothing can be said about which camera is off and no
+correction is given.
 
-A correction is the 4 x 4 base-frame motion (a turn about the vertical through `pivot`,
-then a shift) that moves a camera's points onto the reference: applied to the camera's
-pose after its re-levelling, it is the refined calibration.
+A turn about the vertical is not estimated: a degree moves a cluster of blocks 10 cm across
+by less than a millimetre at its edge, which the objects of a scene rarely show.
 """
 
 from dataclasses import dataclass
@@ -38,194 +39,154 @@ from tvf_perception.workspace import Workspace
 @dataclass(frozen=True)
 class RegistrationConfig:
     """object_height_m: points above the table by more than this are on objects (half a
-    block). grid_m: cell size of the top maps. height_tolerance_m: a cell lands on the
-    other camera's top when their heights differ by at most this. max_shift_m, max_yaw_deg:
-    the search range (max_yaw_deg 0, the default: shifts only; a turn of a degree moves
-    a cluster of blocks 10 cm across by less than a cell, so the objects of a scene rarely
-    show it); shift_step_m, yaw_step_deg: its coarse steps (the fine search goes to an
-    eighth of them). min_object_cells: fewer object cells than this in a camera and it is
-    not registered; max_source_cells: at most this many of a camera's object cells (evenly
-    spread) are moved in the search. agree_shift_m, agree_yaw_deg: two cameras agree when
-    their motion is within both."""
+    block). grid_m: cell of the height maps; smoothing_m: the Gaussian's sigma; a cell more
+    than top_drop_m below the highest cell within top_window_m is left out (a side face, a
+    flying pixel).
+    max_shift_m: the largest shift looked for. min_object_cells: a camera with fewer cells
+    of object points is not registered. min_correlation: a pair whose maps correlate less
+    (normalised, at the peak) gives no shift. agree_m: two cameras agree when their shift
+    is at most this."""
 
     object_height_m: float = 0.02
     grid_m: float = 0.002
-    height_tolerance_m: float = 0.008
+    smoothing_m: float = 0.003
+    top_window_m: float = 0.004
+    top_drop_m: float = 0.008
     max_shift_m: float = 0.025
-    shift_step_m: float = 0.004
-    max_yaw_deg: float = 0.0
-    yaw_step_deg: float = 0.5
-    min_object_cells: int = 200
-    max_source_cells: int = 1500
-    agree_shift_m: float = 0.003
-    agree_yaw_deg: float = 0.3
+    min_object_cells: int = 150
+    min_correlation: float = 0.6
+    agree_m: float = 0.004
 
     def __post_init__(self):
-        for name in ('object_height_m', 'grid_m', 'height_tolerance_m', 'max_shift_m',
-                     'shift_step_m', 'max_yaw_deg', 'yaw_step_deg', 'agree_shift_m',
-                     'agree_yaw_deg'):
+        for name in ('object_height_m', 'grid_m', 'smoothing_m', 'top_window_m', 'top_drop_m',
+                     'max_shift_m', 'min_correlation', 'agree_m'):
             value = getattr(self, name)
-            zero_allowed = name == 'max_yaw_deg'
             if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                    or not math.isfinite(value) or value < 0 or (value == 0 and not zero_allowed):
-                raise ValueError(f'RegistrationConfig.{name} must be a number '
-                                 f'{">= 0" if zero_allowed else "> 0"}, got {value!r}')
-            object.__setattr__(self, name, float(value))
-        for name in ('min_object_cells', 'max_source_cells'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-                raise ValueError(f'RegistrationConfig.{name} must be an integer >= 1, got '
+                    or not math.isfinite(value) or value <= 0:
+                raise ValueError(f'RegistrationConfig.{name} must be a number > 0, got '
                                  f'{value!r}')
+            object.__setattr__(self, name, float(value))
+        value = self.min_object_cells
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise ValueError(f'RegistrationConfig.min_object_cells must be an integer >= 1, '
+                             f'got {value!r}')
 
 
-@dataclass(frozen=True)
-class PlanarMotion:
-    """A turn by `yaw_deg` about the vertical through `pivot` (x, y), then a shift by
-    `shift_m` (x, y), in the base frame."""
-
-    shift_m: Tuple[float, float]
-    yaw_deg: float
-    pivot: Tuple[float, float]
-
-    @property
-    def shift_norm_m(self) -> float:
-        return float(math.hypot(*self.shift_m))
-
-    def matrix(self) -> np.ndarray:
-        """The 4 x 4 base-frame transform."""
-        yaw = math.radians(self.yaw_deg)
-        rotation = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-        pivot = np.asarray(self.pivot, dtype=np.float64)
-        transform = np.eye(4)
-        transform[:2, :2] = rotation
-        transform[:2, 3] = pivot - rotation @ pivot + np.asarray(self.shift_m)
-        return transform
-
-    def inverse(self) -> 'PlanarMotion':
-        """The motion back: p = R^T (p' - pivot) + pivot - R^T shift."""
-        yaw = math.radians(self.yaw_deg)
-        back = np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])
-        shift = -(back @ np.asarray(self.shift_m, dtype=np.float64))
-        return PlanarMotion((float(shift[0]), float(shift[1])), -self.yaw_deg, self.pivot)
-
-    def about(self, pivot: Tuple[float, float]) -> 'PlanarMotion':
-        """The same motion written as a turn about another pivot c': the shift becomes
-        s + R (c' - c) - (c' - c)."""
-        matrix = self.matrix()
-        moved = np.asarray(pivot, dtype=np.float64) - np.asarray(self.pivot)
-        shift = np.asarray(self.shift_m) + matrix[:2, :2] @ moved - moved
-        return PlanarMotion((float(shift[0]), float(shift[1])), self.yaw_deg,
-                            (float(pivot[0]), float(pivot[1])))
-
-    def apply_xy(self, xy: np.ndarray) -> np.ndarray:
-        """(N, 2) points moved."""
-        matrix = self.matrix()
-        return xy @ matrix[:2, :2].T + matrix[:2, 3]
+def shift_matrix(shift_m: Tuple[float, float]) -> np.ndarray:
+    """The 4 x 4 base-frame transform that moves points by `shift_m` (x, y)."""
+    transform = np.eye(4)
+    transform[:2, 3] = shift_m
+    return transform
 
 
 @dataclass(frozen=True)
 class CameraRegistration:
-    """One camera's result: `correction` (None when none can be given, `message` says why)
-    moves its points onto the reference cameras; `motions` holds its pairwise motions onto
-    each other camera it was registered with, `object_cells` its object cells."""
+    """One camera's result. `correction_m`: the (x, y) shift that moves its points onto the
+    reference cameras ((0, 0) for a camera of the reference; None when none can be given,
+    `message` says why). `shifts_m`: its pairwise shifts onto each camera it could be
+    compared with; `object_cells`: its cells of object points."""
 
     camera: str
-    correction: Optional[PlanarMotion]
+    correction_m: Optional[Tuple[float, float]]
     in_reference: bool
     object_cells: int
-    motions: Dict[str, PlanarMotion]
+    shifts_m: Dict[str, Tuple[float, float]]
     message: str
 
-
-@dataclass(frozen=True)
-class _TopMap:
-    heights: np.ndarray  # (rows, cols) the highest object point per cell, NaN elsewhere
-    origin: Tuple[float, float]  # base-frame (x, y) of cell (0, 0)'s corner
-    cells_xy: np.ndarray  # (K, 2) centres of the cells with object points
-    cells_z: np.ndarray  # (K,) their heights
+    @property
+    def correction_norm_m(self) -> Optional[float]:
+        return None if self.correction_m is None else float(math.hypot(*self.correction_m))
 
 
-def _top_map(points: np.ndarray, workspace: Workspace, config: RegistrationConfig) -> _TopMap:
+def _height_map(points: np.ndarray, workspace: Workspace, config: RegistrationConfig
+                ) -> Tuple[np.ndarray, int]:
+    """(rows, cols) the smoothed mean height of the object points over the workspace and a
+    margin of max_shift_m, and how many cells hold object points."""
     margin = config.max_shift_m
-    origin = (workspace.x_min - margin, workspace.y_min - margin)
     rows = int(math.ceil((workspace.x_max - workspace.x_min + 2 * margin) / config.grid_m))
     cols = int(math.ceil((workspace.y_max - workspace.y_min + 2 * margin) / config.grid_m))
-    heights = np.full(rows * cols, -np.inf)
     above = points[:, points[2] > workspace.z_min + config.object_height_m]
-    row = np.floor((above[0] - origin[0]) / config.grid_m).astype(np.int64)
-    col = np.floor((above[1] - origin[1]) / config.grid_m).astype(np.int64)
+    row = np.floor((above[0] - workspace.x_min + margin) / config.grid_m).astype(np.int64)
+    col = np.floor((above[1] - workspace.y_min + margin) / config.grid_m).astype(np.int64)
     inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
-    np.maximum.at(heights, row[inside] * cols + col[inside], above[2, inside])
-    heights = np.where(np.isfinite(heights), heights, np.nan).reshape(rows, cols)
-    occupied_row, occupied_col = np.nonzero(~np.isnan(heights))
-    cells_xy = np.stack([origin[0] + (occupied_row + 0.5) * config.grid_m,
-                         origin[1] + (occupied_col + 0.5) * config.grid_m], axis=1)
-    return _TopMap(heights, origin, cells_xy, heights[occupied_row, occupied_col])
+    cell = row[inside] * cols + col[inside]
+    count = np.bincount(cell, minlength=rows * cols)
+    total = np.bincount(cell, weights=above[2, inside] - workspace.z_min,
+                        minlength=rows * cols)
+    heights = np.where(count > 0, total / np.maximum(count, 1), 0.0).reshape(rows, cols)
+    # Tops only: a cell lower than the highest cell within top_window_m by more than
+    # top_drop_m is a side face or a flying pixel beside a top, which each camera sees on
+    # its own side of a block (and which would pull the maps apart).
+    reach = int(round(config.top_window_m / config.grid_m))
+    padded = np.pad(heights, reach)
+    local_top = np.zeros_like(heights)
+    for d_row in range(2 * reach + 1):
+        for d_col in range(2 * reach + 1):
+            np.maximum(local_top, padded[d_row:d_row + rows, d_col:d_col + cols],
+                       out=local_top)
+    heights = np.where(heights >= local_top - config.top_drop_m, heights, 0.0)
+    occupied = heights > 0
+    # Smoothed as the mean height over the cells that hold points, so that the holes
+    # between a camera's sparse points do not pull the surface down.
+    weight = _smooth(occupied.astype(np.float64), config)
+    smoothed = _smooth(heights, config)
+    surface = np.where(weight > 0.05, smoothed / np.maximum(weight, 1e-9), 0.0)
+    return surface, int(np.count_nonzero(occupied))
 
 
-def _scores(moved_xy: np.ndarray, z: np.ndarray, target: _TopMap,
-            config: RegistrationConfig) -> np.ndarray:
-    """(S,) the number of the points of each of S candidate placements (S, N, 2) that land
-    on the target's top within the height tolerance."""
-    rows, cols = target.heights.shape
-    row = np.floor((moved_xy[..., 0] - target.origin[0]) / config.grid_m).astype(np.int64)
-    col = np.floor((moved_xy[..., 1] - target.origin[1]) / config.grid_m).astype(np.int64)
-    inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
-    found = target.heights[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)]
-    with np.errstate(invalid='ignore'):
-        hit = inside & (np.abs(found - z) <= config.height_tolerance_m)
-    return hit.sum(axis=-1)
+def _smooth(image: np.ndarray, config: RegistrationConfig) -> np.ndarray:
+    sigma = config.smoothing_m / config.grid_m
+    freq_rows = np.fft.fftfreq(image.shape[0])[:, None]
+    freq_cols = np.fft.rfftfreq(image.shape[1])[None, :]
+    gaussian = np.exp(-2.0 * (math.pi * sigma) ** 2 * (freq_rows ** 2 + freq_cols ** 2))
+    return np.fft.irfft2(np.fft.rfft2(image) * gaussian, s=image.shape)
 
 
-def _search(source: _TopMap, target: _TopMap, pivot: Tuple[float, float],
-            config: RegistrationConfig) -> Tuple[PlanarMotion, int]:
-    """The planar motion of the best score onto the target, coarse then fine. A score is
-    flat over motions that move the cells by less than a cell, so each stage takes the
-    middle of the best motions (the mean shift of the best-scoring shifts at the middle of
-    the best-scoring turns), not the first one found."""
-    xy, z = source.cells_xy, source.cells_z
-    if len(z) > config.max_source_cells:
-        keep = np.linspace(0, len(z) - 1, config.max_source_cells).astype(np.int64)
-        xy, z = xy[keep], z[keep]
-    # Turns about the objects' centroid leave their mean place alone, so that a turn the
-    # objects cannot show (a small cluster) scores flat and its middle is no turn.
-    pivot, report_pivot = tuple(float(v) for v in xy.mean(axis=0)), pivot
-    centre_shift, centre_yaw, best_score = np.zeros(2), 0.0, 0
-    for scale, shift_reach, yaw_reach in (
-            (1.0, config.max_shift_m, config.max_yaw_deg),
-            (0.125, config.shift_step_m, config.yaw_step_deg if config.max_yaw_deg else 0)):
-        shift_step, yaw_step = config.shift_step_m * scale, config.yaw_step_deg * scale
-        offsets = np.arange(-shift_reach, shift_reach + 0.5 * shift_step, shift_step)
-        shifts = np.stack(np.meshgrid(offsets, offsets, indexing='ij'), -1).reshape(-1, 2) \
-            + centre_shift  # (S, 2)
-        yaws = np.arange(-yaw_reach, yaw_reach + 0.5 * yaw_step, yaw_step) + centre_yaw \
-            if yaw_reach > 0 else np.zeros(1)
-        per_yaw = []  # (score, mean shift of the shifts with that score)
-        for yaw in yaws:
-            turned = PlanarMotion((0.0, 0.0), float(yaw), pivot).apply_xy(xy)  # (N, 2)
-            scores = _scores(turned[None] + shifts[:, None], z, target, config)
-            top = scores.max()
-            per_yaw.append((int(top), shifts[scores == top].mean(axis=0)))
-        best_score = max(score for score, _ in per_yaw)
-        tied = [index for index, (score, _) in enumerate(per_yaw) if score == best_score]
-        middle = tied[len(tied) // 2]
-        centre_yaw, centre_shift = float(yaws[middle]), per_yaw[middle][1]
-    found = PlanarMotion((float(centre_shift[0]), float(centre_shift[1])), centre_yaw, pivot)
-    return found.about(report_pivot), best_score
+def _parabola_peak(before: float, at: float, after: float) -> float:
+    """Offset (-0.5..0.5) of the top of the parabola through three values at -1, 0, 1."""
+    curvature = before - 2.0 * at + after
+    if curvature >= 0:
+        return 0.0
+    return float(np.clip(0.5 * (before - after) / curvature, -0.5, 0.5))
 
 
-def _agree(motion: PlanarMotion, config: RegistrationConfig) -> bool:
-    return motion.shift_norm_m <= config.agree_shift_m and \
-        abs(motion.yaw_deg) <= config.agree_yaw_deg
+def pair_shift(source: np.ndarray, target: np.ndarray, config: RegistrationConfig
+               ) -> Tuple[Optional[Tuple[float, float]], float]:
+    """The (x, y) shift (m) that puts the source map onto the target map and their
+    normalised correlation there; None as the shift when it is below min_correlation."""
+    spectrum = np.conj(np.fft.rfft2(source)) * np.fft.rfft2(target)
+    correlation = np.fft.irfft2(spectrum, s=source.shape)  # [d] = sum source(p) target(p+d)
+    reach = int(math.floor(config.max_shift_m / config.grid_m))
+    window = np.roll(np.roll(correlation, reach, axis=0), reach, axis=1)[
+        :2 * reach + 1, :2 * reach + 1]  # [reach + d] for d in -reach..reach
+    peak_row, peak_col = np.unravel_index(int(np.argmax(window)), window.shape)
+    norm = math.sqrt(float(np.sum(source ** 2)) * float(np.sum(target ** 2)))
+    score = float(window[peak_row, peak_col]) / norm if norm > 0 else 0.0
+    if score < config.min_correlation:
+        return None, score
+    offsets = []
+    for axis, peak in ((0, peak_row), (1, peak_col)):
+        if 0 < peak < 2 * reach:
+            line = window[:, peak_col] if axis == 0 else window[peak_row]
+            sub = _parabola_peak(line[peak - 1], line[peak], line[peak + 1])
+        else:
+            sub = 0.0  # at the edge of the search: no finer place
+        offsets.append((peak - reach + sub) * config.grid_m)
+    return (float(offsets[0]), float(offsets[1])), score
 
 
-def _reference(names: Sequence[str], motions: Dict[Tuple[str, str], PlanarMotion],
+def _agree(shift: Tuple[float, float], config: RegistrationConfig) -> bool:
+    return math.hypot(*shift) <= config.agree_m
+
+
+def _reference(names: Sequence[str], shifts: Dict[Tuple[str, str], Tuple[float, float]],
                config: RegistrationConfig) -> Tuple[str, ...]:
-    """The largest group of two or more cameras that pairwise agree (ties: the smallest
-    total disagreement); () when there is none or two groups tie."""
+    """The largest group of two or more cameras that pairwise agree; () when there is none
+    or two such groups are as large."""
     for size in range(len(names), 1, -1):
         groups = [group for group in combinations(names, size)
-                  if all(_agree(motions[pair], config) for pair in combinations(group, 2))]
+                  if all(pair in shifts and _agree(shifts[pair], config)
+                         for pair in combinations(group, 2))]
         if len(groups) == 1:
             return groups[0]
         if len(groups) > 1:
@@ -233,10 +194,9 @@ def _reference(names: Sequence[str], motions: Dict[Tuple[str, str], PlanarMotion
     return ()
 
 
-def _mean_motion(motions: Sequence[PlanarMotion], pivot) -> PlanarMotion:
-    shifts = np.mean([m.shift_m for m in motions], axis=0)
-    return PlanarMotion((float(shifts[0]), float(shifts[1])),
-                        float(np.mean([m.yaw_deg for m in motions])), pivot)
+def _describe(shifts: Dict[str, Tuple[float, float]]) -> str:
+    return ', '.join(f'{name} ({x * 1e3:+.1f}, {y * 1e3:+.1f}) mm'
+                     for name, (x, y) in shifts.items()) or 'no pair correlates'
 
 
 def register_cameras(points: Dict[str, np.ndarray], workspace: Workspace,
@@ -244,42 +204,37 @@ def register_cameras(points: Dict[str, np.ndarray], workspace: Workspace,
                      ) -> List[CameraRegistration]:
     """Each camera's correction onto the cameras that agree (module docstring). `points`:
     camera name -> its re-levelled (3, N) base-frame points, in the order to report."""
-    pivot = (0.5 * (workspace.x_min + workspace.x_max),
-             0.5 * (workspace.y_min + workspace.y_max))
-    tops = {name: _top_map(np.asarray(p, dtype=np.float64), workspace, config)
+    maps = {name: _height_map(np.asarray(p, dtype=np.float64), workspace, config)
             for name, p in points.items()}
-    usable = [name for name, top in tops.items() if len(top.cells_z) >= config.min_object_cells]
-    motions: Dict[Tuple[str, str], PlanarMotion] = {}
+    usable = [name for name, (_, cells) in maps.items() if cells >= config.min_object_cells]
+    shifts: Dict[Tuple[str, str], Tuple[float, float]] = {}
     for first, second in combinations(usable, 2):
-        motion, _ = _search(tops[first], tops[second], pivot, config)
-        motions[(first, second)] = motion
-        motions[(second, first)] = motion.inverse()
-    reference = _reference(usable, motions, config)
+        shift, _ = pair_shift(maps[first][0], maps[second][0], config)
+        if shift is not None:
+            shifts[(first, second)] = shift
+            shifts[(second, first)] = (-shift[0], -shift[1])
+    reference = _reference(usable, shifts, config)
     results = []
-    for name, top in tops.items():
-        own = {other: motions[(name, other)] for other in usable
-               if (name, other) in motions}
-        cells = len(top.cells_z)
+    for name, (_, cells) in maps.items():
+        own = {other: shifts[(name, other)] for other in usable if (name, other) in shifts}
         if name not in usable:
-            results.append(CameraRegistration(
-                name, None, False, cells, own, f'camera {name!r}: {cells} object cells, fewer '
-                f'than {config.min_object_cells}: put blocks where every camera sees them'))
+            correction, message = None, (
+                f'{cells} cells of objects, fewer than {config.min_object_cells}: put blocks '
+                f'where every camera sees them')
         elif not reference:
-            results.append(CameraRegistration(
-                name, None, False, cells, own, f'camera {name!r}: no two cameras agree '
-                f'horizontally ({_describe(own)}): cannot tell which one is off'))
+            correction, message = None, (
+                f'no two cameras agree ({_describe(own)}): cannot tell which one is off')
         elif name in reference:
-            results.append(CameraRegistration(
-                name, PlanarMotion((0.0, 0.0), 0.0, pivot), True, cells, own,
-                f'camera {name!r}: agrees with {", ".join(r for r in reference if r != name)}'))
+            correction = (0.0, 0.0)
+            message = f'agrees with {", ".join(r for r in reference if r != name)}'
+        elif not all(other in own for other in reference):
+            correction, message = None, (
+                f'its objects do not correlate with {", ".join(reference)}\'s')
         else:
-            correction = _mean_motion([own[other] for other in reference], pivot)
-            results.append(CameraRegistration(
-                name, correction, False, cells, own, f'camera {name!r}: off the others by '
-                f'{_describe({"them": correction})}'))
+            mean = np.mean([own[other] for other in reference], axis=0)
+            correction = (float(mean[0]), float(mean[1]))
+            message = (f'off {", ".join(reference)} by ({-correction[0] * 1e3:+.1f}, '
+                       f'{-correction[1] * 1e3:+.1f}) mm')
+        results.append(CameraRegistration(name, correction, name in reference, cells, own,
+                                          f'camera {name!r}: {message}'))
     return results
-
-
-def _describe(motions: Dict[str, PlanarMotion]) -> str:
-    return ', '.join(f'{name}: shift ({m.shift_m[0] * 1e3:+.1f}, {m.shift_m[1] * 1e3:+.1f}) mm, '
-                     f'yaw {m.yaw_deg:+.2f} deg' for name, m in motions.items())
