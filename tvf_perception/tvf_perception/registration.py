@@ -17,9 +17,9 @@ alike the two maps are (below `min_correlation`: too few or too different object
 shift). The pairwise shifts say how the cameras disagree, not which one is off; the
 cameras that agree with each other (pairwise within `agree_m`) form the reference, the
 largest such group, and every other camera's correction is the mean of its shifts onto
-the reference's cameras. With no group of two or more that agree (two cameras that
-disagree, or three that all do), nothing can be said about which camera is off and no
-correction is given.
+the reference's cameras that it correlates with. With no group of two or more that agree
+(two cameras that disagree, or three that all do), nothing can be said about which camera
+is off and no correction is given.
 
 A turn about the vertical is not estimated: a degree moves a cluster of blocks 10 cm across
 by less than a millimetre at its edge, which the objects of a scene rarely show.
@@ -54,7 +54,7 @@ class RegistrationConfig:
     top_drop_m: float = 0.008
     max_shift_m: float = 0.025
     min_object_cells: int = 150
-    min_correlation: float = 0.6
+    min_correlation: float = 0.4
     agree_m: float = 0.004
 
     def __post_init__(self):
@@ -227,13 +227,14 @@ def register_cameras(points: Dict[str, np.ndarray], workspace: Workspace,
         elif name in reference:
             correction = (0.0, 0.0)
             message = f'agrees with {", ".join(r for r in reference if r != name)}'
-        elif not all(other in own for other in reference):
+        elif not any(other in own for other in reference):
             correction, message = None, (
                 f'its objects do not correlate with {", ".join(reference)}\'s')
         else:
-            mean = np.mean([own[other] for other in reference], axis=0)
+            seen_by = [other for other in reference if other in own]
+            mean = np.mean([own[other] for other in seen_by], axis=0)
             correction = (float(mean[0]), float(mean[1]))
-            message = (f'off {", ".join(reference)} by ({-correction[0] * 1e3:+.1f}, '
+            message = (f'off {", ".join(seen_by)} by ({-correction[0] * 1e3:+.1f}, '
                        f'{-correction[1] * 1e3:+.1f}) mm')
         results.append(CameraRegistration(name, correction, name in reference, cells, own,
                                           f'camera {name!r}: {message}'))
