@@ -22,6 +22,7 @@ from typing import Any, Dict, List
 import numpy as np
 
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
+from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.learning.train import git_commit
 from tvf_planner.runtime.planning_loop import goal_difference, goal_reached, GoalTest
 from tvf_planner.search.policies import NoActionError
@@ -99,7 +100,7 @@ def main(argv=None) -> int:
                                       max_pixels=NEAR_MAX_PIXELS)
         for spec in resolve_tasks(args.tasks):
             for index in range(args.episodes):
-                seed = args.seed + 2 * index + 1
+                seed = episode_seed('test', index, args.seed)
                 goal, why = oracle_goal(world, spec, seed)
                 if goal is None:
                     print(f'{spec.name} seed {seed} skipped: {why}', file=sys.stderr)

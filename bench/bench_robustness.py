@@ -34,8 +34,10 @@ from tqdm import tqdm
 
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
 from tvf_perception.temporal_filter import load_temporal_filter
+from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.learning.train import git_commit
 from tvf_sim_bridge.oracle_policy import load_sim_policy
+from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, sensor_model_profiles
 from tvf_sim_bridge.tools.cli import read_json, refuse
 from tvf_sim_bridge.tools.evaluate import DEFAULT_GCTN, DEFAULT_VF, evaluate_policy
@@ -156,6 +158,17 @@ def merge(paths, output: Path) -> int:
     return 0
 
 
+def _refine(world: SimWorld, spec, base_seed: int) -> list:
+    """Refine the world's calibration on the first test scene of `spec` (blocks in view of
+    every camera); the self-check's messages, which say what was changed."""
+    world.reset(spec, scene_rng(spec.name, episode_seed('test', 0, base_seed)))
+    checks = world.refine_calibration()
+    for check in checks:
+        print(f'calibration: {check.message}', file=sys.stderr)
+    return [{'camera': check.camera, 'level': check.level, 'message': check.message}
+            for check in checks]
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--policies', nargs='+', default=['tvf-small', 'tvf-large'],
@@ -171,6 +184,10 @@ def main(argv=None) -> int:
                         help='frames of the temporal filter per observation of a perturbed '
                              "row (default: perception.yaml's); rows with more than one are "
                              "keyed 'ROW (N frames)'")
+    parser.add_argument('--refine-calibration', action='store_true',
+                        help='refine the calibration first, as an operator does at bring-up: '
+                             "the self-check and refinement on the first task's first scene "
+                             "(SimWorld.refine_calibration); rows keyed 'ROW (refined)'")
     parser.add_argument('--exact-fusion', action='store_true',
                         help='fuse with the exact max-height fusion instead of the robust one')
     parser.add_argument('--gctn', type=Path, default=DEFAULT_GCTN)
@@ -208,13 +225,18 @@ def main(argv=None) -> int:
                     world.temporal = temporal
                     policy = load_sim_policy(policy_name, world, gctn_path=args.gctn,
                                              vf_path=args.vf)
+                    refinement = _refine(world, specs[0], args.seed) \
+                        if args.refine_calibration else None
                     progress.set_description(f'{policy_name} {row}')
                     results = evaluate_policy(policy, specs, args.episodes, world,
                                               base_seed=args.seed, progress=progress)
                 summary = _row_summary(results, row, args.exact_fusion, sensors[row], commit)
                 frames = 1 if sensors[row] is None else temporal.frames
                 summary['temporal_frames'] = frames
+                if refinement is not None:
+                    summary['calibration_refinement'] = refinement
                 key = row + (f' ({frames} frames)' if frames > 1 else '') \
+                    + (' (refined)' if args.refine_calibration else '') \
                     + (' (exact fusion)' if args.exact_fusion else '')
                 store(args.output, policy_name, key, summary, command)
                 print(f'{policy_name} {key}: success {100 * summary["success_rate"]:.1f} %, '

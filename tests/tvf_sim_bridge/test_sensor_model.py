@@ -201,3 +201,34 @@ def test_frames_of_a_scene_at_rest_go_through_the_temporal_filter():
             errors[frames] = np.std((depth - exact)[both])
         # The median of eight frames: well under half a single frame's noise.
         assert errors[8] < 0.5 * errors[1]
+
+
+def test_refining_the_calibration_moves_the_views_not_the_cameras():
+    """A camera mounted 1 cm sideways off its calibration: the world's refinement (the
+    perception node's refine service on the sim scene) finds it on the blocks, corrects its
+    calibration, and the fused map comes closer to the exact one; the camera still renders
+    from where it is mounted."""
+    spec = load_task('pallet')
+    calibration = {camera.name: camera for camera in load_calibration(
+        package_config_path('tvf_sim_bridge', 'sim_cameras.yaml'))}
+    left = calibration['left']
+    shift = tuple(left.optical_in_parent[:3, :3].T @ np.array([0.01, 0.0, 0.0]))
+    # Exact images from a camera mounted off its calibration.
+    error = CalibrationError('left', translation_m=shift)
+    sideways = SensorModelConfig(calibration_errors=(error,))
+    with SimWorld(with_robot=False) as exact, \
+            SimWorld(with_robot=False, sensor_model=sideways) as world:
+        for each in (exact, world):
+            each.reset(spec, np.random.default_rng(1))
+        truth = exact.observe().observation.height_m
+        before = world.observe().observation.height_m
+        mounted = world.sensor.render_camera(world.cameras[1])
+        checks = world.refine_calibration()
+        assert [check.level for check in checks] == ['ok', 'warn', 'ok']
+        # Mounted 1 cm further along x, it puts the blocks 1 cm short: moved back by +1 cm.
+        assert checks[1].horizontal_m == pytest.approx((0.01, 0.0), abs=0.002)
+        after = world.observe().observation.height_m
+        assert not np.array_equal(world.cameras[1].optical_in_parent, left.optical_in_parent)
+        assert np.array_equal(world._mounted[1].optical_in_parent, mounted.optical_in_parent)
+        wrong = lambda height: np.count_nonzero(np.abs(height - truth) > 0.01)  # noqa: E731
+        assert wrong(after) < 0.5 * wrong(before)

@@ -12,12 +12,14 @@ into a map of their mean height (0 where there is none), smoothed by a Gaussian 
 `smoothing_m` so that a depth camera's sparse, noisy points make a continuous surface. For
 each pair of cameras (a, b) the shift that best puts a's map onto b's is the peak of their
 cross-correlation (by FFT) within `max_shift_m`, refined to a fraction of a cell by a
-parabola through the peak and its neighbours; the peak's normalised correlation says how
-alike the two maps are (below `min_correlation`: too few or too different objects, no
-shift). The pairwise shifts say how the cameras disagree, not which one is off; the
-cameras that agree with each other (pairwise within `agree_m`) form the reference, the
-largest such group, and every other camera's correction is the mean of its shifts onto
-the reference's cameras that it correlates with. With no group of two or more that agree
+parabola through the peak and its neighbours; the peak over the smaller map's own energy
+says how much of it the other map holds there (below `min_correlation`: too few or too
+different objects, no shift). Blocks stand at least a block's width apart, more than the
+search reaches, so a block cannot be matched to its neighbour. The pairwise shifts say
+how the cameras disagree, not which one is off; the cameras that agree with each other
+(pairwise within `agree_m`) form the reference, the largest such group, and every other
+camera's correction is the mean of its shifts onto the reference's cameras that it
+correlates with. With no group of two or more that agree
 (two cameras that disagree, or three that all do), nothing can be said about which camera
 is off and no correction is given.
 
@@ -43,8 +45,8 @@ class RegistrationConfig:
     than top_drop_m below the highest cell within top_window_m is left out (a side face, a
     flying pixel).
     max_shift_m: the largest shift looked for. min_object_cells: a camera with fewer cells
-    of object points is not registered. min_correlation: a pair whose maps correlate less
-    (normalised, at the peak) gives no shift. agree_m: two cameras agree when their shift
+    of object points is not registered. min_correlation: a pair whose peak holds less of
+    the smaller map's energy gives no shift. agree_m: two cameras agree when their shift
     is at most this."""
 
     object_height_m: float = 0.02
@@ -54,7 +56,7 @@ class RegistrationConfig:
     top_drop_m: float = 0.008
     max_shift_m: float = 0.025
     min_object_cells: int = 150
-    min_correlation: float = 0.4
+    min_correlation: float = 0.6
     agree_m: float = 0.004
 
     def __post_init__(self):
@@ -160,7 +162,9 @@ def pair_shift(source: np.ndarray, target: np.ndarray, config: RegistrationConfi
     window = np.roll(np.roll(correlation, reach, axis=0), reach, axis=1)[
         :2 * reach + 1, :2 * reach + 1]  # [reach + d] for d in -reach..reach
     peak_row, peak_col = np.unravel_index(int(np.argmax(window)), window.shape)
-    norm = math.sqrt(float(np.sum(source ** 2)) * float(np.sum(target ** 2)))
+    # Against the smaller map's own energy: a camera that sees only some of the objects
+    # (the others hidden or out of its view) still matches them all at the peak.
+    norm = min(float(np.sum(source ** 2)), float(np.sum(target ** 2)))
     score = float(window[peak_row, peak_col]) / norm if norm > 0 else 0.0
     if score < config.min_correlation:
         return None, score

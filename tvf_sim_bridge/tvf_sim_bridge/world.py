@@ -28,6 +28,8 @@ import pybullet as p
 import pybullet_data
 
 from tvf_executor.robot import load_robot_description, RobotDescription
+from tvf_perception.calibration_check import (CameraCheck, check_views, refine_camera,
+                                              SelfCheckConfig, WARN)
 from tvf_perception.camera import CameraModel
 from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, FusedHeightmap,
                                    load_background_filter, load_robust_fusion, RobustFusionConfig)
@@ -134,6 +136,11 @@ class SimWorld:
         if sensor_model is not None:
             self.sensor = SensorModel(sensor_model)
             self.sensor.check_cameras([camera.name for camera in self.cameras])
+        # Where each camera really is (its calibration moved by the sensor model's mounting
+        # error), kept when the calibration is refined (refine_calibration).
+        self._mounted: List[CameraModel] = [
+            camera if self.sensor is None else self.sensor.render_camera(camera)
+            for camera in self.cameras]
         self.robot: Optional[RobotDescription] = None
         self.client_id = p.connect(p.DIRECT)
         self.spec: Optional[TaskSpec] = None
@@ -372,7 +379,7 @@ class SimWorld:
         camera, parent = self.cameras[index], self._camera_parents[index]
         # The sensor model's mounting error moves the pose the camera renders from;
         # the view still carries the calibration's camera, as on a real cell.
-        mounted = camera if self.sensor is None else self.sensor.render_camera(camera)
+        mounted = self._mounted[index]
         if parent is not None:
             state = p.getLinkState(self._robot_id, parent, computeForwardKinematics=True,
                                    physicsClientId=self.client_id)
@@ -391,6 +398,21 @@ class SimWorld:
                                                 camera.depth_range_m), camera.depth_range_m)
             color, depth_m = temporal.result()
         return CameraView(camera=camera, color=color, depth_m=depth_m)
+
+    def refine_calibration(self, config: SelfCheckConfig = SelfCheckConfig()
+                           ) -> List[CameraCheck]:
+        """What the perception node's refine service does, on the scene as it stands: check
+        every camera (against the table, and against each other on the blocks) and replace
+        the calibration of each camera that warns by its refined one; the cameras stay
+        mounted where they are. Returns the checks made before the refinement."""
+        frames = self.temporal.frames if self.sensor is not None else 1
+        views = self.render_views(workspace_only=True, frames=frames)
+        checks = check_views(views, self.workspace, config)
+        for index, check in enumerate(checks):
+            if check.level == WARN and self._camera_parents[index] is None:
+                self.cameras[index] = refine_camera(self.cameras[index], check,
+                                                    self.workspace.frame_id)
+        return checks
 
     def observe(self) -> FusedHeightmap:
         """The fused top-down observation, through the same fusion and background filter as
