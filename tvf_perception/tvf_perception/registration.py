@@ -30,11 +30,11 @@ by less than a millimetre at its edge, which the objects of a scene rarely show.
 from dataclasses import dataclass
 from itertools import combinations
 import math
-import numbers
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from tvf_perception.validation import require_positive_float, require_positive_int
 from tvf_perception.workspace import Workspace
 
 
@@ -62,16 +62,8 @@ class RegistrationConfig:
     def __post_init__(self):
         for name in ('object_height_m', 'grid_m', 'smoothing_m', 'top_window_m', 'top_drop_m',
                      'max_shift_m', 'min_correlation', 'agree_m'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                    or not math.isfinite(value) or value <= 0:
-                raise ValueError(f'RegistrationConfig.{name} must be a number > 0, got '
-                                 f'{value!r}')
-            object.__setattr__(self, name, float(value))
-        value = self.min_object_cells
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-            raise ValueError(f'RegistrationConfig.min_object_cells must be an integer >= 1, '
-                             f'got {value!r}')
+            require_positive_float(f'RegistrationConfig.{name}', getattr(self, name))
+        require_positive_int('RegistrationConfig.min_object_cells', self.min_object_cells)
 
 
 def shift_matrix(shift_m: Tuple[float, float]) -> np.ndarray:
