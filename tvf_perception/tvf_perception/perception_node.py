@@ -63,7 +63,7 @@ start (`self_check_on_start`) and on a std_srvs/Trigger call of `check_service`,
 camera's table plane is compared with its calibration, and with blocks in view the cameras
 are registered against each other horizontally: tilt, height offset, residual and any
 sideways offset per camera go to the log (a warning past `self_check_max_tilt_deg` /
-`self_check_max_height_offset_m` / 5 mm sideways, naming the camera) and to
+`self_check_max_height_offset_m` / `self_check_max_horizontal_shift_m`, naming the camera) and to
 diagnostic_msgs/DiagnosticArray on `diagnostics_topic`. A Trigger call of `refine_service`
 re-levels every camera that warns to its table (and shifts it back when it is off the
 others sideways), writes the calibration file with the refined poses atomically (the old
@@ -162,6 +162,7 @@ class PerceptionParameters(ros_interfaces.CameraTopics):
     self_check_on_start: bool = True
     self_check_max_tilt_deg: float = SelfCheckConfig.max_tilt_deg
     self_check_max_height_offset_m: float = SelfCheckConfig.max_height_offset_m
+    self_check_max_horizontal_shift_m: float = SelfCheckConfig.max_horizontal_shift_m
     check_service: str = ros_interfaces.CALIBRATION_CHECK_SERVICE
     refine_service: str = ros_interfaces.CALIBRATION_REFINE_SERVICE
     diagnostics_topic: str = ros_interfaces.DIAGNOSTICS_TOPIC
@@ -211,7 +212,8 @@ class PerceptionNode(Node):
         self.robust = (default_robust or RobustFusionConfig()) if p.robust_fusion else None
         self.self_check_config = SelfCheckConfig(
             max_tilt_deg=p.self_check_max_tilt_deg,
-            max_height_offset_m=p.self_check_max_height_offset_m)
+            max_height_offset_m=p.self_check_max_height_offset_m,
+            max_horizontal_shift_m=p.self_check_max_horizontal_shift_m)
         self._check_pending = p.self_check_on_start
         self._last_views: Optional[List[CameraView]] = None
         self.last_checks = []
