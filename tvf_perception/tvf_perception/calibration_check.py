@@ -72,9 +72,9 @@ class SelfCheckConfig:
 @dataclass(frozen=True)
 class CameraCheck:
     """The self-check of one camera; the numbers are None when it sees no table.
-    `horizontal_m`: the (x, y) shift that moves its points onto the cameras it disagrees
-    with, when it is off them by more than the threshold (None otherwise, or when the
-    registration could not tell, or did not run)."""
+    `horizontal_m`: the (x, y) shift that moves its points onto the cameras that agree
+    with each other, when it is off them by more than the threshold (None otherwise, or
+    when the registration could not tell, or did not run)."""
 
     camera: str
     level: str

@@ -463,7 +463,9 @@ class PerceptionNode(Node):
         return [diagnostic_status(
             NodeHealth.of(_CHECK_LEVELS.get(check.level, LEVEL_WARN), check.message,
                           tilt_deg=check.tilt_deg, height_offset_m=check.height_offset_m,
-                          residual_m=check.residual_m),
+                          residual_m=check.residual_m,
+                          horizontal_correction_m=None if check.horizontal_m is None
+                          else '({:.4f}, {:.4f})'.format(*check.horizontal_m)),
             f'{node_name}: camera {check.camera} calibration', check.camera)
             for check in self.last_checks]
 
