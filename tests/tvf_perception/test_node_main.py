@@ -1,6 +1,8 @@
 """declare_dataclass_parameters: one parameter per field, from an instance or from the class."""
 
 from dataclasses import dataclass, field
+import subprocess
+import sys
 
 import pytest
 from rclpy.node import Node
@@ -76,3 +78,31 @@ def test_read_only_parameters_refuse_a_change(ros):
     declare_dataclass_parameters(node, _Settings)
     result = node.set_parameters([Parameter('rate_hz', value=1.0)])[0]
     assert not result.successful and 'read-only' in result.reason
+
+
+_STOPPED_DURING_START = '''
+import rclpy
+from rclpy.node import Node
+from tvf_perception.node_main import run_node
+
+
+def make():
+    node = Node('starting')
+    rclpy.shutdown()  # what rclpy's SIGINT handler does on a Ctrl-C at this moment
+    return node
+
+
+run_node(make)
+print('stopped')
+'''
+
+
+def test_a_stop_while_the_node_starts_is_a_clean_exit(tmp_path):
+    """A Ctrl-C after the node is made but before it spins (a planner loading its models
+    on a busy machine) ends the process with 0 and no traceback, as a Ctrl-C later does."""
+    script = tmp_path / 'stopped_during_start.py'
+    script.write_text(_STOPPED_DURING_START)
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == 'stopped' and 'Traceback' not in result.stderr

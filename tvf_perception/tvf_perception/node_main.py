@@ -83,7 +83,14 @@ def run_node(make_node: Callable[..., Any], args: Optional[list] = None,
     node = None
     try:
         node = make_node()
-        rclpy.spin(node)
+        # A SIGINT between the node's start and the spin has rclpy's handler shut the
+        # context down before spin makes its executor: a stop, not a failure.
+        try:
+            if rclpy.ok():
+                rclpy.spin(node)
+        except Exception:
+            if rclpy.ok():
+                raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except STARTUP_ERRORS as error:
