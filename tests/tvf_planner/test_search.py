@@ -366,3 +366,38 @@ def test_the_one_by_one_reference_refuses_a_beam():
     with pytest.raises(ValueError, match='full tree'):
         search_unbatched(RandomGctn(0), RandomForesight(), obs, goal,
                          SearchConfig(k=2, depth=2, beam_width=1))
+
+
+def test_overshoot_measures_the_top_of_the_placed_block_against_the_goal():
+    from tvf_planner.models.normalization import HEIGHT_MEAN_M, HEIGHT_STD_M
+    from tvf_planner.search.tree_search import place_overshoot_m
+
+    def normalised(height_m):
+        return (torch.as_tensor(height_m, dtype=torch.float32) - HEIGHT_MEAN_M) / HEIGHT_STD_M
+    parent = torch.zeros(1, 4, 10, 10)
+    parent[0, 3] = normalised(np.zeros((10, 10)))
+    parent[0, 3, 2:6, 2:6] = normalised(0.04)  # a block top at 4 cm under the place
+    goal = torch.zeros(4, 10, 10)
+    goal[3] = normalised(np.zeros((10, 10)))
+    goal[3, 2:6, 2:6] = normalised(0.08)  # two blocks high in the goal
+    over = place_overshoot_m(parent, goal, [(4, 4)], pixel_size_m=0.02)
+    assert over.item() == pytest.approx(0.0, abs=1e-5)
+    goal[3, 2:6, 2:6] = normalised(0.04)  # one block high: the second would stand 4 cm over
+    over = place_overshoot_m(parent, goal, [(4, 4)], pixel_size_m=0.02)
+    assert over.item() == pytest.approx(0.04, abs=1e-5)
+
+
+def test_the_overshoot_penalty_turns_the_search_from_a_place_the_goal_has_nothing_at():
+    # GCTN prefers a place where the goal is empty; a heavy prior makes the plain search
+    # follow it; the penalty turns it to the place that builds the goal.
+    gctn = GaussianGctn(pick=(5, 5), modes=[((15, 15), 0, 1.0), ((15, 5), 0, 0.6)])
+    observation, goal = scene_with_blocks((5, 5)), scene_with_blocks((15, 5))
+    plain = SearchConfig(k=2, depth=1, prior_weight=1.0)
+    assert search(gctn, BlockMover(), observation, goal, plain).place_px == (15, 15)
+    careful = SearchConfig(k=2, depth=1, prior_weight=1.0, overshoot_penalty=1.0)
+    result = search(gctn, BlockMover(), observation, goal, careful, pixel_size_m=0.02)
+    assert result.place_px == (15, 5)
+    with pytest.raises(ValueError, match='pixel size'):
+        search(gctn, BlockMover(), observation, goal, careful)
+    with pytest.raises(ValueError, match='overshoot_penalty'):
+        SearchConfig(overshoot_penalty=-1.0)

@@ -34,8 +34,9 @@ from tvf_planner.models.gctn import GCTN, GoalEncoding
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
 from tvf_planner.models.runtime import use_onnxruntime
 from tvf_planner.models.shipped import missing_model_message
-from tvf_planner.search.proposals import (argmax_action, ProposedAction, REFINE_ROTATION,
-                                          rotation_bin_to_radians)
+from tvf_planner.search.place_refinement import refine_pick_place, REFINE_POSITION
+from tvf_planner.search.proposals import (argmax_action, POOL_SYMMETRY, ProposedAction,
+                                          REFINE_ROTATION, rotation_bin_to_radians)
 from tvf_planner.search.tree_search import (ActionValueModel, ForesightModel, goal_conditioned,
                                             search, SearchConfig)
 
@@ -187,11 +188,23 @@ def _check_grid(model: Any, workspace: Workspace, what: str) -> None:
 class _LearnedPolicy(Policy):
     """Shared input handling: observations on the workspace grid, normalised tensors."""
 
-    def __init__(self, gctn: Any, workspace: Optional[Workspace]):
+    def __init__(self, gctn: Any, workspace: Optional[Workspace],
+                 refine_position: bool = REFINE_POSITION):
         self.gctn = as_action_value_model(gctn)
         self.workspace = workspace if workspace is not None else load_workspace()
         _check_grid(self.gctn, self.workspace, 'GCTN')
         self.device = _model_device(self.gctn)
+        self.refine_position = bool(refine_position)
+
+    def _refined(self, action: PickPlace, observation: Observation, goal: Observation,
+                 info: Dict[str, Any]) -> PickPlace:
+        """`action` at the block centres (place_refinement) when `refine_position` is on,
+        the shifts recorded in `info`."""
+        if not self.refine_position:
+            return action
+        refined, info['position_refinement'] = refine_pick_place(action, observation, goal,
+                                                                 self.workspace)
+        return refined
 
     def reset(self) -> None:
         reset = getattr(self.gctn, 'reset', None)
@@ -217,9 +230,10 @@ class GctnPolicy(_LearnedPolicy):
     name = 'gctn'
 
     def __init__(self, gctn: ActionValueModel, workspace: Optional[Workspace] = None,
-                 refine_rotation: bool = REFINE_ROTATION):
+                 refine_rotation: bool = REFINE_ROTATION, pool_symmetry: bool = POOL_SYMMETRY):
         super().__init__(gctn, workspace)
         self.refine_rotation = bool(refine_rotation)
+        self.pool_symmetry = bool(pool_symmetry)
 
     def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
         obs, goal_tensor = self._tensors(observation, goal)
@@ -227,12 +241,13 @@ class GctnPolicy(_LearnedPolicy):
             q_pick, q_place = goal_conditioned(self.gctn, goal_tensor)(obs[None])
         q_pick = q_pick[0].detach().cpu().numpy()  # (H, W)
         q_place = q_place[0].detach().cpu().numpy()  # (H, W, R)
-        action = argmax_action(q_pick, q_place, refine_rotation=self.refine_rotation)
-        chosen = pixel_action_to_pick_place(action, q_place.shape[-1], self.workspace)
-        return PlanStep(
-            action=chosen, imagined_next=None,
-            info={**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0},
-            proposals=(chosen,))
+        action = argmax_action(q_pick, q_place, refine_rotation=self.refine_rotation,
+                               pool_symmetry=self.pool_symmetry)
+        info = {**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0}
+        chosen = self._refined(pixel_action_to_pick_place(action, q_place.shape[-1],
+                                                          self.workspace),
+                               observation, goal, info)
+        return PlanStep(action=chosen, imagined_next=None, info=info, proposals=(chosen,))
 
 
 class TvfPolicy(_LearnedPolicy):
@@ -252,7 +267,8 @@ class TvfPolicy(_LearnedPolicy):
 
     def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
         obs, goal_tensor = self._tensors(observation, goal)
-        result = search(self.gctn, self.foresight, obs, goal_tensor, self.config)
+        result = search(self.gctn, self.foresight, obs, goal_tensor, self.config,
+                        pixel_size_m=self.workspace.pixel_size_m)
         info = {**_action_info(result.action), 'value': result.value,
                 'best_depth': result.best_depth,
                 'plan': [_action_info(a) for a in result.plan],
@@ -260,9 +276,11 @@ class TvfPolicy(_LearnedPolicy):
                 'nodes_expanded': result.nodes_expanded,
                 'gctn_evaluations': result.gctn_evaluations,
                 'vf_evaluations': result.vf_evaluations}
+        chosen = self._refined(pixel_action_to_pick_place(result.action, result.num_rotations,
+                                                          self.workspace),
+                               observation, goal, info)
         return PlanStep(
-            action=pixel_action_to_pick_place(result.action, result.num_rotations,
-                                              self.workspace),
+            action=chosen,
             imagined_next=tensor_to_observation(result.imagined_next), info=info,
             proposals=tuple(pixel_action_to_pick_place(a, result.num_rotations, self.workspace)
                             for a in result.root_proposals))

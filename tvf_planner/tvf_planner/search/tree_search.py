@@ -44,8 +44,11 @@ from typing import Callable, List, Optional, Protocol, Sequence, Tuple
 import torch
 
 from tvf_perception.validation import require_positive_int
-from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
-                                          REFINE_ROTATION, rotation_bin_to_radians)
+from tvf_perception.workspace import BLOCK_SIZE_M
+from tvf_planner.models.normalization import HEIGHT_CHANNEL, HEIGHT_MEAN_M, HEIGHT_STD_M
+from tvf_planner.search.proposals import (POOL_SYMMETRY, ProposalConfig, propose_with_config,
+                                          ProposedAction, REFINE_ROTATION,
+                                          rotation_bin_to_radians)
 
 
 class ActionValueModel(Protocol):
@@ -85,8 +88,15 @@ class SearchConfig:
     max_batch: largest batch sent to a model at once; None sends each depth as one batch.
     refine_rotation: the proposals carry their sub-bin rotation peak (ProposalConfig), which
         the chosen action's world place yaw adds; the search itself uses the bins.
+    pool_symmetry: rotations are chosen on Q_place pooled over the block's quarter turns
+        (ProposalConfig, proposals.pool_quarter_turns).
     beam_width: expand only this many nodes of each depth, those of highest value (every
         node still counts for the best); None, the default, expands all (the paper's tree).
+    overshoot_penalty: subtracted from the value of a node whose action would put the
+        block's top more than `overshoot_tolerance_m` above the goal's height at its place
+        (`place_overshoot_m`, measured on the parent's map, imagined below the root), and
+        from every node below it: a block placed too high stays wrong, since each block
+        moves once. 0, the default, is the paper's value.
     """
 
     k: int = 3
@@ -101,7 +111,10 @@ class SearchConfig:
     min_separation_px: float = 0.0
     max_batch: Optional[int] = None
     refine_rotation: bool = REFINE_ROTATION
+    pool_symmetry: bool = POOL_SYMMETRY
     beam_width: Optional[int] = None
+    overshoot_penalty: float = 0.0
+    overshoot_tolerance_m: float = 0.5 * BLOCK_SIZE_M
 
     def __post_init__(self):
         require_positive_int('depth', self.depth)
@@ -115,10 +128,10 @@ class SearchConfig:
                 and math.isfinite(self.height_weight)):
             raise ValueError(f'height_weight must be a finite number >= 0, got '
                              f'{self.height_weight!r}')
-        if not (isinstance(self.prior_weight, (int, float)) and self.prior_weight >= 0.0
-                and math.isfinite(self.prior_weight)):
-            raise ValueError(f'prior_weight must be a finite number >= 0, got '
-                             f'{self.prior_weight!r}')
+        for name in ('prior_weight', 'overshoot_penalty', 'overshoot_tolerance_m'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value >= 0.0 and math.isfinite(value)):
+                raise ValueError(f'{name} must be a finite number >= 0, got {value!r}')
         if self.max_batch is not None and (isinstance(self.max_batch, bool)
                                            or not isinstance(self.max_batch, int)
                                            or self.max_batch < 1):
@@ -131,7 +144,8 @@ class SearchConfig:
         return ProposalConfig(k=self.k, alpha=self.alpha, top_n=self.top_n,
                               rng_seed=self.rng_seed,
                               min_separation_px=self.min_separation_px,
-                              refine_rotation=self.refine_rotation)
+                              refine_rotation=self.refine_rotation,
+                              pool_symmetry=self.pool_symmetry)
 
     def full_tree_counts(self) -> Tuple[int, int]:
         """(GCTN, VF) evaluations of a tree where every node gets all k proposals."""
@@ -204,6 +218,29 @@ def action_log_prior(action: ProposedAction, best: ProposedAction) -> float:
         raise ValueError(f'proposal values must be positive, got {action.value} and '
                          f'{best.value}')
     return min(0.0, math.log(action.value / best.value))
+
+
+def place_overshoot_m(parents: torch.Tensor, goal: torch.Tensor,
+                      place_px: Sequence[Tuple[int, int]], pixel_size_m: float) -> torch.Tensor:
+    """How far above the goal each placed block's top would be, in metres (M,), for
+    placing a block at place_px[i] on parents[i] (M, 4, H, W) towards goal (4, H, W), all
+    normalised. The block rests on the upper quartile of the parent's heights under its
+    footprint (a square of the block's side about the place pixel, so that a neighbour's
+    edge does not lift it, a block it half covers does); the goal's height there is the
+    median of the 3 x 3 pixels at the place."""
+    height = parents[:, HEIGHT_CHANNEL].double() * HEIGHT_STD_M + HEIGHT_MEAN_M
+    goal_height = goal[HEIGHT_CHANNEL].double() * HEIGHT_STD_M + HEIGHT_MEAN_M
+    half = max(1, int(round(0.5 * BLOCK_SIZE_M / pixel_size_m)))
+    # Pixels beyond the grid are NaN and left out of the quantile and the median.
+    padded = torch.nn.functional.pad(height, (half, half, half, half), value=math.nan)
+    padded_goal = torch.nn.functional.pad(goal_height, (1, 1, 1, 1), value=math.nan)
+    side = 2 * half + 1
+    footprints = torch.stack([padded[index, row:row + side, col:col + side].reshape(-1)
+                              for index, (row, col) in enumerate(place_px)])
+    targets = torch.stack([padded_goal[row:row + 3, col:col + 3].reshape(-1)
+                           for row, col in place_px])
+    support = torch.nanquantile(footprints, 0.75, dim=1)
+    return support + BLOCK_SIZE_M - torch.nanmedian(targets, dim=1).values
 
 
 def _check_pair(observation: torch.Tensor, goal: torch.Tensor) -> None:
@@ -291,14 +328,19 @@ def _beam(values: List[float], width: Optional[int]) -> Optional[List[int]]:
 
 
 def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch.Tensor,
-           goal: torch.Tensor, config: SearchConfig = SearchConfig()) -> SearchResult:
-    """Batched tree search from `observation` (4, H, W) towards `goal` (4, H, W)."""
+           goal: torch.Tensor, config: SearchConfig = SearchConfig(),
+           pixel_size_m: Optional[float] = None) -> SearchResult:
+    """Batched tree search from `observation` (4, H, W) towards `goal` (4, H, W);
+    `pixel_size_m`, the grid's, is needed when `config.overshoot_penalty` is on."""
+    if config.overshoot_penalty > 0 and not (pixel_size_m and pixel_size_m > 0):
+        raise ValueError('an overshoot_penalty needs the pixel size of the grid')
     _check_pair(observation, goal)
     proposal_config = config.proposal
     frontier = observation[None]  # (B, 4, H, W), B = nodes of the current depth
     frontier_paths: List[Tuple[ProposedAction, ...]] = [()]
     frontier_roots: List[int] = [0]
     frontier_priors: List[float] = [0.0]  # sum of the log priors along each path
+    frontier_penalties: List[float] = [0.0]  # overshoot penalties along each path
     best: Optional[_Best] = None
     root_proposals: List[ProposedAction] = []
     root_values: List[float] = []
@@ -329,9 +371,17 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
                                         num_rotations),
                 len(actions), config.max_batch))  # (M, 4, H, W)
             vf_evaluations += len(actions)
+            penalties = [frontier_penalties[p] for p in parents]
+            if config.overshoot_penalty > 0:
+                overshoot = place_overshoot_m(frontier[parent_index], goal,
+                                              [a.place_px for a in actions], pixel_size_m)
+                penalties = [penalty + config.overshoot_penalty
+                             * float(over > config.overshoot_tolerance_m)
+                             for penalty, over in zip(penalties, overshoot.tolist())]
             values = (node_value(observation_l1(children, goal, config.height_weight), depth,
                                  config)
-                      + config.prior_weight * torch.tensor(priors, dtype=torch.float64)).tolist()
+                      + config.prior_weight * torch.tensor(priors, dtype=torch.float64)
+                      - torch.tensor(penalties, dtype=torch.float64)).tolist()
             paths = [frontier_paths[p] + (a,) for p, a in zip(parents, actions)]
             roots = list(range(len(actions))) if depth == 1 else \
                 [frontier_roots[p] for p in parents]
@@ -344,9 +394,10 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
                     best = _Best(value, depth, path, root)
             keep = _beam(values, config.beam_width)
             frontier = children if keep is None else children[keep]
-            frontier_paths, frontier_roots, frontier_priors = (
-                (paths, roots, priors) if keep is None else
-                ([paths[i] for i in keep], [roots[i] for i in keep], [priors[i] for i in keep]))
+            frontier_paths, frontier_roots, frontier_priors, frontier_penalties = (
+                (paths, roots, priors, penalties) if keep is None else
+                ([paths[i] for i in keep], [roots[i] for i in keep], [priors[i] for i in keep],
+                 [penalties[i] for i in keep]))
     return _result(best, num_rotations, root_proposals, root_values, first_children, expanded,
                    vf_evaluations)
 
