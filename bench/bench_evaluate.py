@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_evaluate.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--policies gctn tvf-small tvf-large] [--tasks all] [--episodes 20] [--seed 0]
         [--output-dir bench/results] [--stem evaluation] [--execution carry]
-        [--beam-width N] [--gamma G]
+        [--beam-width N] [--gamma G] [--overshoot-penalty P]
     .venv/bin/python bench/bench_evaluate.py --merge runs/a/evaluation.json runs/b/evaluation.json
 
 Runs tvf-evaluate's loop (`evaluate_policy`) once per policy on the same test seeds and
@@ -65,12 +65,6 @@ def main(argv=None) -> int:
     parser.add_argument('--overshoot-penalty', type=float, default=None,
                         help='TVF value: penalty of a place whose block would stand above the '
                         "goal (default: SearchConfig's, off)")
-    parser.add_argument('--refine-position', action=argparse.BooleanOptionalAction,
-                        default=None, help='pick and place at the block centres found in '
-                        "the maps (place_refinement; default: the module's)")
-    parser.add_argument('--pool-symmetry', action=argparse.BooleanOptionalAction,
-                        default=None, help='choose rotations on Q_place pooled over the '
-                        "block's quarter turns (default: the module's)")
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")
     parser.add_argument('--merge', type=Path, nargs='+', default=None,
@@ -109,23 +103,12 @@ def main(argv=None) -> int:
                        if value is not None}
             if changes and isinstance(policy, TvfPolicy):
                 policy.config = dataclasses.replace(policy.config, **changes)
-            if args.refine_position is not None:
-                policy.refine_position = args.refine_position
-            if args.pool_symmetry is not None:
-                if isinstance(policy, TvfPolicy):
-                    policy.config = dataclasses.replace(policy.config,
-                                                        pool_symmetry=args.pool_symmetry)
-                else:
-                    policy.pool_symmetry = args.pool_symmetry
             progress.set_description(name)
             results[name] = evaluate_policy(policy, specs, args.episodes, world,
                                             base_seed=args.seed, progress=progress,
                                             execution=args.execution)
             results[name]['checkpoints'] = {'gctn': str(args.gctn), 'vf': str(args.vf)}
             results[name]['code_commit'] = git_commit()
-            results[name]['refine_position'] = getattr(policy, 'refine_position', None)
-            if hasattr(policy, 'pool_symmetry'):
-                results[name]['pool_symmetry'] = policy.pool_symmetry
             if isinstance(policy, TvfPolicy):
                 results[name]['search_config'] = dataclasses.asdict(policy.config)
             elif hasattr(policy, 'refine_rotation'):

@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tvf_planner.search.proposals import (argmax_action, pool_quarter_turns, ProposalConfig,
-                                          propose_actions,
+from tvf_planner.search.proposals import (argmax_action, ProposalConfig, propose_actions,
                                           propose_with_config, REFINE_ROTATION,
                                           rotation_bin_to_radians, rotation_offset)
 
@@ -232,48 +231,3 @@ def test_the_world_place_yaw_adds_the_rotation_offset():
                              rotation_offset=-0.5)
     assert pixel_action_to_pick_place(wrapped, 36, workspace).place.yaw == \
         pytest.approx(math.radians(175.0))
-
-
-def test_quarter_turn_pooling_keeps_the_total_and_repeats_every_quarter_turn():
-    rng = np.random.default_rng(3)
-    q_place = rng.random((5, 6, 36))
-    pooled, smallest = pool_quarter_turns(q_place)
-    assert pooled.sum() == pytest.approx(q_place.sum())
-    np.testing.assert_allclose(pooled, np.roll(pooled, 9, axis=-1))
-    turns = np.degrees([rotation_bin_to_radians(r, 36) for r in np.flatnonzero(smallest)])
-    assert sorted(turns) == pytest.approx([-40, -30, -20, -10, 0, 10, 20, 30, 40])
-    with pytest.raises(ValueError, match='multiple of 4'):
-        pool_quarter_turns(rng.random((5, 6, 10)))
-
-
-def test_pooling_joins_the_two_faces_of_a_turn_near_a_quarter_turns_half():
-    # A turn of about 44 degrees: GCTN's mass split between 40 degrees and its twin a
-    # quarter turn away, -50 degrees, and a lone competitor at -20 degrees.
-    q_pick = np.zeros((8, 8))
-    q_pick[2, 2] = 1.0
-    q_place = np.full((8, 8, 36), 1e-4)
-    q_place[5, 5, 4] = 0.30   # 40 degrees
-    q_place[5, 5, 31] = 0.28  # -50 degrees, the same look as 40
-    q_place[5, 5, 34] = 0.35  # -20 degrees
-    plain = argmax_action(q_pick, q_place, refine_rotation=False)
-    pooled = argmax_action(q_pick, q_place, refine_rotation=False, pool_symmetry=True)
-    assert plain.rotation_index == 34
-    assert pooled.rotation_index == 4 and pooled.place_px == (5, 5)
-    proposals = propose_actions(q_pick, q_place, k=2, pool_symmetry=True)
-    assert proposals[0].rotation_index == pooled.rotation_index
-    assert proposals[0].value == pytest.approx(pooled.value)
-    # The offset sees the pooled neighbours: 50 degrees is -40's twin, so bin 4 has one.
-    refined = argmax_action(q_pick, q_place, pool_symmetry=True)
-    assert -0.5 <= refined.rotation_offset <= 0.5
-
-
-def test_pooled_rotations_are_always_the_smallest_turn():
-    rng = np.random.default_rng(4)
-    q_pick = rng.random((6, 6))
-    for _ in range(20):
-        q_place = rng.random((6, 6, 36)) ** 8
-        action = argmax_action(q_pick, q_place, pool_symmetry=True)
-        assert abs(rotation_bin_to_radians(action.rotation_index, 36,
-                                           action.rotation_offset)) <= math.pi / 4 + 1e-9
-        for proposal in propose_actions(q_pick, q_place, k=3, pool_symmetry=True):
-            assert abs(rotation_bin_to_radians(proposal.rotation_index, 36)) < math.pi / 4

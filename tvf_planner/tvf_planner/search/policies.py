@@ -34,9 +34,8 @@ from tvf_planner.models.gctn import GCTN, GoalEncoding
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
 from tvf_planner.models.runtime import use_onnxruntime
 from tvf_planner.models.shipped import missing_model_message
-from tvf_planner.search.place_refinement import refine_pick_place, REFINE_POSITION
-from tvf_planner.search.proposals import (argmax_action, POOL_SYMMETRY, ProposedAction,
-                                          REFINE_ROTATION, rotation_bin_to_radians)
+from tvf_planner.search.proposals import (argmax_action, ProposedAction, REFINE_ROTATION,
+                                          rotation_bin_to_radians)
 from tvf_planner.search.tree_search import (ActionValueModel, ForesightModel, goal_conditioned,
                                             search, SearchConfig)
 
@@ -46,11 +45,13 @@ TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3
 # Search options of the variants that differ from SearchConfig's (the paper's) defaults:
 # GCTN's log prior in the node value, so that a near tie in imagined L1 does not let
 # foresight error override GCTN's best action; TVF-Large expands only the 2 best nodes of
-# each depth (5 GCTN and 15 VF evaluations a step instead of 13 and 39). Chosen on
-# validation seeds (docs/results.md, "Validation sweeps" and "Planning latency").
+# each depth (5 GCTN and 15 VF evaluations a step instead of 13 and 39) and penalises a
+# path that stands a block above the goal (the building's bridge put on the wrong layer).
+# Chosen on validation seeds (docs/results.md, "Validation sweeps", "Planning latency" and
+# "Attempt 8").
 TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {
     'tvf-small': {'prior_weight': 0.01},
-    'tvf-large': {'prior_weight': 0.005, 'beam_width': 2}}
+    'tvf-large': {'prior_weight': 0.005, 'beam_width': 2, 'overshoot_penalty': 1.0}}
 
 
 class NoActionError(RuntimeError):
@@ -188,23 +189,11 @@ def _check_grid(model: Any, workspace: Workspace, what: str) -> None:
 class _LearnedPolicy(Policy):
     """Shared input handling: observations on the workspace grid, normalised tensors."""
 
-    def __init__(self, gctn: Any, workspace: Optional[Workspace],
-                 refine_position: bool = REFINE_POSITION):
+    def __init__(self, gctn: Any, workspace: Optional[Workspace]):
         self.gctn = as_action_value_model(gctn)
         self.workspace = workspace if workspace is not None else load_workspace()
         _check_grid(self.gctn, self.workspace, 'GCTN')
         self.device = _model_device(self.gctn)
-        self.refine_position = bool(refine_position)
-
-    def _refined(self, action: PickPlace, observation: Observation, goal: Observation,
-                 info: Dict[str, Any]) -> PickPlace:
-        """`action` at the block centres (place_refinement) when `refine_position` is on,
-        the shifts recorded in `info`."""
-        if not self.refine_position:
-            return action
-        refined, info['position_refinement'] = refine_pick_place(action, observation, goal,
-                                                                 self.workspace)
-        return refined
 
     def reset(self) -> None:
         reset = getattr(self.gctn, 'reset', None)
@@ -230,10 +219,9 @@ class GctnPolicy(_LearnedPolicy):
     name = 'gctn'
 
     def __init__(self, gctn: ActionValueModel, workspace: Optional[Workspace] = None,
-                 refine_rotation: bool = REFINE_ROTATION, pool_symmetry: bool = POOL_SYMMETRY):
+                 refine_rotation: bool = REFINE_ROTATION):
         super().__init__(gctn, workspace)
         self.refine_rotation = bool(refine_rotation)
-        self.pool_symmetry = bool(pool_symmetry)
 
     def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
         obs, goal_tensor = self._tensors(observation, goal)
@@ -241,13 +229,12 @@ class GctnPolicy(_LearnedPolicy):
             q_pick, q_place = goal_conditioned(self.gctn, goal_tensor)(obs[None])
         q_pick = q_pick[0].detach().cpu().numpy()  # (H, W)
         q_place = q_place[0].detach().cpu().numpy()  # (H, W, R)
-        action = argmax_action(q_pick, q_place, refine_rotation=self.refine_rotation,
-                               pool_symmetry=self.pool_symmetry)
-        info = {**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0}
-        chosen = self._refined(pixel_action_to_pick_place(action, q_place.shape[-1],
-                                                          self.workspace),
-                               observation, goal, info)
-        return PlanStep(action=chosen, imagined_next=None, info=info, proposals=(chosen,))
+        action = argmax_action(q_pick, q_place, refine_rotation=self.refine_rotation)
+        chosen = pixel_action_to_pick_place(action, q_place.shape[-1], self.workspace)
+        return PlanStep(
+            action=chosen, imagined_next=None,
+            info={**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0},
+            proposals=(chosen,))
 
 
 class TvfPolicy(_LearnedPolicy):
@@ -276,11 +263,9 @@ class TvfPolicy(_LearnedPolicy):
                 'nodes_expanded': result.nodes_expanded,
                 'gctn_evaluations': result.gctn_evaluations,
                 'vf_evaluations': result.vf_evaluations}
-        chosen = self._refined(pixel_action_to_pick_place(result.action, result.num_rotations,
-                                                          self.workspace),
-                               observation, goal, info)
         return PlanStep(
-            action=chosen,
+            action=pixel_action_to_pick_place(result.action, result.num_rotations,
+                                              self.workspace),
             imagined_next=tensor_to_observation(result.imagined_next), info=info,
             proposals=tuple(pixel_action_to_pick_place(a, result.num_rotations, self.workspace)
                             for a in result.root_proposals))

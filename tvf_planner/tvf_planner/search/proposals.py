@@ -35,16 +35,13 @@ from sklearn.exceptions import ConvergenceWarning
 from threadpoolctl import ThreadpoolController
 
 from tvf_perception.validation import require_positive_int
-from tvf_perception.workspace import BLOCK_YAW_SYMMETRY, wrap_angle
+from tvf_perception.workspace import wrap_angle
 
 # K-means restarts: fixed, with a fixed random_state, so one input gives one answer.
 KMEANS_N_INIT = 10
 # The executed place yaw adds the sub-bin peak of GCTN's rotation values (rotation_offset):
 # the default of every policy, chosen on validation seeds (docs/results.md).
 REFINE_ROTATION = True
-# Q_place pooled over the block's quarter-turn symmetry (`pool_quarter_turns`) before a
-# rotation is chosen: the default of every policy (docs/results.md, "Attempt 8").
-POOL_SYMMETRY = False
 _THREADPOOLS: List[ThreadpoolController] = []
 
 
@@ -77,7 +74,6 @@ class ProposalConfig:
     rng_seed: int = 0
     min_separation_px: float = 0.0
     refine_rotation: bool = REFINE_ROTATION
-    pool_symmetry: bool = POOL_SYMMETRY
 
     def __post_init__(self):
         require_positive_int('k', self.k)
@@ -93,10 +89,9 @@ class ProposalConfig:
                 or not math.isfinite(self.min_separation_px) or self.min_separation_px < 0:
             raise ValueError(f'min_separation_px must be a finite number >= 0, got '
                              f'{self.min_separation_px!r}')
-        for name in ('refine_rotation', 'pool_symmetry'):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f'{name} must be True or False, got '
-                                 f'{getattr(self, name)!r}')
+        if not isinstance(self.refine_rotation, bool):
+            raise ValueError(f'refine_rotation must be True or False, got '
+                             f'{self.refine_rotation!r}')
 
 
 @dataclass(frozen=True)
@@ -146,36 +141,6 @@ def rotation_offset(place_values: np.ndarray, rotation_index: int) -> float:
     return float(np.clip(0.5 * (left - right) / bend, -0.5, 0.5))
 
 
-def pool_quarter_turns(q_place: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Q_place (H, W, R) pooled over the block's symmetry: turns a quarter turn apart
-    (BLOCK_YAW_SYMMETRY) leave a cube looking the same, so each bin gets the mean of the
-    bins that many apart (the map's total is kept, and it repeats every R / 4 bins, so
-    `rotation_offset` sees the right neighbours). Returns it with the (R,) mask of the bins
-    of the smallest such turns, in [-pi/4, pi/4), where a rotation is then chosen: the turn
-    the oracle demonstrates, and the least the wrist has to turn."""
-    rotations = q_place.shape[-1]
-    period = rotations * BLOCK_YAW_SYMMETRY / (2.0 * math.pi)
-    if rotations < 4 or abs(period - round(period)) > 1e-9:
-        raise ValueError(f'pooling over quarter turns needs a multiple of 4 rotation bins, '
-                         f'got {rotations}')
-    period = int(round(period))
-    pooled = np.mean([np.roll(q_place, -shift * period, axis=-1)
-                      for shift in range(rotations // period)], axis=0)
-    turns = np.array([rotation_bin_to_radians(r, rotations) for r in range(rotations)])
-    smallest = (turns >= -0.5 * BLOCK_YAW_SYMMETRY - 1e-9) \
-        & (turns < 0.5 * BLOCK_YAW_SYMMETRY - 1e-9)
-    return pooled, smallest
-
-
-def _rotation_choices(q_place: np.ndarray, pool_symmetry: bool
-                      ) -> Tuple[np.ndarray, np.ndarray]:
-    """The values a rotation is chosen by, (H, W, R), and where it may be chosen: Q_place
-    and every bin, or its quarter-turn pooling and the smallest turns."""
-    if not pool_symmetry:
-        return q_place, np.ones(q_place.shape[-1], dtype=bool)
-    return pool_quarter_turns(q_place)
-
-
 def _check_maps(q_pick: np.ndarray, q_place: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     q_pick = np.asarray(q_pick, dtype=np.float64)
     q_place = np.asarray(q_place, dtype=np.float64)
@@ -202,11 +167,9 @@ def _argmax_pixel(values: np.ndarray) -> Tuple[int, int]:
 
 def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: float = 0.01,
                     top_n: int = 100, rng_seed: int = 0, min_separation_px: float = 0.0,
-                    refine_rotation: bool = REFINE_ROTATION,
-                    pool_symmetry: bool = POOL_SYMMETRY) -> List[ProposedAction]:
+                    refine_rotation: bool = REFINE_ROTATION) -> List[ProposedAction]:
     """At most `k` distinct pick-and-place proposals from GCTN's maps (module docstring);
-    with `refine_rotation` each carries its `rotation_offset`; with `pool_symmetry` the
-    rotations are chosen on Q_place pooled over quarter turns (`pool_quarter_turns`).
+    with `refine_rotation` each carries its `rotation_offset`.
 
     q_pick: (H, W) non-negative; q_place: (H, W, R) non-negative, evaluated at the argmax
     pick. Returns the proposals sorted by value, best first; fewer than `k` when fewer
@@ -214,15 +177,13 @@ def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: floa
     """
     config = ProposalConfig(k=k, alpha=alpha, top_n=top_n, rng_seed=rng_seed,
                             min_separation_px=min_separation_px,
-                            refine_rotation=refine_rotation, pool_symmetry=pool_symmetry)
+                            refine_rotation=refine_rotation)
     q_pick, q_place = _check_maps(q_pick, q_place)
     pick_px = _argmax_pixel(q_pick)
-    q_place, allowed = _rotation_choices(q_place, config.pool_symmetry)
-    choosable = np.where(allowed, q_place, -np.inf)
-    best_value = choosable.max(axis=2)  # (H, W): Q~
-    best_rotation = choosable.argmax(axis=2)  # (H, W): theta~
+    best_value = q_place.max(axis=2)  # (H, W): Q~
+    best_rotation = q_place.argmax(axis=2)  # (H, W): theta~
     flat_values = best_value.ravel()
-    kept = np.flatnonzero(flat_values > config.alpha * best_value.max())
+    kept = np.flatnonzero(flat_values > config.alpha * q_place.max())
     # Best first; ties go to the lower flat index (stable sort), so the order is fixed.
     kept = kept[np.argsort(-flat_values[kept], kind='stable')][:config.top_n]
     if len(kept) <= config.k:
@@ -272,20 +233,16 @@ def propose_with_config(q_pick: np.ndarray, q_place: np.ndarray,
     return propose_actions(q_pick, q_place, config.k, alpha=config.alpha, top_n=config.top_n,
                            rng_seed=config.rng_seed,
                            min_separation_px=config.min_separation_px,
-                           refine_rotation=config.refine_rotation,
-                           pool_symmetry=config.pool_symmetry)
+                           refine_rotation=config.refine_rotation)
 
 
 def argmax_action(q_pick: np.ndarray, q_place: np.ndarray,
-                  refine_rotation: bool = REFINE_ROTATION,
-                  pool_symmetry: bool = POOL_SYMMETRY) -> ProposedAction:
+                  refine_rotation: bool = REFINE_ROTATION) -> ProposedAction:
     """GCTN's own single action: the argmax pick and the argmax (place pixel, rotation).
     Ties go to the first in (row, col, rotation) order; this is also the first proposal
-    of `propose_actions` (with the same `refine_rotation` and `pool_symmetry`)."""
+    of `propose_actions` (with the same `refine_rotation`)."""
     q_pick, q_place = _check_maps(q_pick, q_place)
-    q_place, allowed = _rotation_choices(q_place, pool_symmetry)
-    choosable = np.where(allowed, q_place, -np.inf)
-    row, col, rotation = np.unravel_index(int(np.argmax(choosable)), q_place.shape)
+    row, col, rotation = np.unravel_index(int(np.argmax(q_place)), q_place.shape)
     return ProposedAction(pick_px=_argmax_pixel(q_pick), place_px=(int(row), int(col)),
                           rotation_index=int(rotation),
                           value=float(q_place[row, col, rotation]),

@@ -46,9 +46,8 @@ import torch
 from tvf_perception.validation import require_positive_int
 from tvf_perception.workspace import BLOCK_SIZE_M
 from tvf_planner.models.normalization import HEIGHT_CHANNEL, HEIGHT_MEAN_M, HEIGHT_STD_M
-from tvf_planner.search.proposals import (POOL_SYMMETRY, ProposalConfig, propose_with_config,
-                                          ProposedAction, REFINE_ROTATION,
-                                          rotation_bin_to_radians)
+from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
+                                          REFINE_ROTATION, rotation_bin_to_radians)
 
 
 class ActionValueModel(Protocol):
@@ -88,8 +87,6 @@ class SearchConfig:
     max_batch: largest batch sent to a model at once; None sends each depth as one batch.
     refine_rotation: the proposals carry their sub-bin rotation peak (ProposalConfig), which
         the chosen action's world place yaw adds; the search itself uses the bins.
-    pool_symmetry: rotations are chosen on Q_place pooled over the block's quarter turns
-        (ProposalConfig, proposals.pool_quarter_turns).
     beam_width: expand only this many nodes of each depth, those of highest value (every
         node still counts for the best); None, the default, expands all (the paper's tree).
     overshoot_penalty: subtracted from the value of a node whose action would put the
@@ -111,7 +108,6 @@ class SearchConfig:
     min_separation_px: float = 0.0
     max_batch: Optional[int] = None
     refine_rotation: bool = REFINE_ROTATION
-    pool_symmetry: bool = POOL_SYMMETRY
     beam_width: Optional[int] = None
     overshoot_penalty: float = 0.0
     overshoot_tolerance_m: float = 0.5 * BLOCK_SIZE_M
@@ -144,8 +140,7 @@ class SearchConfig:
         return ProposalConfig(k=self.k, alpha=self.alpha, top_n=self.top_n,
                               rng_seed=self.rng_seed,
                               min_separation_px=self.min_separation_px,
-                              refine_rotation=self.refine_rotation,
-                              pool_symmetry=self.pool_symmetry)
+                              refine_rotation=self.refine_rotation)
 
     def full_tree_counts(self) -> Tuple[int, int]:
         """(GCTN, VF) evaluations of a tree where every node gets all k proposals."""
@@ -409,12 +404,16 @@ def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
 
     Every node is collected with its depth and the proposal ranks along its path; the
     best is the highest value, ties going to the lowest (depth, ranks), which is the
-    breadth-first order `search` visits nodes in. It searches the full tree only: a
-    `beam_width` is refused (ValueError).
+    breadth-first order `search` visits nodes in. It searches the full tree with the
+    paper's value and the prior only: a `beam_width` or an `overshoot_penalty` is refused
+    (ValueError).
     """
     if config.beam_width is not None:
         raise ValueError('search_unbatched searches the full tree; beam_width must be None, '
                          f'got {config.beam_width}')
+    if config.overshoot_penalty:
+        raise ValueError('search_unbatched has no overshoot penalty; overshoot_penalty must '
+                         f'be 0, got {config.overshoot_penalty}')
     _check_pair(observation, goal)
     proposal_config = config.proposal
     nodes = []  # (value, depth, ranks, path, imagined observation)
