@@ -33,6 +33,16 @@ from tvf_sim_bridge.tools.generate_demos import resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
 POLICIES = ('gctn', 'tvf-small', 'tvf-large')
+# SearchConfig fields a validation run may change, each an option --field-name.
+SEARCH_OPTIONS = {
+    'alpha': (float, "the proposals' threshold"),
+    'height_weight': (float, "weight of height in the value's L1"),
+    'prior_weight': (float, "weight of GCTN's log prior in the value"),
+    'min_separation_px': (float, 'proposals closer than this to a better one are dropped'),
+    'beam_width': (int, 'expand only this many best nodes per depth'),
+    'gamma': (float, "the value's discount per depth, gamma^(d - 1)"),
+    'overshoot_penalty': (float, 'penalty of a place whose block would stand above the goal'),
+}
 
 
 def main(argv=None) -> int:
@@ -46,25 +56,9 @@ def main(argv=None) -> int:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--output-dir', type=Path, default=Path('bench/results'))
     parser.add_argument('--stem', default='evaluation', help='name of the results files')
-    parser.add_argument('--alpha', type=float, default=None,
-                        help="TVF proposals' threshold (default: SearchConfig's, the paper's)")
-    parser.add_argument('--height-weight', type=float, default=None,
-                        help="weight of height in the TVF value's L1 (default: SearchConfig's)")
-    parser.add_argument('--prior-weight', type=float, default=None,
-                        help="weight of GCTN's log prior in the TVF value (default: "
-                             "SearchConfig's)")
-    parser.add_argument('--min-separation-px', type=float, default=None,
-                        help='TVF proposals closer than this to a better one are dropped '
-                             "(default: SearchConfig's)")
-    parser.add_argument('--beam-width', type=int, default=None,
-                        help='TVF search: expand only this many best nodes per depth '
-                             "(default: SearchConfig's, the full tree)")
-    parser.add_argument('--gamma', type=float, default=None,
-                        help="TVF value's discount per depth, gamma^(d - 1) (default: "
-                             "SearchConfig's, the paper's 0.99)")
-    parser.add_argument('--overshoot-penalty', type=float, default=None,
-                        help='TVF value: penalty of a place whose block would stand above the '
-                        "goal (default: SearchConfig's, off)")
+    for field_name, (kind, what) in SEARCH_OPTIONS.items():
+        parser.add_argument('--' + field_name.replace('_', '-'), type=kind, default=None,
+                            help=f"TVF search: {what} (default: the variant's)")
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")
     parser.add_argument('--merge', type=Path, nargs='+', default=None,
@@ -91,16 +85,8 @@ def main(argv=None) -> int:
             file=sys.stderr) as progress:
         for name in args.policies:
             policy = load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf)
-            changes = {key: value for key, value in (('alpha', args.alpha),
-                                                     ('height_weight', args.height_weight),
-                                                     ('prior_weight', args.prior_weight),
-                                                     ('min_separation_px',
-                                                      args.min_separation_px),
-                                                     ('beam_width', args.beam_width),
-                                                     ('gamma', args.gamma),
-                                                     ('overshoot_penalty',
-                                                      args.overshoot_penalty))
-                       if value is not None}
+            changes = {key: getattr(args, key) for key in SEARCH_OPTIONS
+                       if getattr(args, key) is not None}
             if changes and isinstance(policy, TvfPolicy):
                 policy.config = dataclasses.replace(policy.config, **changes)
             progress.set_description(name)
