@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_planning_latency.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--tasks tower row stair-3 pyramid] [--episodes 2] [--min-steps 20]
-        [--max-states N] [--threads 1 2] [--beam-widths 3]
+        [--max-states N] [--threads 1 2] [--beam-widths 3] [--without-overshoot]
         [--output bench/results/planning_latency.json]
 
 The states are the observations of oracle rollouts of the test seeds, each with its
@@ -182,6 +182,9 @@ def main(argv=None) -> int:
                         help='also time TVF-Large with each of these beam widths '
                              "('tvf-large-beam<N>', SearchConfig.beam_width; 0: the full "
                              "tree, 'tvf-large-full')")
+    parser.add_argument('--without-overshoot', action='store_true',
+                        help='also time TVF-Large without its overshoot penalty '
+                             "('tvf-large-no-overshoot', SearchConfig.overshoot_penalty 0)")
     parser.add_argument('--output', type=Path,
                         default=Path('bench/results/planning_latency.json'))
     args = parser.parse_args(argv)
@@ -203,6 +206,10 @@ def main(argv=None) -> int:
             beam = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
             beam.config = dataclasses.replace(beam.config, beam_width=width or None)
             policies[f'tvf-large-beam{width}' if width else 'tvf-large-full'] = beam
+        if args.without_overshoot:
+            twin = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
+            twin.config = dataclasses.replace(twin.config, overshoot_penalty=0.0)
+            policies['tvf-large-no-overshoot'] = twin
         states = collect_states(world, args.tasks, args.episodes)
     if args.max_states is not None and len(states) > args.max_states > 0:
         stride = len(states) / args.max_states
