@@ -369,21 +369,22 @@ def test_the_one_by_one_reference_refuses_a_beam():
 
 
 def test_overshoot_measures_the_top_of_the_placed_block_against_the_goal():
-    from tvf_planner.models.normalization import HEIGHT_MEAN_M, HEIGHT_STD_M
+    from tvf_planner.models.normalization import normalize_arrays
     from tvf_planner.search.tree_search import place_overshoot_m
 
     def normalised(height_m):
-        return (torch.as_tensor(height_m, dtype=torch.float32) - HEIGHT_MEAN_M) / HEIGHT_STD_M
-    parent = torch.zeros(1, 4, 10, 10)
-    parent[0, 3] = normalised(np.zeros((10, 10)))
-    parent[0, 3, 2:6, 2:6] = normalised(0.04)  # a block top at 4 cm under the place
-    goal = torch.zeros(4, 10, 10)
-    goal[3] = normalised(np.zeros((10, 10)))
-    goal[3, 2:6, 2:6] = normalised(0.08)  # two blocks high in the goal
-    over = place_overshoot_m(parent, goal, [(4, 4)], pixel_size_m=0.02)
+        height_m = np.asarray(height_m, dtype=np.float32)
+        color = np.zeros(height_m.shape + (3,), dtype=np.uint8)
+        return torch.from_numpy(normalize_arrays(color, height_m))
+    block = np.zeros((10, 10))
+    block[2:6, 2:6] = 0.04  # a block top at 4 cm under the place
+    parent = normalised(block)[None]
+    two_high = np.zeros((10, 10))
+    two_high[2:6, 2:6] = 0.08  # two blocks high in the goal
+    over = place_overshoot_m(parent, normalised(two_high), [(4, 4)], pixel_size_m=0.02)
     assert over.item() == pytest.approx(0.0, abs=1e-5)
-    goal[3, 2:6, 2:6] = normalised(0.04)  # one block high: the second would stand 4 cm over
-    over = place_overshoot_m(parent, goal, [(4, 4)], pixel_size_m=0.02)
+    # One block high in the goal: the second would stand 4 cm over.
+    over = place_overshoot_m(parent, normalised(block), [(4, 4)], pixel_size_m=0.02)
     assert over.item() == pytest.approx(0.04, abs=1e-5)
 
 

@@ -47,6 +47,12 @@ def observation_to_tensor(observation: Observation) -> torch.Tensor:
     return torch.from_numpy(normalize_arrays(observation.color, observation.height_m))
 
 
+def tensor_heights_m(tensors: torch.Tensor) -> torch.Tensor:
+    """The height channel of normalised (..., 4, H, W) tensors in metres, (..., H, W)
+    float64, as the model sees it (not clipped at the table, unlike tensor_to_observation)."""
+    return tensors[..., HEIGHT_CHANNEL, :, :].double() * HEIGHT_STD_M + HEIGHT_MEAN_M
+
+
 def tensor_to_observation(tensor: torch.Tensor) -> Observation:
     """Invert `observation_to_tensor` (colour rounded and clipped to uint8, heights >= 0)."""
     if tensor.ndim != 3 or tensor.shape[0] != NUM_CHANNELS:

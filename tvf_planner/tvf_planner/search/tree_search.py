@@ -45,7 +45,7 @@ import torch
 
 from tvf_perception.validation import require_positive_int
 from tvf_perception.workspace import BLOCK_SIZE_M
-from tvf_planner.models.normalization import HEIGHT_CHANNEL, HEIGHT_MEAN_M, HEIGHT_STD_M
+from tvf_planner.models.normalization import tensor_heights_m
 from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
                                           REFINE_ROTATION, rotation_bin_to_radians)
 
@@ -223,8 +223,7 @@ def place_overshoot_m(parents: torch.Tensor, goal: torch.Tensor,
     footprint (a square of the block's side about the place pixel, so that a neighbour's
     edge does not lift it, a block it half covers does); the goal's height there is the
     median of the 3 x 3 pixels at the place."""
-    height = parents[:, HEIGHT_CHANNEL].double() * HEIGHT_STD_M + HEIGHT_MEAN_M
-    goal_height = goal[HEIGHT_CHANNEL].double() * HEIGHT_STD_M + HEIGHT_MEAN_M
+    height, goal_height = tensor_heights_m(parents), tensor_heights_m(goal)
     half = max(1, int(round(0.5 * BLOCK_SIZE_M / pixel_size_m)))
     # Pixels beyond the grid are NaN and left out of the quantile and the median.
     padded = torch.nn.functional.pad(height, (half, half, half, half), value=math.nan)
