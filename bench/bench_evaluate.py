@@ -42,6 +42,8 @@ SEARCH_OPTIONS = {
     'beam_width': (int, 'expand only this many best nodes per depth'),
     'gamma': (float, "the value's discount per depth, gamma^(d - 1)"),
     'overshoot_penalty': (float, 'penalty of a place whose block would stand above the goal'),
+    'goal_places': (lambda text: {'true': True, 'false': False}[text.lower()],
+                    'also propose the place the goal lacks a block at (true / false)'),
 }
 
 

@@ -182,11 +182,12 @@ def test_fast_and_plain_planning_decide_alike_on_synthetic_episodes(shipped_poli
 def test_planning_repeats_the_recorded_decisions_on_real_states(shipped_policies):
     fast, _ = shipped_policies
     recorded = json.loads((DATA / 'shipped_model_decisions.json').read_text())['decisions']
-    # The decisions were recorded with every node expanded and the paper's value; TVF-Large's
-    # beam and overshoot penalty have their own tests (test_search.py).
+    # The decisions were recorded with every node expanded, the paper's value and GCTN's
+    # proposals only; TVF-Large's beam, overshoot penalty and goal places have their own
+    # tests (test_search.py).
     full_tree = copy.copy(fast['tvf-large'])
     full_tree.config = dataclasses.replace(full_tree.config, beam_width=None,
-                                           overshoot_penalty=0.0)
+                                           overshoot_penalty=0.0, goal_places=False)
     for name, policy in {**fast, 'tvf-large': full_tree}.items():
         policy.reset()
         for (observation, goal), expected in zip(shipped_states(), recorded[name], strict=True):

@@ -212,7 +212,9 @@ def test_tvf_large_runs_on_the_project_models():
     gctn, foresight = tiny_models()
     policy = make_policy('tvf-large', gctn=gctn, foresight=foresight, workspace=WORKSPACE)
     step = policy.select_action(scene(BLOCK), scene(RIGHT))
-    assert (step.info['gctn_evaluations'], step.info['vf_evaluations']) == (5, 15)
+    # 5 nodes, 3 proposals each, and a goal place at each node where the untrained GCTN's
+    # proposals all stand above the goal.
+    assert step.info['gctn_evaluations'] == 5 and 15 <= step.info['vf_evaluations'] <= 20
     assert WORKSPACE.contains(step.action.place.x, step.action.place.y)
     assert step.imagined_next.shape == (GRID, GRID)
 

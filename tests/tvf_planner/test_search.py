@@ -402,3 +402,60 @@ def test_the_overshoot_penalty_turns_the_search_from_a_place_the_goal_has_nothin
         search(gctn, BlockMover(), observation, goal, careful)
     with pytest.raises(ValueError, match='overshoot_penalty'):
         SearchConfig(overshoot_penalty=-1.0)
+
+
+def normalised_heights(height_m):
+    from tvf_planner.models.normalization import normalize_arrays
+    height_m = np.asarray(height_m, dtype=np.float32)
+    color = np.zeros(height_m.shape + (3,), dtype=np.uint8)
+    return torch.from_numpy(normalize_arrays(color, height_m))
+
+
+def test_goal_place_is_the_centre_of_the_square_the_goal_lacks_a_block_at():
+    from tvf_planner.search.tree_search import goal_place_pixels
+    tower = np.zeros((12, 12))
+    tower[3:6, 6:9] = 0.12  # a tower of three blocks of 3 x 3 pixels
+    four_high = tower.copy()
+    four_high[3:6, 6:9] = 0.16  # the goal: a fourth block on it, taller than any other
+    beside = tower.copy()
+    beside[8:11, 1:4] = 0.04  # the goal: a block on the table beside it
+    observations = torch.stack([normalised_heights(tower)] * 3)
+    goals = [normalised_heights(four_high), normalised_heights(beside),
+             normalised_heights(tower)]
+    found = [goal_place_pixels(observations[i:i + 1], goal, pixel_size_m=0.02)[0]
+             for i, goal in enumerate(goals)]
+    assert found == [(4, 7), (9, 2), None]  # nothing is missing from the last goal
+
+
+def test_a_goal_place_lets_the_search_build_where_gctn_proposes_nothing():
+    # GCTN proposes only a place the goal has nothing at; the goal place is the only way
+    # to build the goal, and the foresight shows it.
+    gctn = GaussianGctn(pick=(5, 5), modes=[((15, 15), 0, 1.0)])
+    observation, goal = scene_with_blocks((5, 5)), scene_with_blocks((15, 5))
+    plain = SearchConfig(k=1, depth=1, prior_weight=0.005)
+    assert search(gctn, BlockMover(), observation, goal, plain).place_px == (15, 15)
+    with_goal = SearchConfig(k=1, depth=1, prior_weight=0.005, goal_places=True)
+    foresight = BlockMover()
+    result = search(gctn, foresight, observation, goal, with_goal, pixel_size_m=0.02)
+    assert result.place_px == (15, 5) and result.action.pick_px == (5, 5)
+    assert foresight.batches == [2] and len(result.root_proposals) == 2
+    with pytest.raises(ValueError, match='pixel size'):
+        search(gctn, BlockMover(), observation, goal, with_goal)
+
+
+def test_no_goal_place_where_a_gctn_proposal_builds_the_goal():
+    gctn = GaussianGctn(pick=(5, 5), modes=[((15, 15), 0, 1.0), ((15, 5), 0, 0.5)])
+    observation, goal = scene_with_blocks((5, 5)), scene_with_blocks((15, 5))
+    foresight = BlockMover()
+    config = SearchConfig(k=2, depth=1, goal_places=True)
+    result = search(gctn, foresight, observation, goal, config, pixel_size_m=0.02)
+    assert result.place_px == (15, 5) and foresight.batches == [2]
+
+
+def test_goal_places_must_be_a_bool_and_the_reference_refuses_them():
+    with pytest.raises(ValueError, match='goal_places'):
+        SearchConfig(goal_places=1)
+    obs, goal = random_pair(0)
+    with pytest.raises(ValueError, match='goal_places'):
+        search_unbatched(RandomGctn(0), RandomForesight(), obs, goal,
+                         SearchConfig(k=2, depth=2, goal_places=True))

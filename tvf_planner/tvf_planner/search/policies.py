@@ -46,12 +46,15 @@ TVF_VARIANTS: Dict[str, Tuple[int, int]] = {'tvf-small': (2, 1), 'tvf-large': (3
 # GCTN's log prior in the node value, so that a near tie in imagined L1 does not let
 # foresight error override GCTN's best action; TVF-Large expands only the 2 best nodes of
 # each depth (5 GCTN and 15 VF evaluations a step instead of 13 and 39) and penalises a
-# path that stands a block above the goal (the building's bridge put on the wrong layer).
-# Chosen on validation seeds (docs/results.md, "Validation sweeps", "Planning latency" and
-# "Attempt 8").
+# path that stands a block above the goal (the building's bridge put on the wrong layer);
+# where every GCTN proposal would stand above the goal, it also tries the place the goal
+# lacks a block at (a structure taller than any GCTN was trained on). Chosen on validation
+# seeds (docs/results.md, "Validation sweeps", "Planning latency", "Attempt 8" and
+# "Attempt 9").
 TVF_VARIANT_OPTIONS: Dict[str, Dict[str, Any]] = {
     'tvf-small': {'prior_weight': 0.01},
-    'tvf-large': {'prior_weight': 0.005, 'beam_width': 2, 'overshoot_penalty': 1.0}}
+    'tvf-large': {'prior_weight': 0.005, 'beam_width': 2, 'overshoot_penalty': 1.0,
+                  'goal_places': True}}
 
 
 class NoActionError(RuntimeError):

@@ -47,7 +47,8 @@ from tvf_perception.validation import require_positive_int
 from tvf_perception.workspace import BLOCK_SIZE_M
 from tvf_planner.models.normalization import tensor_heights_m
 from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
-                                          REFINE_ROTATION, rotation_bin_to_radians)
+                                          REFINE_ROTATION, rotation_bin_to_radians,
+                                          rotation_offset)
 
 
 class ActionValueModel(Protocol):
@@ -94,6 +95,12 @@ class SearchConfig:
         (`place_overshoot_m`, measured on the parent's map, imagined below the root), and
         from every node below it: a block placed too high stays wrong, since each block
         moves once. 0, the default, is the paper's value.
+    goal_places: a node whose proposals would all put their block's top more than
+        `overshoot_tolerance_m` above the goal (GCTN offers nothing that builds it, as on a
+        structure taller than it was trained on) also proposes the place the goal most
+        visibly lacks a block at (`goal_place_pixels`), with GCTN's pick and its best
+        rotation there, its log prior no lower than log(alpha), the least GCTN's own
+        proposals keep; False, the default, is the paper's proposal.
     """
 
     k: int = 3
@@ -111,9 +118,12 @@ class SearchConfig:
     beam_width: Optional[int] = None
     overshoot_penalty: float = 0.0
     overshoot_tolerance_m: float = 0.5 * BLOCK_SIZE_M
+    goal_places: bool = False
 
     def __post_init__(self):
         require_positive_int('depth', self.depth)
+        if not isinstance(self.goal_places, bool):
+            raise ValueError(f'goal_places must be True or False, got {self.goal_places!r}')
         if self.beam_width is not None:
             require_positive_int('beam_width', self.beam_width)
         if not 0.0 < self.gamma <= 1.0:
@@ -237,6 +247,56 @@ def place_overshoot_m(parents: torch.Tensor, goal: torch.Tensor,
     return support + BLOCK_SIZE_M - torch.nanmedian(targets, dim=1).values
 
 
+# A goal place needs at least this share of its block-sized footprint lacking a block.
+GOAL_PLACE_MIN_COVER = 0.75
+
+
+def goal_place_pixels(observations: torch.Tensor, goal: torch.Tensor, pixel_size_m: float,
+                      min_cover: float = GOAL_PLACE_MIN_COVER
+                      ) -> List[Optional[Tuple[int, int]]]:
+    """For each of observations (B, 4, H, W) towards goal (4, H, W), both normalised, the
+    centre (row, col) of the block-sized square whose pixels most often stand at least half
+    a block below the goal (ties to the larger mean shortfall, then the first pixel), or
+    None where under `min_cover` of the best square's pixels do: where a block is missing.
+
+    GCTN only proposes places like those it was trained on; this one is read off the goal,
+    so it exists on structures of any height (a fourth block on a tower of three)."""
+    shortfall = tensor_heights_m(goal)[None] - tensor_heights_m(observations)  # (B, H, W)
+    half = max(1, int(round(0.5 * BLOCK_SIZE_M / pixel_size_m)))
+    pooled = torch.nn.functional.avg_pool2d(
+        torch.stack([(shortfall > 0.5 * BLOCK_SIZE_M).double(),
+                     shortfall.clamp(0.0, BLOCK_SIZE_M) / BLOCK_SIZE_M], dim=1),
+        2 * half + 1, stride=1, padding=half, count_include_pad=True)  # (B, 2, H, W)
+    cover = pooled[:, 0]
+    score = (cover + 1e-3 * pooled[:, 1]).flatten(1)
+    best = score.argmax(dim=1).tolist()
+    width = observations.shape[-1]
+    return [(flat // width, flat % width) if float(cover[b].flatten()[flat]) >= min_cover
+            else None for b, flat in enumerate(best)]
+
+
+def goal_place_action(q_place: Sequence, place_px: Tuple[int, int],
+                      best: ProposedAction, refine_rotation: bool) -> ProposedAction:
+    """The goal place as a proposal: the pick of `best` (GCTN's), GCTN's best rotation at
+    `place_px` from q_place (H, W, R)."""
+    values = q_place[place_px[0], place_px[1]]
+    rotation = int(values.argmax())
+    return ProposedAction(pick_px=best.pick_px, place_px=tuple(place_px),
+                          rotation_index=rotation, value=float(values[rotation]),
+                          rotation_offset=rotation_offset(values, rotation)
+                          if refine_rotation else 0.0)
+
+
+def _all_overshoot(parent: torch.Tensor, goal: torch.Tensor,
+                   proposed: Sequence[ProposedAction], config: 'SearchConfig',
+                   pixel_size_m: float) -> bool:
+    """Whether every proposal would put its block's top more than the overshoot tolerance
+    above the goal (place_overshoot_m): GCTN offers no place that builds the goal."""
+    overshoot = place_overshoot_m(parent[None].expand(len(proposed), -1, -1, -1), goal,
+                                  [a.place_px for a in proposed], pixel_size_m)
+    return bool((overshoot > config.overshoot_tolerance_m).all())
+
+
 def _check_pair(observation: torch.Tensor, goal: torch.Tensor) -> None:
     for name, tensor in (('observation', observation), ('goal', goal)):
         if not isinstance(tensor, torch.Tensor) or tensor.ndim != 3 or tensor.shape[0] != 4:
@@ -326,8 +386,9 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
            pixel_size_m: Optional[float] = None) -> SearchResult:
     """Batched tree search from `observation` (4, H, W) towards `goal` (4, H, W);
     `pixel_size_m`, the grid's, is needed when `config.overshoot_penalty` is on."""
-    if config.overshoot_penalty > 0 and not (pixel_size_m and pixel_size_m > 0):
-        raise ValueError('an overshoot_penalty needs the pixel size of the grid')
+    if (config.overshoot_penalty > 0 or config.goal_places) \
+            and not (pixel_size_m and pixel_size_m > 0):
+        raise ValueError('an overshoot_penalty or goal_places needs the pixel size of the grid')
     _check_pair(observation, goal)
     proposal_config = config.proposal
     frontier = observation[None]  # (B, 4, H, W), B = nodes of the current depth
@@ -350,14 +411,25 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
             actions: List[ProposedAction] = []
             priors: List[float] = []
             num_rotations = maps[0][1].shape[-1]
+            goal_pixels = goal_place_pixels(frontier, goal, pixel_size_m) \
+                if config.goal_places else [None] * len(frontier)
             node = 0
             for q_pick, q_place in maps:
                 for b in range(len(q_pick)):
                     proposed = propose_with_config(q_pick[b], q_place[b], proposal_config)
+                    log_priors = [action_log_prior(a, proposed[0]) for a in proposed]
+                    extra = None if goal_pixels[node] is None \
+                        or not _all_overshoot(frontier[node], goal, proposed, config,
+                                              pixel_size_m) \
+                        else goal_place_action(q_place[b], goal_pixels[node], proposed[0],
+                                               config.refine_rotation)
+                    if extra is not None:
+                        proposed = proposed + [extra]
+                        log_priors.append(max(math.log(config.alpha),
+                                              action_log_prior(extra, proposed[0])))
                     actions.extend(proposed)
                     parents.extend([node] * len(proposed))
-                    priors.extend(frontier_priors[node] + action_log_prior(a, proposed[0])
-                                  for a in proposed)
+                    priors.extend(frontier_priors[node] + log_prior for log_prior in log_priors)
                     node += 1
             parent_index = torch.tensor(parents, dtype=torch.long, device=frontier.device)
             children = torch.cat(_in_chunks(
@@ -410,9 +482,10 @@ def search_unbatched(gctn: ActionValueModel, foresight: ForesightModel,
     if config.beam_width is not None:
         raise ValueError('search_unbatched searches the full tree; beam_width must be None, '
                          f'got {config.beam_width}')
-    if config.overshoot_penalty:
-        raise ValueError('search_unbatched has no overshoot penalty; overshoot_penalty must '
-                         f'be 0, got {config.overshoot_penalty}')
+    if config.overshoot_penalty or config.goal_places:
+        raise ValueError('search_unbatched has neither the overshoot penalty nor goal places; '
+                         f'overshoot_penalty must be 0 and goal_places False, got '
+                         f'{config.overshoot_penalty} and {config.goal_places}')
     _check_pair(observation, goal)
     proposal_config = config.proposal
     nodes = []  # (value, depth, ranks, path, imagined observation)
