@@ -55,3 +55,18 @@ def test_only_the_own_set_leaves_a_stand_tile_free(specs, expected):
         [load_packaged_task(name) for name in task_names()]
     assert any(len(occupied_tiles(spec)) < len(STAND_TILES[spec.stand])
                for spec in chosen) is expected
+
+
+VALIDATION_DIR = STRUCTURES_DIR.parent / 'validation_structures'
+
+
+def test_validation_structures_are_valid_taller_than_training_and_none_is_an_own_one():
+    specs = [load_task_spec(path) for path in sorted(VALIDATION_DIR.glob('*.yaml'))]
+    assert specs
+    own = {target_set(spec) for spec in own_structures()}
+    packaged = {target_set(load_packaged_task(name)) for name in task_names()}
+    tallest_training = max(max(t.layer for t in load_packaged_task(name).targets)
+                           for name in task_names('train'))
+    for spec in specs:
+        assert target_set(spec) not in own | packaged, spec.name
+        assert max(t.layer for t in spec.targets) > tallest_training, spec.name
