@@ -15,7 +15,9 @@ returns the first action on the path to the best node, with that action's imagin
 observation (the depth-1 node on the path). A full tree with K proposals everywhere
 costs sum_{d=0..D-1} K^d GCTN and sum_{d=1..D} K^d VF evaluations (K = 3, D = 3: 13 and
 39). With a beam (`beam_width` B) only the B best nodes of each depth are expanded (every
-node still competes for the best): K = 3, D = 3, B = 2 costs 5 and 15.
+node still competes for the best): K = 3, D = 3, B = 2 costs 5 and 15. With `goal_places`
+a node whose proposals all stand above the goal gets one more, read off the goal map
+(`goal_place_pixels`), and one more VF evaluation.
 
 `search` sends all nodes of one depth through GCTN as one batch and all their children
 through the foresight model as one batch (optionally split into chunks of `max_batch`).
@@ -385,7 +387,8 @@ def search(gctn: ActionValueModel, foresight: ForesightModel, observation: torch
            goal: torch.Tensor, config: SearchConfig = SearchConfig(),
            pixel_size_m: Optional[float] = None) -> SearchResult:
     """Batched tree search from `observation` (4, H, W) towards `goal` (4, H, W);
-    `pixel_size_m`, the grid's, is needed when `config.overshoot_penalty` is on."""
+    `pixel_size_m`, the grid's, is needed when `config.overshoot_penalty` or
+    `config.goal_places` is on."""
     if (config.overshoot_penalty > 0 or config.goal_places) \
             and not (pixel_size_m and pixel_size_m > 0):
         raise ValueError('an overshoot_penalty or goal_places needs the pixel size of the grid')
