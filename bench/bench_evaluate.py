@@ -33,6 +33,8 @@ from tvf_sim_bridge.tools.generate_demos import resolve_tasks
 from tvf_sim_bridge.world import SimWorld
 
 POLICIES = ('gctn', 'tvf-small', 'tvf-large')
+
+
 # SearchConfig fields a validation run may change, each an option --field-name.
 SEARCH_OPTIONS = {
     'alpha': (float, "the proposals' threshold"),
@@ -42,8 +44,7 @@ SEARCH_OPTIONS = {
     'beam_width': (int, 'expand only this many best nodes per depth'),
     'gamma': (float, "the value's discount per depth, gamma^(d - 1)"),
     'overshoot_penalty': (float, 'penalty of a place whose block would stand above the goal'),
-    'goal_places': (lambda text: {'true': True, 'false': False}[text.lower()],
-                    'also propose the place the goal lacks a block at (true / false)'),
+    'goal_places': (bool, 'also propose the place the goal lacks a block at'),
 }
 
 
@@ -59,7 +60,8 @@ def main(argv=None) -> int:
     parser.add_argument('--output-dir', type=Path, default=Path('bench/results'))
     parser.add_argument('--stem', default='evaluation', help='name of the results files')
     for field_name, (kind, what) in SEARCH_OPTIONS.items():
-        parser.add_argument('--' + field_name.replace('_', '-'), type=kind, default=None,
+        how = {'action': argparse.BooleanOptionalAction} if kind is bool else {'type': kind}
+        parser.add_argument('--' + field_name.replace('_', '-'), default=None, **how,
                             help=f"TVF search: {what} (default: the variant's)")
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")

@@ -368,14 +368,17 @@ def test_the_one_by_one_reference_refuses_a_beam():
                          SearchConfig(k=2, depth=2, beam_width=1))
 
 
-def test_overshoot_measures_the_top_of_the_placed_block_against_the_goal():
+def normalised_heights(height_m):
+    """A normalised (4, H, W) map with these heights (metres) and black colour."""
     from tvf_planner.models.normalization import normalize_arrays
-    from tvf_planner.search.tree_search import place_overshoot_m
+    height_m = np.asarray(height_m, dtype=np.float32)
+    color = np.zeros(height_m.shape + (3,), dtype=np.uint8)
+    return torch.from_numpy(normalize_arrays(color, height_m))
 
-    def normalised(height_m):
-        height_m = np.asarray(height_m, dtype=np.float32)
-        color = np.zeros(height_m.shape + (3,), dtype=np.uint8)
-        return torch.from_numpy(normalize_arrays(color, height_m))
+
+def test_overshoot_measures_the_top_of_the_placed_block_against_the_goal():
+    from tvf_planner.search.tree_search import place_overshoot_m
+    normalised = normalised_heights
     block = np.zeros((10, 10))
     block[2:6, 2:6] = 0.04  # a block top at 4 cm under the place
     parent = normalised(block)[None]
@@ -402,13 +405,6 @@ def test_the_overshoot_penalty_turns_the_search_from_a_place_the_goal_has_nothin
         search(gctn, BlockMover(), observation, goal, careful)
     with pytest.raises(ValueError, match='overshoot_penalty'):
         SearchConfig(overshoot_penalty=-1.0)
-
-
-def normalised_heights(height_m):
-    from tvf_planner.models.normalization import normalize_arrays
-    height_m = np.asarray(height_m, dtype=np.float32)
-    color = np.zeros(height_m.shape + (3,), dtype=np.uint8)
-    return torch.from_numpy(normalize_arrays(color, height_m))
 
 
 def test_goal_place_is_the_centre_of_the_square_the_goal_lacks_a_block_at():

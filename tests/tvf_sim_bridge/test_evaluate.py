@@ -264,6 +264,16 @@ def test_benches_stop_with_a_clear_message_without_checkpoints(repo_root, tmp_pa
     assert 'missing checkpoint' in err and 'gctn.pt' in err
 
 
+def test_the_evaluation_bench_takes_a_search_switch_as_a_flag(repo_root, tmp_path, capsys):
+    bench = runpy.run_path(str(repo_root / 'bench' / 'bench_evaluate.py'))
+    missing = ['--gctn', str(tmp_path / 'gctn.pt'), '--vf', str(tmp_path / 'vf.pt')]
+    for flag in ('--goal-places', '--no-goal-places'):
+        assert bench['main'](missing + [flag]) == 2  # parsed; stopped at the checkpoints
+    with pytest.raises(SystemExit):
+        bench['main'](missing + ['--goal-places', 'maybe'])
+    assert 'unrecognized arguments: maybe' in capsys.readouterr().err
+
+
 def test_latency_bench_times_every_policy_on_the_same_states(repo_root, world):
     bench = runpy.run_path(str(repo_root / 'bench' / 'bench_planning_latency.py'))
     states = bench['collect_states'](world, ['tower'], 1)
