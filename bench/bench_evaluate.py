@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_evaluate.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--policies gctn tvf-small tvf-large] [--tasks all] [--episodes 20] [--seed 0]
         [--output-dir bench/results] [--stem evaluation] [--execution carry]
-        [--beam-width N] [--gamma G] [--overshoot-penalty P]
+        [--beam-width N] [--gamma G] [--overshoot-penalty P] [--[no-]goal-places]
     .venv/bin/python bench/bench_evaluate.py --merge runs/a/evaluation.json runs/b/evaluation.json
 
 Runs tvf-evaluate's loop (`evaluate_policy`) once per policy on the same test seeds and
