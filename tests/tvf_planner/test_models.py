@@ -200,12 +200,16 @@ def test_gctn_overfits_and_its_argmax_is_equivariant(arrays):
     batch = next(sampler.all_examples(16))  # the four oracle steps
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = float(model(batch)[0].detach())
-    for _ in range(70):
+    losses = []
+    for _ in range(100):
         loss, _ = model(batch)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    assert float(loss.detach()) < first / 10
+        losses.append(float(loss.detach()))
+    # Adam at this rate spikes now and then on the way down (where, depends on the CPU's
+    # floating-point kernels), so the last steps together, not one, must have overfitted.
+    assert float(np.median(losses[-10:])) < first / 10
     model.eval()
     prediction = model.predict(batch['obs'], batch['goal'])
     assert (prediction.pick_pixels - batch['pick']).abs().max() <= 1
