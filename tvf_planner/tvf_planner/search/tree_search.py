@@ -227,6 +227,12 @@ def action_log_prior(action: ProposedAction, best: ProposedAction) -> float:
     return min(0.0, math.log(action.value / best.value))
 
 
+def block_half_px(pixel_size_m: float) -> int:
+    """Half a block's side in pixels of `pixel_size_m` (at least 1): the footprint square
+    about a place pixel is 2 * half + 1 pixels wide."""
+    return max(1, int(round(0.5 * BLOCK_SIZE_M / pixel_size_m)))
+
+
 def place_overshoot_m(parents: torch.Tensor, goal: torch.Tensor,
                       place_px: Sequence[Tuple[int, int]], pixel_size_m: float) -> torch.Tensor:
     """How far above the goal each placed block's top would be, in metres (M,), for
@@ -236,7 +242,7 @@ def place_overshoot_m(parents: torch.Tensor, goal: torch.Tensor,
     edge does not lift it, a block it half covers does); the goal's height there is the
     median of the 3 x 3 pixels at the place."""
     height, goal_height = tensor_heights_m(parents), tensor_heights_m(goal)
-    half = max(1, int(round(0.5 * BLOCK_SIZE_M / pixel_size_m)))
+    half = block_half_px(pixel_size_m)
     # Pixels beyond the grid are NaN and left out of the quantile and the median.
     padded = torch.nn.functional.pad(height, (half, half, half, half), value=math.nan)
     padded_goal = torch.nn.functional.pad(goal_height, (1, 1, 1, 1), value=math.nan)
@@ -264,7 +270,7 @@ def goal_place_pixels(observations: torch.Tensor, goal: torch.Tensor, pixel_size
     GCTN only proposes places like those it was trained on; this one is read off the goal,
     so it exists on structures of any height (a fourth block on a tower of three)."""
     shortfall = tensor_heights_m(goal)[None] - tensor_heights_m(observations)  # (B, H, W)
-    half = max(1, int(round(0.5 * BLOCK_SIZE_M / pixel_size_m)))
+    half = block_half_px(pixel_size_m)
     pooled = torch.nn.functional.avg_pool2d(
         torch.stack([(shortfall > 0.5 * BLOCK_SIZE_M).double(),
                      shortfall.clamp(0.0, BLOCK_SIZE_M) / BLOCK_SIZE_M], dim=1),
