@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from tvf_executor.trajectory import check_limits
-from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D, wrap_angle
+from tvf_perception.workspace import BLOCK_SIZE_M, moved_pose, PickPlace, Pose2D, wrap_angle
 from tvf_planner.runtime.planning_loop import HeightConfig
 from tvf_sim_bridge.arm_execution import home_pose_error_rad, SimulatedArmExecutor
-from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.world import SimWorld

@@ -13,10 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from tvf_perception.workspace import load_workspace, PickPlace, Pose2D
+from tvf_perception.workspace import (load_workspace, moved_pose, PickPlace, place_yaw_delta,
+                                      Pose2D)
 from tvf_sim_bridge.metrics import block_on_target, score_placement
-from tvf_sim_bridge.oracle import (moved_pose, oracle_action, place_yaw_delta, random_action,
-                                   random_action_steps)
+from tvf_sim_bridge.oracle import oracle_action, random_action, random_action_steps
 from tvf_sim_bridge.scene import SCENE_CLEARANCE_M
 from tvf_sim_bridge.tasks import (BLOCK_SIZE_M, load_task, load_task_spec, stand_tiles_in_world,
                                   targets_in_world, task_names, TILE_SIZE_M)

@@ -82,6 +82,23 @@ class PickPlace:
     place: Pose2D
 
 
+def moved_pose(action: PickPlace, pose: Pose2D) -> Pose2D:
+    """Where a pose held rigidly by the suction cup ends up: T_place * T_pick^-1 * pose."""
+    pick, place = action.pick, action.place
+    turn = place.yaw - pick.yaw
+    dx, dy = pose.x - pick.x, pose.y - pick.y
+    cos, sin = math.cos(turn), math.sin(turn)
+    return Pose2D(place.x + cos * dx - sin * dy, place.y + sin * dx + cos * dy,
+                  float(wrap_angle(pose.yaw + turn)))
+
+
+def place_yaw_delta(block_yaw: float, target_yaw: float) -> float:
+    """The place yaw that turns a block of yaw `block_yaw` onto `target_yaw`, modulo the
+    block's symmetry, in [-BLOCK_YAW_SYMMETRY / 2, BLOCK_YAW_SYMMETRY / 2)."""
+    half = 0.5 * BLOCK_YAW_SYMMETRY
+    return float((target_yaw - block_yaw + half) % BLOCK_YAW_SYMMETRY - half)
+
+
 @dataclass(frozen=True)
 class Workspace:
     """Axis-aligned workspace in the base frame and its orthographic pixel grid."""

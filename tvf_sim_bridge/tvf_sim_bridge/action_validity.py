@@ -9,10 +9,9 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 
-from tvf_perception.workspace import (BLOCK_SIZE_M, PickPlace, Pose2D, XY_TOLERANCE_M, yaw_error,
-                                      YAW_TOLERANCE_RAD)
+from tvf_perception.workspace import (BLOCK_SIZE_M, moved_pose, PickPlace, Pose2D,
+                                      XY_TOLERANCE_M, yaw_error, YAW_TOLERANCE_RAD)
 from tvf_sim_bridge.metrics import score_placement
-from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.tasks import load_task, TaskSpec
 
 

@@ -8,40 +8,22 @@ place yaw. To move a block centred at (bx, by) with yaw byaw onto a target (tx, 
     pick = Pose2D(bx, by, 0), place = Pose2D(tx, ty, delta),
 
 where delta = tyaw - byaw reduced modulo BLOCK_YAW_SYMMETRY to [-pi/4, pi/4) (a cube needs
-at most an eighth of a turn). `moved_pose` applies an action to a pose.
+at most an eighth of a turn). `tvf_perception.workspace.moved_pose` applies an action to a pose.
 
 Everything here is a pure function of its arguments; randomness comes from the
 `np.random.Generator` passed in. Poses are (x, y, z, yaw) rows in the base frame, targets in
 the spec's primary order (as `tasks.targets_in_world` returns them).
 """
 
-import math
 from typing import FrozenSet, Optional
 
 import numpy as np
 
-from tvf_perception.workspace import BLOCK_YAW_SYMMETRY, PickPlace, Pose2D, Workspace, wrap_angle
+from tvf_perception.workspace import PickPlace, place_yaw_delta, Pose2D, Workspace, wrap_angle
 from tvf_sim_bridge.metrics import score_placement
 from tvf_sim_bridge.scene import (block_footprint, sample_free_block_pose, SCENE_CLEARANCE_M,
                                   tile_footprints)
 from tvf_sim_bridge.tasks import TaskSpec
-
-
-def place_yaw_delta(block_yaw: float, target_yaw: float) -> float:
-    """The place yaw that turns a block of yaw `block_yaw` onto `target_yaw`, modulo the
-    block's symmetry, in [-BLOCK_YAW_SYMMETRY / 2, BLOCK_YAW_SYMMETRY / 2)."""
-    half = 0.5 * BLOCK_YAW_SYMMETRY
-    return float((target_yaw - block_yaw + half) % BLOCK_YAW_SYMMETRY - half)
-
-
-def moved_pose(action: PickPlace, pose: Pose2D) -> Pose2D:
-    """Where a pose held rigidly by the suction cup ends up: T_place * T_pick^-1 * pose."""
-    pick, place = action.pick, action.place
-    turn = place.yaw - pick.yaw
-    dx, dy = pose.x - pick.x, pose.y - pick.y
-    cos, sin = math.cos(turn), math.sin(turn)
-    return Pose2D(place.x + cos * dx - sin * dy, place.y + sin * dx + cos * dy,
-                  float(wrap_angle(pose.yaw + turn)))
 
 
 def _check_poses(poses, what: str, rows: Optional[int] = None) -> np.ndarray:

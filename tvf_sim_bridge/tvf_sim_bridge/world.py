@@ -35,10 +35,9 @@ from tvf_perception.fusion import (BackgroundFilter, CameraView, fuse_views, Fus
                                    load_background_filter, load_robust_fusion, RobustFusionConfig)
 from tvf_perception.temporal_filter import (load_temporal_filter, TemporalDepthFilter,
                                             TemporalFilterConfig)
-from tvf_perception.workspace import (BLOCK_SIZE_M, load_robot_frames, load_workspace, PickPlace,
-                                      Pose2D, Workspace, wrap_angle)
+from tvf_perception.workspace import (BLOCK_SIZE_M, load_robot_frames, load_workspace,
+                                      moved_pose, PickPlace, Pose2D, Workspace, wrap_angle)
 from tvf_sim_bridge.metrics import PlacementScore, score_placement
-from tvf_sim_bridge.oracle import moved_pose
 from tvf_sim_bridge.scene import sample_scene
 from tvf_sim_bridge.sensor_model import SensorModel, SensorModelConfig
 from tvf_sim_bridge.sim_cameras import (check_renderable, load_sim_cameras, render_rgbd,
