@@ -1,6 +1,8 @@
 """The planner's faster paths decide exactly as the plain ones: the goal encoded once
 (GCTN.encode_goal / predict_encoded, GctnProbabilities.conditioned_on), the matrix-DFT
-correlation (layers.correlate_inference) and the ONNX Runtime trunks (models.runtime).
+correlation (layers.correlate_inference), the ONNX Runtime trunks (models.runtime) and
+the foresight model's output on the pick and place squares only (ResidualFCN.windows,
+VisualForesight.windowed_inference).
 
 Two kinds of reference: the plain path run live next to the fast one (GCTN.predict with
 the goal repeated per node, torch's kernels), and the decisions the shipped models made on
@@ -10,7 +12,9 @@ real simulator states before these paths existed (data/shipped_model_decisions.j
 import copy
 import dataclasses
 import json
+import math
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -19,7 +23,9 @@ import torch
 from tvf_perception.observation import Observation
 from tvf_planner.models.checkpoint import load_model
 from tvf_planner.models.gctn import GCTN, GCTNConfig
-from tvf_planner.models.layers import correlate, correlate_inference, ResidualFCN
+from tvf_planner.models.layers import (correlate, correlate_inference, crop_windows,
+                                       inside_windows, ResidualFCN, TailPlan)
+from tvf_planner.models.normalization import observation_to_tensor
 from tvf_planner.models.runtime import onnxruntime_available, use_onnxruntime
 from tvf_planner.search.policies import GctnProbabilities, load_policy, make_policy
 
@@ -203,3 +209,76 @@ def test_planning_repeats_the_recorded_decisions_on_real_states(shipped_policies
                 assert info['value'] == pytest.approx(expected['value'], abs=VALUE_TOLERANCE)
                 assert np.allclose(info['root_values'], expected['root_values'], rtol=0,
                                    atol=VALUE_TOLERANCE)
+
+
+def random_fcn(in_channels=3, width=8, out_channels=2, dilations=(1, 2, 4, 2, 1)):
+    with torch.random.fork_rng():
+        torch.manual_seed(2)
+        fcn = ResidualFCN(in_channels, width, out_channels, dilations)
+        for parameter in fcn.parameters():  # the zero-initialised convs too
+            parameter.data.normal_(0.0, 0.3)
+    return fcn.eval()
+
+
+def test_a_tail_plan_windows_what_pays_and_nothing_when_nothing_does():
+    # The shipped foresight model: blocks from the dilation-8 one on, two 21 px squares.
+    assert TailPlan.choose((1, 2, 4, 8, 2, 1), 21, (80, 80), 2.0) == \
+        TailPlan(3, 1, (89, 81, 65, 33, 25, 21), (1, 2, 4, 8, 2, 1))
+    assert TailPlan.choose((1, 2, 4, 8, 2, 1), 75, (80, 80), 2.0) is None
+    with pytest.raises(ValueError, match='odd'):
+        TailPlan.choose((1, 2), 4, (80, 80), 1.0)
+
+
+def test_windowed_trunk_matches_the_whole_image_one():
+    fcn = random_fcn()
+    generator = torch.Generator().manual_seed(6)
+    x = torch.rand(3, 3, 40, 36, generator=generator)
+    # Windows inside, across the borders and corners, overlapping, several per image.
+    centres = torch.tensor([[0, 20, 18], [0, 0, 0], [1, 39, 35], [1, 37, 2], [2, 5, 30],
+                            [2, 7, 28], [0, 20, 35]])
+    with torch.no_grad():
+        full = fcn(x)
+        for side in (5, 9, 13):
+            inside = inside_windows(centres, side, (40, 36))
+            expected = crop_windows(full, centres, side) * inside
+            chosen = TailPlan.choose(fcn.dilations, side, (40, 36), len(centres) / len(x))
+            assert chosen is not None
+            # The chosen start, and every other one (windows larger than the image too).
+            for start_block in range(len(fcn.blocks)):
+                for start_conv in (1, 2):
+                    plan = TailPlan(start_block, start_conv, chosen.sides, chosen.dilations)
+                    with mock.patch.object(TailPlan, 'choose', return_value=plan):
+                        got = fcn.windows(x, centres, side) * inside
+                    torch.testing.assert_close(got, expected, rtol=0,
+                                               atol=1e-5 * float(expected.abs().max()))
+            torch.testing.assert_close(fcn.windows(x, centres, side) * inside, expected,
+                                       rtol=0, atol=1e-5 * float(expected.abs().max()))
+    with pytest.raises(ValueError, match='inference'):
+        fcn.windows(x, centres, 5)
+
+
+@needs_onnxruntime
+def test_the_windowed_foresight_model_predicts_the_whole_image_models_images(workspace):
+    whole = use_onnxruntime(load_model(MODELS / 'vf.pt', expected_model='vf',
+                                       workspace=workspace))
+    windowed = use_onnxruntime(load_model(MODELS / 'vf.pt', expected_model='vf',
+                                          workspace=workspace))
+    windowed.windowed_inference = True
+    torch_windowed = load_model(MODELS / 'vf.pt', expected_model='vf', workspace=workspace)
+    torch_windowed.windowed_inference = True
+    observations = torch.stack([observation_to_tensor(obs) for obs, _ in shipped_states()])
+    generator = np.random.default_rng(3)
+    edges = [0, 1, 9, 10, 40, 69, 70, 78, 79]
+    with torch.inference_mode():
+        for batch in (1, 2, 5):
+            obs = observations[generator.integers(0, len(observations), batch)]
+            pick = torch.tensor(generator.choice(edges, (batch, 2)))
+            place = (pick + torch.tensor(generator.integers(-12, 13, (batch, 2)))).clamp(0, 79)
+            dtheta = torch.tensor(generator.uniform(-math.pi, math.pi, batch),
+                                  dtype=torch.float32)
+            expected = whole.predict(obs, pick, place, dtheta)
+            # On this project's ONNX Runtime the two agree bit for bit.
+            torch.testing.assert_close(windowed.predict(obs, pick, place, dtheta), expected,
+                                       rtol=0, atol=1e-6)
+            torch.testing.assert_close(torch_windowed.predict(obs, pick, place, dtheta),
+                                       expected, rtol=0, atol=1e-4)

@@ -231,3 +231,16 @@ def test_the_world_place_yaw_adds_the_rotation_offset():
                              rotation_offset=-0.5)
     assert pixel_action_to_pick_place(wrapped, 36, workspace).place.yaw == \
         pytest.approx(math.radians(175.0))
+
+
+def test_float32_maps_propose_as_their_float64_copies():
+    """GCTN's float32 maps are read without a float64 copy: the same proposals."""
+    generator = np.random.default_rng(7)
+    for _ in range(5):
+        q_place = generator.random((*SHAPE, ROTATIONS)).astype(np.float32) ** 8
+        q_pick = generator.random(SHAPE).astype(np.float32)
+        for k in (2, 3):
+            assert propose_actions(q_pick, q_place, k=k) == \
+                propose_actions(q_pick.astype(np.float64), q_place.astype(np.float64), k=k)
+        assert argmax_action(q_pick, q_place) == \
+            argmax_action(q_pick.astype(np.float64), q_place.astype(np.float64))

@@ -24,8 +24,8 @@ from torch import nn
 
 from tvf_perception.validation import require_positive_float, require_positive_int
 from tvf_planner.models.config import ModelConfig
-from tvf_planner.models.layers import (ConfiguredModel, ResidualFCN, rigid_move, square_mask,
-                                       table_centred)
+from tvf_planner.models.layers import (ConfiguredModel, paste_windows, ResidualFCN, rigid_move,
+                                       square_mask, table_centred)
 from tvf_planner.models.normalization import BACKGROUND, COLOR_CHANNELS, HEIGHT_CHANNEL
 
 
@@ -153,14 +153,24 @@ class VisualForesight(ForesightNetwork):
             nn.init.zeros_(self.fcn.head.weight)
             nn.init.zeros_(self.fcn.head.bias)
 
+    # Inference (no grad) in the composite mode computes the FCN's output only on the pick
+    # and place squares, the only pixels it changes (ResidualFCN.windows): the same
+    # numbers for about a quarter less work. The planner's fast path turns it on
+    # (search.policies.load_policy); False keeps the whole-image FCN.
+    windowed_inference = False
+
     def forward_images(self, obs: torch.Tensor, pick: torch.Tensor, place: torch.Tensor,
                        dtheta: torch.Tensor) -> torch.Tensor:
         """Predicted o_{t+1} (B, 4, H, W), normalised, with gradients."""
         check_action_batch(obs, pick, place, dtheta, self.config.image_shape)
         masks = action_images(obs, pick, place, dtheta, self.config.mask_size, table_zero=True)
         centred = table_centred(obs)
-        out = self.fcn(torch.cat([centred, masks], 1))  # (B, 4 or 6, H, W)
         mode = self.config.output_mode
+        inputs = torch.cat([centred, masks], 1)
+        if mode == 'composite' and self.windowed_inference and not torch.is_grad_enabled():
+            out = self._squares_only(inputs, pick, place)
+        else:
+            out = self.fcn(inputs)  # (B, 4 or 6, H, W)
         if mode == 'direct':
             return out + (obs - centred)
         if mode == 'residual':
@@ -171,3 +181,14 @@ class VisualForesight(ForesightNetwork):
                                                        self.config.image_shape, obs.dtype))
         copy, uncover, residual = out[:, :1], out[:, 1:2], out[:, 2:]
         return obs + gate * (copy * (pasted - centred) - uncover * centred + residual)
+
+    def _squares_only(self, inputs: torch.Tensor, pick: torch.Tensor,
+                      place: torch.Tensor) -> torch.Tensor:
+        """The FCN's output on the pick and place squares, zero elsewhere (B, 6, H, W)."""
+        batch = torch.arange(len(inputs), device=pick.device)[:, None]
+        centres = torch.cat([torch.cat([batch, pick.long()], 1),
+                             torch.cat([batch, place.long()], 1)])  # (2B, 3)
+        side = self.config.mask_size
+        windows = self.fcn.windows(inputs, centres, side)  # (2B, 6, side, side)
+        return paste_windows(windows, centres, side,
+                             (len(inputs), windows.shape[1], *inputs.shape[-2:]))

@@ -13,10 +13,12 @@ Rotation convention: an angle a > 0 turns the displayed image (row down, col rig
 counter-clockwise, as cv2.getRotationMatrix2D(+degrees) does, which is a world yaw of +a.
 """
 
+from dataclasses import dataclass
 from functools import lru_cache
 import math
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
+import numpy as np
 import torch
 from torch import nn
 import torch.nn.functional as F
@@ -75,6 +77,184 @@ class ResidualFCN(nn.Module):
             return self.runtime(x)
         x = x.contiguous(memory_format=torch.channels_last)
         return self.head(self.blocks(F.relu(self.stem(x))))  # (B, out, H, W)
+
+    @property
+    def dilations(self) -> Tuple[int, ...]:
+        return tuple(block.conv1.dilation[0] for block in self.blocks)
+
+    def windows(self, x: torch.Tensor, centres: torch.Tensor, side: int) -> torch.Tensor:
+        """forward(x) on side x side windows only (inference): (N, out, side, side), window
+        n centred on pixel centres[n] = (batch index, row, col) of x (B, in, H, W), side
+        odd. The same numbers as cropping forward(x) (window pixels outside the image are
+        unspecified), for less work: the blocks whose outputs are needed only near the
+        windows (`TailPlan`) run on windows of the image, their convs without padding,
+        with what lies outside the image held at zero as the padding holds it."""
+        if torch.is_grad_enabled():
+            raise ValueError('ResidualFCN.windows is for inference (no grad) only')
+        centres = torch.as_tensor(centres, dtype=torch.long).reshape(-1, 3)
+        plan = TailPlan.choose(self.dilations, side, tuple(x.shape[-2:]),
+                               len(centres) / max(1, len(x)))
+        if plan is None:
+            return crop_windows(self(x), centres, side)
+        if hasattr(self.runtime, 'windows'):
+            return self.runtime.windows(x, centres, plan)
+        inputs = [crop_windows(tensor, centres, size)
+                  for tensor, size in zip(fcn_head(self, x, plan), plan.input_sides)]
+        inside = inside_windows(centres, plan.input_sides[0], tuple(x.shape[-2:]))
+        return fcn_tail(self, inputs, inside, plan)
+
+
+@dataclass(frozen=True)
+class TailPlan:
+    """Where a ResidualFCN's windowed tail starts (`ResidualFCN.windows`): at conv
+    `start_conv` (1 or 2) of block `start_block`; everything before runs on the whole
+    image. `sides[j]` is the side of block j's output window (its input's is
+    sides[j] + 4 d_j, its first conv's output sides[j] + 2 d_j). The tail reads the
+    block's input window (start_conv 1), or its first conv's output window and its input
+    at sides[start_block] for the residual (start_conv 2)."""
+
+    start_block: int
+    start_conv: int
+    sides: Tuple[int, ...]
+    dilations: Tuple[int, ...]
+
+    @property
+    def input_sides(self) -> Tuple[int, ...]:
+        """Sides of the tail's inputs, in the order fcn_head returns them."""
+        side, dilation = self.sides[self.start_block], self.dilations[self.start_block]
+        return (side + 4 * dilation,) if self.start_conv == 1 else (side + 2 * dilation, side)
+
+    @staticmethod
+    @lru_cache(maxsize=32)
+    def choose(dilations: Tuple[int, ...], side: int, image_shape: Tuple[int, int],
+               windows_per_image: float) -> Optional['TailPlan']:
+        """The start that costs the fewest conv output pixels for `windows_per_image`
+        windows of `side` (the 1x1 head's output) on each image of `image_shape`, or None
+        when no windowed tail costs less than the whole image."""
+        if side % 2 != 1:
+            raise ValueError(f'window side must be odd, got {side}')
+        count = len(dilations)
+        sides = [0] * count
+        width = side
+        for j in reversed(range(count)):
+            sides[j] = width
+            width += 4 * dilations[j]
+        pixels = image_shape[0] * image_shape[1]
+        best, best_cost = None, 2 * count * pixels
+        windowed = 0.0
+        for j in reversed(range(count)):
+            conv1 = (sides[j] + 2 * dilations[j]) ** 2
+            for start_conv, cost in (
+                    (2, (2 * j + 1) * pixels + windows_per_image * (windowed + sides[j] ** 2)),
+                    (1, 2 * j * pixels + windows_per_image * (windowed + sides[j] ** 2
+                                                              + conv1))):
+                if cost < best_cost:
+                    best, best_cost = (j, start_conv), cost
+            windowed += sides[j] ** 2 + conv1
+        if best is None:
+            return None
+        return TailPlan(best[0], best[1], tuple(sides), tuple(dilations))
+
+
+def fcn_head(fcn: ResidualFCN, x: torch.Tensor, plan: TailPlan) -> Tuple[torch.Tensor, ...]:
+    """The whole-image part of a windowed ResidualFCN (`TailPlan`): the inputs of the tail."""
+    a = F.relu(fcn.stem(x))
+    for block in fcn.blocks[:plan.start_block]:
+        a = block(a)
+    if plan.start_conv == 1:
+        return (a,)
+    return F.relu(fcn.blocks[plan.start_block].conv1(a)), a
+
+
+def _valid_conv(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    return F.conv2d(x, conv.weight, conv.bias, dilation=conv.dilation)
+
+
+def _centre_crop(x: torch.Tensor, side: int) -> torch.Tensor:
+    margin = (x.shape[-1] - side) // 2
+    return x[..., margin:margin + side, margin:margin + side]
+
+
+def fcn_tail(fcn: ResidualFCN, inputs: Sequence[torch.Tensor], inside: torch.Tensor,
+             plan: TailPlan) -> torch.Tensor:
+    """The windowed part of a ResidualFCN (`TailPlan`) on the windows of fcn_head's
+    outputs; inside (N, 1, S, S), S the first input's side: 1 where a window pixel lies
+    in the image. Convs without padding, and every activation multiplied by `inside`, so
+    that what lies beyond the image reads as the padding's zeros."""
+    j = plan.start_block
+    if plan.start_conv == 1:
+        (x,) = inputs
+        h = F.relu(_valid_conv(fcn.blocks[j].conv1, x))
+        h = h * _centre_crop(inside, h.shape[-1])
+    else:
+        h, x = inputs
+    for index in range(j, len(fcn.blocks)):
+        block = fcn.blocks[index]
+        if index > j:
+            h = F.relu(_valid_conv(block.conv1, x))
+            h = h * _centre_crop(inside, h.shape[-1])
+        side = plan.sides[index]
+        x = F.relu(_centre_crop(x, side) + _valid_conv(block.conv2, h))
+        x = x * _centre_crop(inside, side)
+    return fcn.head(x)
+
+
+def crop_windows(x: torch.Tensor, centres: torch.Tensor, side: int) -> torch.Tensor:
+    """(N, C, side, side): the windows of x (B, C, H, W) centred on centres (N, 3) =
+    (batch index, row, col), zero outside the image; side odd. On the CPU through numpy,
+    whose slicing costs less per window than torch's."""
+    if x.device.type == 'cpu':
+        return torch.from_numpy(crop_window_arrays(x.numpy(), centres.tolist(), side))
+    return crop_window_arrays(x, centres.tolist(), side)
+
+
+def crop_window_arrays(x, centres: Sequence[Sequence[int]], side: int):
+    """crop_windows on a numpy array or a tensor (B, C, H, W), centres a list of
+    (b, row, col)."""
+    shape = (len(centres), x.shape[1], side, side)
+    out = x.new_zeros(shape) if isinstance(x, torch.Tensor) else np.zeros(shape, x.dtype)
+    for n, (b, rows, cols, window_rows, window_cols) in enumerate(
+            _window_slices(centres, side, tuple(x.shape[-2:]))):
+        out[n, :, window_rows, window_cols] = x[b, :, rows, cols]
+    return out
+
+
+def _window_slices(centres: Sequence[Sequence[int]], side: int, image_shape):
+    """Per window (b, image rows, image cols, window rows, window cols) as slices of the
+    part of the window that lies in the image (windows wholly outside are left out)."""
+    half = side // 2
+    height, width = image_shape
+    for b, row, col in centres:
+        top, left = row - half, col - half
+        r0, c0 = max(top, 0), max(left, 0)
+        r1, c1 = min(top + side, height), min(left + side, width)
+        if r0 < r1 and c0 < c1:
+            yield (b, slice(r0, r1), slice(c0, c1), slice(r0 - top, r1 - top),
+                   slice(c0 - left, c1 - left))
+
+
+def inside_windows(centres: torch.Tensor, side: int, image_shape: Tuple[int, int]
+                   ) -> torch.Tensor:
+    """(N, 1, side, side) float: 1 where a window's pixel lies in the image."""
+    half = side // 2
+    steps = torch.arange(side) - half
+    rows = centres[:, 1, None] + steps  # (N, side)
+    cols = centres[:, 2, None] + steps
+    inside_rows = (rows >= 0) & (rows < image_shape[0])
+    inside_cols = (cols >= 0) & (cols < image_shape[1])
+    return (inside_rows[:, :, None] & inside_cols[:, None, :]).unsqueeze(1).float()
+
+
+def paste_windows(windows: torch.Tensor, centres: torch.Tensor, side: int,
+                  shape: Tuple[int, ...]) -> torch.Tensor:
+    """The inverse of crop_windows on the window pixels: a zero (B, C, H, W) tensor of
+    `shape` with each window's in-image pixels written at its place, in order (a later
+    window overwrites an earlier one where they overlap)."""
+    out = windows.new_zeros(shape)
+    for n, (b, rows, cols, window_rows, window_cols) in enumerate(
+            _window_slices(centres.tolist(), side, shape[-2:])):
+        out[b, :, rows, cols] = windows[n, :, window_rows, window_cols]
+    return out
 
 
 def to_channels_last(module: nn.Module) -> nn.Module:
@@ -240,6 +420,12 @@ def correlate_inference(features: torch.Tensor, kernels: torch.Tensor) -> torch.
     if features.dtype != torch.float32 or kernels.dtype != torch.float32:
         raise ValueError(f'correlate_inference takes float32 tensors, got {features.dtype} '
                          f'and {kernels.dtype}')
+    if batch > 1:
+        # One sample at a time: a sample's kernel spectra (R * C * P * (Q/2+1) complex, 6 MB
+        # for GCTN) stay in the cache, where a batch's do not (two samples at once took
+        # 2.5-3 times one); the numbers are the same.
+        return torch.cat([correlate_inference(features[b:b + 1], kernels[b:b + 1])
+                          for b in range(batch)])
     half = size // 2
     fft_shape = (height + 2 * half, width + 2 * half)
     bins = fft_shape[1] // 2 + 1

@@ -141,9 +141,17 @@ def rotation_offset(place_values: np.ndarray, rotation_index: int) -> float:
     return float(np.clip(0.5 * (left - right) / bend, -0.5, 0.5))
 
 
+def _as_float(values) -> np.ndarray:
+    """values as a float32 or float64 array: float32 maps (GCTN's) stay float32, since
+    converting them to float64 is exact and keeps their order, so their maxima, argmaxima
+    and comparisons are those of the float64 copy, for the cost of none."""
+    array = np.asarray(values)
+    return array if array.dtype in (np.float32, np.float64) else array.astype(np.float64)
+
+
 def _check_maps(q_pick: np.ndarray, q_place: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    q_pick = np.asarray(q_pick, dtype=np.float64)
-    q_place = np.asarray(q_place, dtype=np.float64)
+    q_pick = _as_float(q_pick)
+    q_place = _as_float(q_place)
     if q_pick.ndim != 2 or q_pick.size == 0:
         raise ValueError(f'q_pick must be a non-empty (H, W) map, got shape {q_pick.shape}')
     if q_place.ndim != 3 or q_place.shape[:2] != q_pick.shape or q_place.shape[2] < 1:
@@ -154,7 +162,7 @@ def _check_maps(q_pick: np.ndarray, q_place: np.ndarray) -> Tuple[np.ndarray, np
             raise ValueError(f'{name} holds non-finite values')
         if values.min() < 0.0:
             raise ValueError(f'{name} must be non-negative (probabilities), got minimum '
-                             f'{values.min()}')
+                             f'{float(values.min())}')
     if q_place.max() <= 0.0:
         raise ValueError('q_place is zero everywhere: no place action has any value')
     return q_pick, q_place
@@ -180,10 +188,10 @@ def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: floa
                             refine_rotation=refine_rotation)
     q_pick, q_place = _check_maps(q_pick, q_place)
     pick_px = _argmax_pixel(q_pick)
-    best_value = q_place.max(axis=2)  # (H, W): Q~
+    best_value = q_place.max(axis=2).astype(np.float64)  # (H, W): Q~
     best_rotation = q_place.argmax(axis=2)  # (H, W): theta~
     flat_values = best_value.ravel()
-    kept = np.flatnonzero(flat_values > config.alpha * q_place.max())
+    kept = np.flatnonzero(flat_values > config.alpha * float(q_place.max()))
     # Best first; ties go to the lower flat index (stable sort), so the order is fixed.
     kept = kept[np.argsort(-flat_values[kept], kind='stable')][:config.top_n]
     if len(kept) <= config.k:
