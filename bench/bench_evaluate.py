@@ -4,6 +4,7 @@
         [--policies gctn tvf-small tvf-large] [--tasks all] [--episodes 20] [--seed 0]
         [--output-dir bench/results] [--stem evaluation] [--execution carry]
         [--beam-width N] [--gamma G] [--overshoot-penalty P] [--[no-]goal-places]
+        [--[no-]align-to-goal]
     .venv/bin/python bench/bench_evaluate.py --merge runs/a/evaluation.json runs/b/evaluation.json
 
 Runs tvf-evaluate's loop (`evaluate_policy`) once per policy on the same test seeds and
@@ -23,6 +24,7 @@ import time
 from tqdm import tqdm
 
 from tvf_planner.learning.train import git_commit
+from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
 from tvf_planner.search.policies import POLICY_NAMES, TvfPolicy
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.tools.cli import read_json, refuse
@@ -63,6 +65,10 @@ def main(argv=None) -> int:
         how = {'action': argparse.BooleanOptionalAction} if kind is bool else {'type': kind}
         parser.add_argument('--' + field_name.replace('_', '-'), default=None, **how,
                             help=f"TVF search: {what} (default: the variant's)")
+    parser.add_argument('--align-to-goal', action=argparse.BooleanOptionalAction,
+                        default=ALIGN_TO_GOAL,
+                        help="align each action to the maps' blocks (search.goal_alignment; "
+                             'on by default)')
     parser.add_argument('--execution', choices=EXECUTIONS, default='carry',
                         help="how actions run (tvf-evaluate --execution): 'carry' or 'arm'")
     parser.add_argument('--merge', type=Path, nargs='+', default=None,
@@ -83,12 +89,14 @@ def main(argv=None) -> int:
     except ValueError as error:
         return refuse(error)
     started = time.monotonic()
+    code_commit = git_commit()  # the code this process runs, whatever lands meanwhile
     results = {}
     with SimWorld(with_robot=args.execution == 'arm') as world, tqdm(
             total=len(args.policies) * len(specs) * args.episodes, unit='episode',
             file=sys.stderr) as progress:
         for name in args.policies:
-            policy = load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf)
+            policy = load_sim_policy(name, world, gctn_path=args.gctn, vf_path=args.vf,
+                                     align_to_goal=args.align_to_goal)
             changes = {key: getattr(args, key) for key in SEARCH_OPTIONS
                        if getattr(args, key) is not None}
             if changes and isinstance(policy, TvfPolicy):
@@ -98,7 +106,8 @@ def main(argv=None) -> int:
                                             base_seed=args.seed, progress=progress,
                                             execution=args.execution)
             results[name]['checkpoints'] = {'gctn': str(args.gctn), 'vf': str(args.vf)}
-            results[name]['code_commit'] = git_commit()
+            results[name]['code_commit'] = code_commit
+            results[name]['align_to_goal'] = args.align_to_goal
             if isinstance(policy, TvfPolicy):
                 results[name]['search_config'] = dataclasses.asdict(policy.config)
             elif hasattr(policy, 'refine_rotation'):

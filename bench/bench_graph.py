@@ -508,6 +508,7 @@ def main(argv=None) -> int:
     except ValueError as error:
         return refuse(error)
     started = time.monotonic()
+    code_commit = git_commit()  # the code this run starts, whatever lands meanwhile
     variant = TVF_VARIANTS.get(args.policy)
     print(f'bench_graph: policy {args.policy}{f" (K, depth = {variant})" if variant else ""}, '
           f'{len(specs)} task(s) x {args.episodes} episode(s), base seed {args.seed}',
@@ -515,7 +516,7 @@ def main(argv=None) -> int:
     evaluated = reference if reference is not None else run_reference(args, specs)
     payload: Dict[str, Any] = {
         'policy': args.policy, 'tasks': [spec.name for spec in specs],
-        'episodes_per_task': args.episodes, 'base_seed': args.seed, 'code_commit': git_commit(),
+        'episodes_per_task': args.episodes, 'base_seed': args.seed, 'code_commit': code_commit,
         'tvf_evaluate_execution': args.execution,
         'tvf_evaluate_from': 'this run' if args.reference is None else str(args.reference),
         'checkpoints': {'gctn': str(args.gctn.resolve()), 'vf': str(args.vf.resolve())},

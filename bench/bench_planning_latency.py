@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_planning_latency.py [--gctn models/gctn.pt --vf models/vf.pt]
         [--tasks tower row stair-3 pyramid] [--episodes 2] [--min-steps 20]
         [--max-states N] [--threads 1 2] [--beam-widths 3] [--without-overshoot]
-        [--without-goal-places]
+        [--without-goal-places] [--without-alignment]
         [--output bench/results/planning_latency.json]
 
 The states are the observations of oracle rollouts of the test seeds, each with its
@@ -189,6 +189,9 @@ def main(argv=None) -> int:
     parser.add_argument('--without-goal-places', action='store_true',
                         help='also time TVF-Large without its goal places '
                              "('tvf-large-no-goal-places', SearchConfig.goal_places False)")
+    parser.add_argument('--without-alignment', action='store_true',
+                        help='also time each learned policy without the alignment of its '
+                             "action to the maps ('<name>-no-alignment', align_to_goal False)")
     parser.add_argument('--output', type=Path,
                         default=Path('bench/results/planning_latency.json'))
     args = parser.parse_args(argv)
@@ -218,6 +221,10 @@ def main(argv=None) -> int:
             twin = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
             twin.config = dataclasses.replace(twin.config, goal_places=False)
             policies['tvf-large-no-goal-places'] = twin
+        if args.without_alignment:
+            policies.update({f'{name}-no-alignment': load_sim_policy(
+                name, world, gctn_path=args.gctn, vf_path=args.vf, align_to_goal=False)
+                for name in POLICIES})
         states = collect_states(world, args.tasks, args.episodes)
     if args.max_states is not None and len(states) > args.max_states > 0:
         stride = len(states) / args.max_states

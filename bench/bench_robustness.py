@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_robustness.py [--policies tvf-small tvf-large]
         [--rows clean d4xx_combined] [--tasks unseen] [--episodes 10] [--seed 0]
-        [--output bench/results/robustness.json]
+        [--[no-]align-to-goal] [--output bench/results/robustness.json]
 
 Each row is a sensor model profile of tvf_sim_bridge/config/sensor_model.yaml ('clean' =
 exact images); the perception is what SimWorld.observe() runs (the robust fusion of
@@ -36,6 +36,7 @@ from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
 from tvf_perception.temporal_filter import load_temporal_filter
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.learning.train import git_commit
+from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
 from tvf_sim_bridge.oracle_policy import load_sim_policy
 from tvf_sim_bridge.scene import scene_rng
 from tvf_sim_bridge.sensor_model import load_sensor_model_config, sensor_model_profiles
@@ -190,6 +191,10 @@ def main(argv=None) -> int:
                              "(SimWorld.refine_calibration); rows keyed 'ROW (refined)'")
     parser.add_argument('--exact-fusion', action='store_true',
                         help='fuse with the exact max-height fusion instead of the robust one')
+    parser.add_argument('--align-to-goal', action=argparse.BooleanOptionalAction,
+                        default=ALIGN_TO_GOAL,
+                        help="align each action to the maps' blocks (search.goal_alignment, "
+                             "the default); rows without it keyed 'ROW (not aligned)'")
     parser.add_argument('--gctn', type=Path, default=DEFAULT_GCTN)
     parser.add_argument('--vf', type=Path, default=DEFAULT_VF)
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
@@ -224,7 +229,7 @@ def main(argv=None) -> int:
                 with SimWorld(sensor_model=sensors[row], robust=robust) as world:
                     world.temporal = temporal
                     policy = load_sim_policy(policy_name, world, gctn_path=args.gctn,
-                                             vf_path=args.vf)
+                                             vf_path=args.vf, align_to_goal=args.align_to_goal)
                     refinement = _refine(world, specs[0], args.seed) \
                         if args.refine_calibration else None
                     progress.set_description(f'{policy_name} {row}')
@@ -237,7 +242,8 @@ def main(argv=None) -> int:
                     summary['calibration_refinement'] = refinement
                 key = row + (f' ({frames} frames)' if frames > 1 else '') \
                     + (' (refined)' if args.refine_calibration else '') \
-                    + (' (exact fusion)' if args.exact_fusion else '')
+                    + (' (exact fusion)' if args.exact_fusion else '') \
+                    + ('' if args.align_to_goal else ' (not aligned)')
                 store(args.output, policy_name, key, summary, command)
                 print(f'{policy_name} {key}: success {100 * summary["success_rate"]:.1f} %, '
                       f'progress {100 * summary["mean_progress"]:.1f} % '

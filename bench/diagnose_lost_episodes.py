@@ -1,7 +1,8 @@
 """Where the policies lose their episodes, and whether more steps would win them back.
 
     .venv/bin/python bench/diagnose_lost_episodes.py [--policy tvf-small] [--tasks unseen]
-        [--episodes 5] [--seed 1000] [--extra-steps-per-block 1] [--refine-rotation]
+        [--episodes 5] [--seed 1000] [--extra-steps-per-block 1] [--[no-]refine-rotation]
+        [--[no-]align-to-goal]
         [--output bench/results/lost_episodes_tvf-small.json]
 
 Runs the policy ROS-free (carry execution, as tvf-evaluate does by default) on `--episodes`
@@ -32,6 +33,7 @@ from tvf_perception.atomic_io import atomic_write_results
 from tvf_perception.workspace import XY_TOLERANCE_M, YAW_TOLERANCE_RAD, Z_TOLERANCE_M
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
 from tvf_planner.search.policies import NoActionError, POLICY_NAMES
 from tvf_planner.search.proposals import REFINE_ROTATION
 from tvf_sim_bridge.oracle_policy import load_sim_policy
@@ -161,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--refine-rotation', action=argparse.BooleanOptionalAction,
                         default=REFINE_ROTATION,
                         help="place at the sub-bin peak of GCTN's rotation values (default)")
+    parser.add_argument('--align-to-goal', action=argparse.BooleanOptionalAction,
+                        default=ALIGN_TO_GOAL,
+                        help="align each action to the maps' blocks (search.goal_alignment)")
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
     return parser
 
@@ -182,7 +187,8 @@ def main(argv=None) -> int:
             tqdm(total=len(specs) * args.episodes, unit='episode', file=sys.stderr) as bar:
         policy = load_sim_policy(args.policy, world, gctn_path=default_gctn_path(),
                                  vf_path=default_vf_path(),
-                                 refine_rotation=args.refine_rotation)
+                                 refine_rotation=args.refine_rotation,
+                                 align_to_goal=args.align_to_goal)
         for spec in specs:
             episodes, index = [], 0
             while len(episodes) < args.episodes:
@@ -198,6 +204,7 @@ def main(argv=None) -> int:
             everything += episodes
     payload = {'policy': args.policy, 'episodes_per_task': args.episodes, 'seed': args.seed,
                'extra_steps_per_block': args.extra_steps_per_block, 'execution': 'carry',
+               'align_to_goal': bool(args.align_to_goal),
                'refine_rotation': args.refine_rotation,
                'tasks': tasks, 'all': summary(everything)}
     text = markdown(payload)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Optional, Union
 
 from tvf_perception.observation import Observation
+from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
 from tvf_planner.search.policies import load_policy, NoActionError, PlanStep, Policy
 from tvf_planner.search.proposals import REFINE_ROTATION
 from tvf_sim_bridge.oracle import oracle_action
@@ -40,7 +41,8 @@ class OraclePolicy(Policy):
 def load_sim_policy(name: str, world: SimWorld, gctn_path: Optional[Union[str, Path]] = None,
                     vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
                     depth: Optional[int] = None,
-                    refine_rotation: bool = REFINE_ROTATION) -> Policy:
+                    refine_rotation: bool = REFINE_ROTATION,
+                    align_to_goal: bool = ALIGN_TO_GOAL) -> Policy:
     """A policy by name for an episode in `world`: the oracle, or a learned policy loaded
     from its checkpoints on the world's workspace grid."""
     if name == 'oracle':
@@ -48,4 +50,5 @@ def load_sim_policy(name: str, world: SimWorld, gctn_path: Optional[Union[str, P
             raise ValueError("policy 'oracle' takes no k or depth (only 'tvf' does)")
         return OraclePolicy(world)
     return load_policy(name, gctn_path=gctn_path, vf_path=vf_path, k=k, depth=depth,
-                       workspace=world.workspace, refine_rotation=refine_rotation)
+                       workspace=world.workspace, refine_rotation=refine_rotation,
+                       align_to_goal=align_to_goal)

@@ -14,6 +14,9 @@
     # true: place at the sub-bin peak of GCTN's rotation values; false: at the bin centre,
     # as the paper does (docs/results.md).
     refine_rotation: true
+    # true: pick at the centre of the block the map shows and set it on the goal's block
+    # and yaw there (search.goal_alignment); false: GCTN's pixel centres, as the paper does.
+    align_to_goal: true
     max_steps: 8
     # torch (and ONNX Runtime) threads for planning; 0: one per core.
     torch_threads: 1

@@ -309,6 +309,8 @@ def read_episode(path: Union[str, Path], workspace: Optional[Workspace] = None) 
         raise DatasetError(f'{path}: no such episode file') from error
     except DatasetError:
         raise
+    # What a damaged archive raises: zipfile's NotImplementedError for an unknown
+    # compression method, MemoryError for an array header that declares a huge shape.
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error,
             NotImplementedError, RuntimeError, MemoryError) as error:
         raise DatasetError(f'{path}: corrupt or truncated episode file '

@@ -73,6 +73,7 @@ from tvf_planner.runtime.plan_markers import (alternatives_of, clear_markers, Ma
 from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, LoopConfig, PLAN,
                                                planner_health, PlanningLoop, tip_heights,
                                                TipHeights, WAIT)
+from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
 from tvf_planner.search.policies import (load_policy, models_needed, NoActionError,
                                          POLICY_NAMES)
 from tvf_planner.search.proposals import REFINE_ROTATION
@@ -132,6 +133,7 @@ class PlannerParameters:
     k: int = 0
     depth: int = 0
     refine_rotation: bool = REFINE_ROTATION
+    align_to_goal: bool = ALIGN_TO_GOAL
     gctn_checkpoint: str = field(default_factory=lambda: str(default_gctn_path()))
     vf_checkpoint: str = field(default_factory=lambda: str(default_vf_path()))
     max_steps: int = 8
@@ -214,7 +216,8 @@ class PlannerNode(Node):
             return load_policy(params.policy, gctn_path=params.gctn_checkpoint,
                                vf_path=params.vf_checkpoint, k=params.k if tvf else None,
                                depth=params.depth if tvf else None, workspace=self.workspace,
-                               refine_rotation=params.refine_rotation)
+                               refine_rotation=params.refine_rotation,
+                               align_to_goal=params.align_to_goal)
         except FileNotFoundError as error:
             raise ValueError(str(error)) from error
 

@@ -5,9 +5,10 @@
 
 `PlanStep.action` is a world-frame `PickPlace` (pick yaw 0; the place yaw is the block's
 turn), `imagined_next` the predicted next observation (TVF only), `proposals` the actions
-the policy compared for this step (world frame, the chosen one among them; TVF: the
-depth-1 proposals of the search, GCTN: its one action) and `info` plain, JSON-ready details
-(pixels, values, model-call counts).
+the policy compared for this step (world frame, at pixel centres, the chosen one among
+them before its alignment; TVF: the depth-1 proposals of the search, GCTN: its one action)
+and `info` plain, JSON-ready details (pixels, values, model-call counts, what the
+alignment moved).
 
 - `GctnPolicy(gctn)`: GCTN alone, the argmax pick and place.
 - `TvfPolicy(gctn, foresight, k, depth)`: TVF, the foresight tree search (`tree_search.py`).
@@ -16,7 +17,10 @@ depth-1 proposals of the search, GCTN: its one action) and `info` plain, JSON-re
 'tvf-large' (K 3, depth 3) or 'tvf' (any K and depth). The scripted oracle reads the
 simulator's true poses, so it lives on the simulator side (`tvf_sim_bridge.oracle_policy`);
 the planner node reaches it through the sim bridge's oracle topic. Pixels become world poses
-only in `pixel_action_to_pick_place` (pixel centres, through the workspace).
+only in `pixel_action_to_pick_place` (pixel centres, through the workspace); the chosen one
+is then aligned to the blocks the maps show (`goal_alignment`; `align_to_goal`, on by
+default in make_policy and load_policy, off for a policy built directly without an
+`alignment`).
 """
 
 import abc
@@ -34,6 +38,8 @@ from tvf_planner.models.gctn import GCTN, GoalEncoding
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
 from tvf_planner.models.runtime import use_onnxruntime
 from tvf_planner.models.shipped import missing_model_message
+from tvf_planner.runtime.planning_loop import tip_heights
+from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL, align_to_goal, AlignmentConfig
 from tvf_planner.search.proposals import (argmax_action, ProposedAction, REFINE_ROTATION,
                                           rotation_bin_to_radians)
 from tvf_planner.search.tree_search import (ActionValueModel, ForesightModel, goal_conditioned,
@@ -192,11 +198,25 @@ def _check_grid(model: Any, workspace: Workspace, what: str) -> None:
 class _LearnedPolicy(Policy):
     """Shared input handling: observations on the workspace grid, normalised tensors."""
 
-    def __init__(self, gctn: Any, workspace: Optional[Workspace]):
+    def __init__(self, gctn: Any, workspace: Optional[Workspace],
+                 alignment: Optional[AlignmentConfig] = None):
         self.gctn = as_action_value_model(gctn)
         self.workspace = workspace if workspace is not None else load_workspace()
         _check_grid(self.gctn, self.workspace, 'GCTN')
         self.device = _model_device(self.gctn)
+        self.alignment = alignment
+
+    def _aligned(self, chosen: PickPlace, observation: Observation, goal: Observation,
+                 info: Dict[str, Any]) -> PickPlace:
+        """`chosen` aligned to the maps' blocks (goal_alignment) when `alignment` is set,
+        what changed recorded in info['alignment']."""
+        if self.alignment is None:
+            return chosen
+        surface = tip_heights(observation.height_m, chosen, self.workspace).place_surface_m
+        aligned, report = align_to_goal(chosen, observation, goal, self.workspace, surface,
+                                        self.alignment)
+        info['alignment'] = report.as_info()
+        return aligned
 
     def reset(self) -> None:
         reset = getattr(self.gctn, 'reset', None)
@@ -222,8 +242,9 @@ class GctnPolicy(_LearnedPolicy):
     name = 'gctn'
 
     def __init__(self, gctn: ActionValueModel, workspace: Optional[Workspace] = None,
-                 refine_rotation: bool = REFINE_ROTATION):
-        super().__init__(gctn, workspace)
+                 refine_rotation: bool = REFINE_ROTATION,
+                 alignment: Optional[AlignmentConfig] = None):
+        super().__init__(gctn, workspace, alignment)
         self.refine_rotation = bool(refine_rotation)
 
     def select_action(self, observation: Observation, goal: Observation) -> PlanStep:
@@ -234,10 +255,9 @@ class GctnPolicy(_LearnedPolicy):
         q_place = q_place[0].detach().cpu().numpy()  # (H, W, R)
         action = argmax_action(q_pick, q_place, refine_rotation=self.refine_rotation)
         chosen = pixel_action_to_pick_place(action, q_place.shape[-1], self.workspace)
-        return PlanStep(
-            action=chosen, imagined_next=None,
-            info={**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0},
-            proposals=(chosen,))
+        info = {**_action_info(action), 'gctn_evaluations': 1, 'vf_evaluations': 0}
+        return PlanStep(action=self._aligned(chosen, observation, goal, info),
+                        imagined_next=None, info=info, proposals=(chosen,))
 
 
 class TvfPolicy(_LearnedPolicy):
@@ -248,8 +268,8 @@ class TvfPolicy(_LearnedPolicy):
 
     def __init__(self, gctn: ActionValueModel, foresight: ForesightModel, k: int, depth: int,
                  workspace: Optional[Workspace] = None, name: Optional[str] = None,
-                 **search_options):
-        super().__init__(gctn, workspace)
+                 alignment: Optional[AlignmentConfig] = None, **search_options):
+        super().__init__(gctn, workspace, alignment)
         self.foresight = as_foresight_model(foresight)
         _check_grid(self.foresight, self.workspace, 'foresight')
         self.config = SearchConfig(k=k, depth=depth, **search_options)
@@ -266,9 +286,10 @@ class TvfPolicy(_LearnedPolicy):
                 'nodes_expanded': result.nodes_expanded,
                 'gctn_evaluations': result.gctn_evaluations,
                 'vf_evaluations': result.vf_evaluations}
+        chosen = pixel_action_to_pick_place(result.action, result.num_rotations,
+                                            self.workspace)
         return PlanStep(
-            action=pixel_action_to_pick_place(result.action, result.num_rotations,
-                                              self.workspace),
+            action=self._aligned(chosen, observation, goal, info),
             imagined_next=tensor_to_observation(result.imagined_next), info=info,
             proposals=tuple(pixel_action_to_pick_place(a, result.num_rotations, self.workspace)
                             for a in result.root_proposals))
@@ -276,13 +297,16 @@ class TvfPolicy(_LearnedPolicy):
 
 def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[int] = None,
                 depth: Optional[int] = None, workspace: Optional[Workspace] = None,
-                refine_rotation: bool = REFINE_ROTATION) -> Policy:
+                refine_rotation: bool = REFINE_ROTATION,
+                align_to_goal: bool = ALIGN_TO_GOAL) -> Policy:
     """A policy by name (POLICY_NAMES) from models already in memory.
 
     'gctn' needs `gctn`; 'tvf-small' / 'tvf-large' need both models
     and take K and depth from TVF_VARIANTS (other search options from TVF_VARIANT_OPTIONS);
     'tvf' needs both models and `k` and `depth`. `refine_rotation`: the executed place yaw
-    adds the sub-bin peak of GCTN's rotation values (proposals.rotation_offset).
+    adds the sub-bin peak of GCTN's rotation values (proposals.rotation_offset);
+    `align_to_goal`: the chosen action is aligned to the blocks the maps show
+    (goal_alignment).
     """
     if name not in POLICY_NAMES:
         raise ValueError(f'unknown policy {name!r}; expected one of {list(POLICY_NAMES)}')
@@ -294,17 +318,19 @@ def make_policy(name: str, gctn: Any = None, foresight: Any = None, k: Optional[
                          'topic of the sim bridge instead)')
     if gctn is None:
         raise ValueError(f'policy {name!r} needs a GCTN model')
+    alignment = AlignmentConfig() if align_to_goal else None
     if name == 'gctn':
-        return GctnPolicy(gctn, workspace, refine_rotation=refine_rotation)
+        return GctnPolicy(gctn, workspace, refine_rotation=refine_rotation, alignment=alignment)
     if foresight is None:
         raise ValueError(f'policy {name!r} needs a foresight model')
     if name in TVF_VARIANTS:
         k, depth = TVF_VARIANTS[name]
-        return TvfPolicy(gctn, foresight, k, depth, workspace, name=name,
+        return TvfPolicy(gctn, foresight, k, depth, workspace, name=name, alignment=alignment,
                          refine_rotation=refine_rotation, **TVF_VARIANT_OPTIONS.get(name, {}))
     if k is None or depth is None:
         raise ValueError("policy 'tvf' needs both k and depth")
-    return TvfPolicy(gctn, foresight, k, depth, workspace, refine_rotation=refine_rotation)
+    return TvfPolicy(gctn, foresight, k, depth, workspace, alignment=alignment,
+                     refine_rotation=refine_rotation)
 
 
 RUNTIMES = ('onnxruntime', 'torch')
@@ -318,12 +344,15 @@ def models_needed(name: str) -> Tuple[str, ...]:
 def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
                 vf_path: Optional[Union[str, Path]] = None, k: Optional[int] = None,
                 depth: Optional[int] = None, workspace: Optional[Workspace] = None,
-                runtime: str = 'onnxruntime', refine_rotation: bool = REFINE_ROTATION) -> Policy:
+                runtime: str = 'onnxruntime', refine_rotation: bool = REFINE_ROTATION,
+                align_to_goal: bool = ALIGN_TO_GOAL) -> Policy:
     """`make_policy` with the models it needs loaded from checkpoint files (CPU).
 
     runtime: 'onnxruntime' (the default, chosen by measurement: models.runtime) runs the
     models' trunks through ONNX Runtime, falling back to torch where it is not installed;
-    'torch' keeps torch's kernels. The decisions are the same either way.
+    'torch' keeps torch's kernels. 'onnxruntime' also computes the foresight model's
+    output on the pick and place squares only (VisualForesight.windowed_inference). The
+    decisions are the same either way.
     FileNotFoundError names a missing checkpoint; ValueError (models.checkpoint's
     CheckpointError) a corrupt one, or one of the wrong model kind or grid.
     """
@@ -346,5 +375,8 @@ def load_policy(name: str, gctn_path: Optional[Union[str, Path]] = None,
     if runtime == 'onnxruntime':
         for model in models.values():
             use_onnxruntime(model)
+            if isinstance(model, VisualForesight):
+                model.windowed_inference = True
     return make_policy(name, gctn=models.get('gctn'), foresight=models.get('vf'), k=k,
-                       depth=depth, workspace=workspace, refine_rotation=refine_rotation)
+                       depth=depth, workspace=workspace, refine_rotation=refine_rotation,
+                       align_to_goal=align_to_goal)

@@ -40,6 +40,7 @@ from tvf_perception.workspace import PickPlace, Workspace
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.runtime.planning_loop import tip_heights
+from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
 from tvf_planner.search.policies import NoActionError, Policy, POLICY_NAMES, TVF_VARIANTS
 from tvf_planner.search.proposals import REFINE_ROTATION
 from tvf_sim_bridge.arm_execution import SimulatedArmExecutor
@@ -425,6 +426,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="place at the sub-bin peak of GCTN's rotation values (the "
                              'default); --no-refine-rotation places at the bin centre, as the '
                              'paper does (proposals.rotation_offset)')
+    parser.add_argument('--align-to-goal', action=argparse.BooleanOptionalAction,
+                        default=ALIGN_TO_GOAL,
+                        help='align each action to the blocks the maps show (the default); '
+                             "--no-align-to-goal keeps GCTN's pixel centres and rotation, as "
+                             'the paper does (search.goal_alignment)')
     add_sensor_model_arguments(parser)
     return parser
 
@@ -461,7 +467,8 @@ def main(argv=None) -> int:
         try:
             policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf,
                                      k=args.k, depth=args.depth,
-                                     refine_rotation=args.refine_rotation)
+                                     refine_rotation=args.refine_rotation,
+                                     align_to_goal=args.align_to_goal)
         except (FileNotFoundError, ValueError) as error:
             return refuse(' '.join(str(error).split()))
         pictures = args.output / 'pictures' if args.pictures else None
@@ -471,6 +478,7 @@ def main(argv=None) -> int:
                                       pictures_dir=pictures, progress=progress,
                                       execution=args.execution)
     results['refine_rotation'] = bool(args.refine_rotation)
+    results['align_to_goal'] = bool(args.align_to_goal)
     results['checkpoints'] = {'gctn': str(args.gctn) if args.policy != 'oracle' else None,
                               'vf': str(args.vf) if args.policy.startswith('tvf') else None}
     json_path, md_path = write_results(args.output, {args.policy: results})
