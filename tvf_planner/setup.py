@@ -36,7 +36,7 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.py')),
         ('share/' + package_name + '/models', shipped_models()),
     ],
-    install_requires=['numpy', 'pyyaml', 'torch', 'scikit-learn', 'tqdm',
+    install_requires=['numpy', 'pyyaml', 'scipy', 'torch', 'tqdm',
                       'tvf_perception', 'tvf_executor'],
     zip_safe=True,
     maintainer='TVF-ROS developers',

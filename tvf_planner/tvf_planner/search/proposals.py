@@ -7,7 +7,8 @@ TVF instead proposes K place actions, one per mode of Q_place:
 1. Q~(u, v) = max over rotations of Q_place, and theta~(u, v) its argmax bin;
 2. keep the pixels with Q~ > alpha * max(Q_place);
 3. keep the top N of those by Q~;
-4. K-means (on the pixel coordinates) splits them into K clusters;
+4. K-means (on the pixel coordinates; `clustering.kmeans_labels`) splits them into K
+   clusters;
 5. each cluster's best pixel under Q~, with its best rotation theta~, is one place
    proposal, paired with the single argmax pick.
 
@@ -27,30 +28,16 @@ Rotation bin r of R means the block turns by 2 pi r / R between pick and place
 from dataclasses import dataclass
 import math
 from typing import List, Tuple
-import warnings
 
 import numpy as np
-from sklearn.cluster import KMeans
-from sklearn.exceptions import ConvergenceWarning
-from threadpoolctl import ThreadpoolController
 
 from tvf_perception.validation import require_positive_int
 from tvf_perception.workspace import wrap_angle
+from tvf_planner.search.clustering import kmeans_labels
 
-# K-means restarts: fixed, with a fixed random_state, so one input gives one answer.
-KMEANS_N_INIT = 10
 # The executed place yaw adds the sub-bin peak of GCTN's rotation values (rotation_offset):
 # the default of every policy, chosen on validation seeds (docs/results.md).
 REFINE_ROTATION = True
-_THREADPOOLS: List[ThreadpoolController] = []
-
-
-def _threadpools() -> ThreadpoolController:
-    """The process's thread pools, found once: finding them scans every loaded library,
-    which cost a quarter of a proposal's time when done on each call."""
-    if not _THREADPOOLS:
-        _THREADPOOLS.append(ThreadpoolController())
-    return _THREADPOOLS[0]
 
 
 @dataclass(frozen=True)
@@ -60,7 +47,8 @@ class ProposalConfig:
     k: number of clusters, i.e. place proposals per node (K; TVF-Small 2, TVF-Large 3).
     alpha: keep place pixels whose value exceeds alpha * the map's maximum, in (0, 1).
     top_n: at most this many of the kept pixels (the best ones) are clustered (N).
-    rng_seed: K-means random_state, so that proposals are deterministic.
+    rng_seed: the K-means seed (clustering.kmeans_labels), so that proposals are
+        deterministic.
     min_separation_px: a cluster's place pixel closer than this (Euclidean, pixels) to a
         better proposal's is dropped (step 6); 0, the default, keeps every cluster.
     refine_rotation: each proposal carries the sub-bin peak of its rotation
@@ -199,13 +187,8 @@ def propose_actions(q_pick: np.ndarray, q_place: np.ndarray, k: int, alpha: floa
     else:
         rows, cols = np.unravel_index(kept, best_value.shape)
         points = np.stack([rows, cols], axis=1).astype(np.float64)  # (N, 2)
-        # One thread: on 100 points OpenMP start-up, and contention with torch's threads,
-        # cost ten times the clustering itself.
-        with warnings.catch_warnings(), _threadpools().limit(limits=1):
-            # Duplicate-free points can still collapse into fewer clusters than asked for.
-            warnings.simplefilter('ignore', ConvergenceWarning)
-            labels = KMeans(n_clusters=config.k, n_init=KMEANS_N_INIT,
-                            random_state=config.rng_seed).fit_predict(points)
+        # Ten k-means++ restarts from a fixed seed, so one input gives one answer.
+        labels = kmeans_labels(points, config.k, seed=config.rng_seed)
         # `kept` is sorted best first, so a cluster's first member is its best pixel.
         _, first_members = np.unique(labels, return_index=True)
         chosen = kept[np.sort(first_members)]
