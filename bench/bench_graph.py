@@ -388,7 +388,7 @@ def run_graph(args, specs: Sequence[TaskSpec], evaluated: Mapping[str, Any],
     demo_args = argparse.Namespace(policy=args.policy, gctn=args.gctn, vf=args.vf,
                                    task=first.name, seed=seeds[first.name][0])
     limits = protocol_limits(args.protocols[0], first.num_blocks)
-    specs_of_graph = _child_specs(demo_args, *limits)
+    specs_of_graph = _child_specs(demo_args, limits)
     domain_id, env = ros_environment(None)
     log_dir = args.log_dir
     print(f'graph: ROS_DOMAIN_ID={domain_id}; logs in {log_dir}', flush=True)
@@ -402,13 +402,13 @@ def run_graph(args, specs: Sequence[TaskSpec], evaluated: Mapping[str, Any],
                 done = results.setdefault(protocol, {})
                 wanted = protocol_limits(protocol, spec.num_blocks)
                 if wanted != limits:
-                    new = planner_spec(specs_of_graph, *wanted)
+                    new = planner_spec(specs_of_graph, wanted)
                     restart_child(children, planner_name, new, env, log_dir)
                     planner_name, limits = new.name, wanted
                     _planner_ready(driver)
-                    driver.say(f'planner restarted ({protocol}): at most {limits[0]} steps, '
-                               f'{limits[1] or limits[0]} that move something')
-                timeout_s = EPISODE_TIMEOUT_BASE_S + EPISODE_TIMEOUT_PER_BLOCK_S * limits[0]
+                    driver.say(f'planner restarted ({protocol}): {limits.describe()}')
+                timeout_s = EPISODE_TIMEOUT_BASE_S \
+                    + EPISODE_TIMEOUT_PER_BLOCK_S * limits.max_steps
                 episodes = []
                 for seed in seeds[spec.name]:
                     episodes.append(_graph_episode(driver, spec, seed, timeout_s))

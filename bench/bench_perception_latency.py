@@ -32,7 +32,7 @@ from typing import Any, Dict, List, Optional
 from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json
 from tvf_perception.frame_sync import NS_PER_S
 from tvf_sim_bridge.tools.demo import (_child_specs, DEFAULT_SEED, DEFAULT_TASK, DemoDriver,
-                                       ros_environment, running_graph)
+                                       ProtocolLimits, ros_environment, running_graph)
 from tvf_sim_bridge.tools.evaluate import timing_summary
 
 DEFAULT_OUTPUT = Path('bench/results/perception_latency.json')
@@ -65,7 +65,7 @@ def capture_stages(rendered_ns: Dict[int, int], map_arrivals: List[Any]) -> Dict
 def run_condition(condition: str, duration_s: float, log_dir: Path,
                   large_images: bool) -> Dict[str, Any]:
     args = argparse.Namespace(policy='oracle', task=DEFAULT_TASK, seed=DEFAULT_SEED)
-    specs = [spec for spec in _child_specs(args, 1)
+    specs = [spec for spec in _child_specs(args, ProtocolLimits(max_steps=1))
              if spec.name in ('sim_bridge', 'perception')]
     _, env = ros_environment(None, large_images)
     hog: Optional[subprocess.Popen] = None

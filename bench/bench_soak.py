@@ -285,20 +285,20 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, raise_on_sigterm)
     largest = max(specs, key=lambda spec: spec.num_blocks)
     limits = protocol_limits(args.protocol, largest.num_blocks)
-    timeout_s = EPISODE_TIMEOUT_BASE_S + EPISODE_TIMEOUT_PER_BLOCK_S * limits[0]
+    timeout_s = EPISODE_TIMEOUT_BASE_S + EPISODE_TIMEOUT_PER_BLOCK_S * limits.max_steps
     demo_args = argparse.Namespace(policy=args.policy, gctn=args.gctn, vf=args.vf,
                                    task=specs[0].name, seed=episode_seed('test', args.seed))
     domain_id, env = ros_environment(None)
     settings = {'policy': args.policy, 'tasks': [spec.name for spec in specs],
-                'protocol': args.protocol, 'seed': args.seed, 'max_steps': limits[0],
-                'max_moves': limits[1], 'episode_timeout_s': timeout_s,
+                'protocol': args.protocol, 'seed': args.seed, **limits.planner_parameters(),
+                'episode_timeout_s': timeout_s,
                 'load_average_start': os.getloadavg()[0]}
     print(f'bench_soak: {args.episodes} episodes of {settings["tasks"]}, policy '
           f'{args.policy}, ROS_DOMAIN_ID={domain_id}; logs in {args.log_dir}', flush=True)
     began = time.monotonic()
     episodes: List[Dict[str, Any]] = []
     restarted: List[str] = []
-    with running_graph(_child_specs(demo_args, *limits), env, args.log_dir) as driver:
+    with running_graph(_child_specs(demo_args, limits), env, args.log_dir) as driver:
         driver.say(f'graph up in {wait_for_graph(driver):.1f} s')
         pids = {child.name: child.process.pid for child in driver.children}
         watchers = {child.name: LogWatcher(child.log_path) for child in driver.children}

@@ -310,6 +310,35 @@ class ProposingPolicy:
         return PlanStep(self.PLANNED, imagined_next=goal, proposals=self.PROPOSALS)
 
 
+class PuttingBackPolicy:
+    """Picks the block at (0.5, 0) by its centre and sets it down 1 mm away, turned by a
+    quarter: what a policy does on a structure it sees as built."""
+
+    name = 'putting-back'
+    ACTION = PickPlace(Pose2D(0.5, 0.0, 0.0), Pose2D(0.501, 0.0, math.pi / 2))
+
+    def select_action(self, observation, goal):
+        return PlanStep(self.ACTION, imagined_next=goal, info={'alignment': {'pick': 'aligned'}})
+
+
+@pytest.mark.parametrize('finish_on_no_op', [True, False])
+def test_a_step_that_would_move_nothing_finishes_the_run_unless_told_to_send_it(
+        ros, workspace, finish_on_no_op):
+    graph = Graph(ros, workspace, policy='oracle', finish_on_no_op=finish_on_no_op)
+    graph.node.policy = PuttingBackPolicy()
+    graph.publish_map(blocks_map(workspace, GOAL))
+    assert graph.call(ros_interfaces.CAPTURE_GOAL_SERVICE).success
+    graph.executor('idle')
+    assert graph.call(ros_interfaces.START_SERVICE).success
+    graph.publish_map(blocks_map(workspace, START))
+    if finish_on_no_op:
+        assert graph.wait_status('finished') == 'finished: nothing left to move'
+        assert len(graph.commands) == 0 and graph.node.loop.steps == 0
+    else:
+        pick, place = graph.wait_command(1).poses
+        assert (place.position.x, place.position.y) == pytest.approx((0.501, 0.0))
+
+
 def test_markers_and_health_follow_the_run(ros, workspace):
     diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
     markers = ros.subscribe(MarkerArray, ros_interfaces.PLANNER_MARKERS_TOPIC,

@@ -10,8 +10,8 @@ from tvf_executor.status import ExecutorReport, stamp_text_to_ns
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
 from tvf_planner.runtime.planning_loop import (FINISH, goal_difference, goal_reached, GoalTest,
-                                               HeightConfig, LoopConfig, PLAN, PlanningLoop,
-                                               tip_heights, WAIT)
+                                               HeightConfig, LoopConfig, moves_nothing, PLAN,
+                                               PlanningLoop, tip_heights, WAIT)
 
 S = 1_000_000_000
 
@@ -194,6 +194,29 @@ def test_heights_reject_actions_off_the_grid_and_bad_maps(workspace):
 
 
 # --- the loop ------------------------------------------------------------------------------
+# --- an action that moves nothing ----------------------------------------------------------
+@pytest.mark.parametrize('shift_m, turn_deg, centred, nothing', [
+    (0.0, 0.0, True, True),
+    (0.002, 2.0, True, True),       # within 3 mm and 3 degrees
+    (0.002, 90.0, True, True),      # a quarter turn about the centre: the same cube
+    (0.002, -88.5, True, True),
+    (0.002, 90.0, False, False),    # about a point off the centre it moves the block
+    (0.004, 0.0, True, False),      # 4 mm is a move (a correction inside the tolerance)
+    (0.0, 5.0, True, False),
+    (0.0, 45.0, True, False),
+])
+def test_an_action_moves_nothing_when_its_block_lands_where_it_stands(shift_m, turn_deg,
+                                                                      centred, nothing):
+    pick = Pose2D(0.5, 0.1, 0.0)
+    place = Pose2D(0.5 + shift_m * 0.6, 0.1 + shift_m * 0.8, math.radians(turn_deg))
+    assert moves_nothing(PickPlace(pick, place), picked_at_centre=centred) is nothing
+
+
+def test_finish_on_no_op_must_be_a_bool():
+    with pytest.raises(ValueError, match='finish_on_no_op'):
+        LoopConfig(finish_on_no_op='yes')
+
+
 def test_stamp_text():
     assert stamp_text_to_ns('12.000000250') == 12 * S + 250
     assert stamp_text_to_ns('') is None

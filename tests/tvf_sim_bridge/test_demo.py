@@ -20,7 +20,7 @@ from tvf_perception.image_messages import array_to_image
 from tvf_planner.nodes.planner_node import PlannerNode
 from tvf_sim_bridge.tools.demo import (capture_goal, DemoDriver, DemoError, domain_in_use,
                                        FASTDDS_PROFILE_VARIABLE, protocol_limits,
-                                       ros_environment)
+                                       ProtocolLimits, ros_environment)
 
 pytestmark = pytest.mark.ros
 
@@ -120,9 +120,13 @@ def test_no_map_at_all_is_a_clear_error_within_the_planner_bound(graph):
 
 
 def test_the_protocols_step_limits():
-    assert protocol_limits('paper', 3) == (3, 0)
-    assert protocol_limits('product', 3) == (6, 3)
-    assert protocol_limits('product', 3, max_steps=5) == (5, 3)
+    # The paper's: one step per block, each sent; the product's: twice that, any kind of
+    # step, finishing on a step that would move nothing.
+    assert protocol_limits('paper', 3) == ProtocolLimits(3, 0, finish_on_no_op=False)
+    assert protocol_limits('product', 3) == ProtocolLimits(6, 0, finish_on_no_op=True)
+    assert protocol_limits('product', 3, max_steps=5).max_steps == 5
+    assert protocol_limits('product', 3).planner_parameters() == {
+        'max_steps': 6, 'max_moves': 0, 'finish_on_no_op': True}
     with pytest.raises(ValueError, match='protocol'):
         protocol_limits('fast', 3)
 

@@ -18,6 +18,11 @@
     # and yaw there (search.goal_alignment); false: GCTN's pixel centres, as the paper does.
     align_to_goal: true
     max_steps: 8
+    # 0: any number of the max_steps may move something (retries and corrections).
+    max_moves: 0
+    # true: a planned step that would set its block down where it stands is not sent and
+    # the run finishes ('finished: nothing left to move').
+    finish_on_no_op: true
     # torch (and ONNX Runtime) threads for planning; 0: one per core.
     torch_threads: 1
     # An observation older than this is not planned on (s).

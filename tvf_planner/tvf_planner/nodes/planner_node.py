@@ -23,15 +23,19 @@ planning_loop's: `max_steps` is the total step limit, retries included, and `max
 (0: none) limits the steps that moved something (not rejected, no missed grasp); after a
 missed grasp the planner plans again from a fresh observation; any other executor failure
 or rejection ends the run with 'error: step i: executor failed: <reason>' unless
-`replan_after_failure` is true. Planning runs on a worker thread, so the services stay
-responsive while TVF-Large thinks. The command goes out on `pick_place_topic` (command
-QoS) as geometry_msgs/PoseArray [pick, place] stamped now in the workspace frame: position
-x, y the SE(2) position, z the suction-tip height (pick: the block top; place: surface
-under the held block + block height + release clearance), orientation the yaw about z.
+`replan_after_failure` is true. With `finish_on_no_op` (the default) a planned action that
+would set its block down where it stands is not sent and the run finishes ('finished:
+nothing left to move'; planning_loop.moves_nothing). Planning runs on a worker thread, so
+the services stay responsive while TVF-Large thinks. The command goes out on
+`pick_place_topic` (command QoS) as geometry_msgs/PoseArray [pick, place] stamped now in
+the workspace frame: position x, y the SE(2) position, z the suction-tip height (pick: the
+block top; place: surface under the held block + block height + release clearance),
+orientation the yaw about z.
 The predicted next observation (TVF) goes out on the imagined topics with the command's
 stamp. std_msgs/String statuses on `status_topic` (latched): 'waiting for goal', 'goal
 captured', 'running step i', 'finished: goal reached', 'finished: step limit', 'finished:
-the oracle has nothing left to do', 'stopped', 'error: ...'.
+nothing left to move', 'finished: the oracle has nothing left to do', 'stopped', 'error:
+...'.
 
 Operator view: with each command, visualization_msgs/MarkerArray on `markers_topic`
 (latched; tvf_planner.runtime.plan_markers): the planned pick and place and the other
@@ -70,7 +74,8 @@ from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.nodes import commanding
 from tvf_planner.runtime.plan_markers import (alternatives_of, clear_markers, MarkedAction,
                                               plan_markers)
-from tvf_planner.runtime.planning_loop import (Decision, FINISH, GoalTest, LoopConfig, PLAN,
+from tvf_planner.runtime.planning_loop import (Decision, FINISH, FINISHED_NOTHING_TO_MOVE,
+                                               GoalTest, LoopConfig, moves_nothing, PLAN,
                                                planner_health, PlanningLoop, tip_heights,
                                                TipHeights, WAIT)
 from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
@@ -142,6 +147,7 @@ class PlannerParameters:
     command_ack_timeout_s: float = 5.0
     replan_after_failure: bool = False
     max_moves: int = 0
+    finish_on_no_op: bool = True
     oracle_timeout_s: float = 5.0
     decide_period_s: float = 0.05
     goal_xy_tolerance_m: float = 0.0
@@ -180,7 +186,7 @@ class PlannerNode(Node):
             LoopConfig(max_steps=params.max_steps,
                        command_ack_timeout_s=params.command_ack_timeout_s,
                        replan_after_failure=params.replan_after_failure,
-                       max_moves=params.max_moves),
+                       max_moves=params.max_moves, finish_on_no_op=params.finish_on_no_op),
             GoalTest.for_workspace(self.workspace, params.goal_xy_tolerance_m,
                                    max_pixels=params.goal_max_pixels))
         self.policy = self._load_policy(params)
@@ -408,6 +414,13 @@ class PlannerNode(Node):
                 command = self._oracle_command(decision.observation, last_outcome)
             else:
                 command = self._policy_command(decision.observation, goal)
+                if self.loop.config.finish_on_no_op and moves_nothing(
+                        command.action, picked_at_centre=command.info.get(
+                            'alignment', {}).get('pick') == 'aligned'):
+                    self.get_logger().info(commanding.describe_command(
+                        f'step {decision.step} not sent: it moves nothing', command.action,
+                        command.heights.pick_m, command.heights.place_m))
+                    command, finish_reason = None, FINISHED_NOTHING_TO_MOVE
         except NoActionError as error:
             command, finish_reason = None, FINISHED_ORACLE_DONE
             self.get_logger().info(f'no action: {error}')

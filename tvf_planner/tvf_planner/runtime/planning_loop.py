@@ -14,7 +14,10 @@ in flight) and answers `next_decision(now_ns)` with wait, plan or finish:
 6. `max_steps` commands sent, or `max_moves` of them moved something: finish, step
    limit;
 7. otherwise plan from that observation: after a missed grasp (or, with
-   replan_after_failure, any failure) that is the retry, from a fresh observation.
+   replan_after_failure, any failure) that is the retry, from a fresh observation. A
+   plan whose action would set its block down where it stands (`moves_nothing`) is not
+   sent when `LoopConfig.finish_on_no_op` is on: the scene would not change, so the next
+   plan would be the same one; the run finishes, nothing left to move.
 
 Every command sent is a step, whatever the executor makes of it (succeeded, failed or
 rejected), so `max_steps` is the total step limit retries included. A step moved
@@ -46,13 +49,35 @@ from tvf_executor.status import (DONE_STATES, ExecutorReport, NS_PER_S, REASON_N
 from tvf_perception.node_health import format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, NodeHealth
 from tvf_perception.observation import Observation
 from tvf_perception.validation import require_positive_int
-from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Workspace
+from tvf_perception.workspace import (BLOCK_SIZE_M, PickPlace, Workspace, wrap_angle,
+                                      yaw_error)
 
 
 # Decision kinds.
 WAIT = 'wait'
 PLAN = 'plan'
 FINISH = 'finish'
+
+FINISHED_NOTHING_TO_MOVE = 'finished: nothing left to move'
+# An action moves nothing when its block would land within these of where it stands: well
+# inside the success tolerance (1 cm, 15 degrees) and above the map's reading of a block
+# top (about 1 mm and 1 to 3 degrees, search.goal_alignment).
+NO_OP_SHIFT_M = 0.003
+NO_OP_TURN_RAD = math.radians(3.0)
+
+
+def moves_nothing(action: PickPlace, picked_at_centre: bool,
+                  max_shift_m: float = NO_OP_SHIFT_M,
+                  max_turn_rad: float = NO_OP_TURN_RAD) -> bool:
+    """Whether `action` would set the block it picks down where it stands: its place
+    within `max_shift_m` of its pick and its turn within `max_turn_rad` of no turn, or,
+    when the pick is the block's centre (`picked_at_centre`, as the goal alignment makes
+    it), of any quarter turn (a cube turned by a quarter about its centre looks the
+    same)."""
+    shift = math.hypot(action.place.x - action.pick.x, action.place.y - action.pick.y)
+    turn = float(yaw_error(action.place.yaw, action.pick.yaw)) if picked_at_centre \
+        else abs(float(wrap_angle(action.place.yaw - action.pick.yaw)))
+    return shift <= max_shift_m and turn <= max_turn_rad
 
 
 # --- goal test -----------------------------------------------------------------------------
@@ -250,18 +275,21 @@ class LoopConfig:
     executor may take to report anything about a command before the run stops with an
     error; replan_after_failure: plan again after any failed or rejected command (by
     default only after a missed grasp; any other failure ends the run); max_moves: at most
-    this many steps that moved something (module docstring; 0 = no such limit)."""
+    this many steps that moved something (module docstring; 0 = no such limit);
+    finish_on_no_op: finish instead of sending an action that moves nothing
+    (`moves_nothing`)."""
 
     max_steps: int = 8
     command_ack_timeout_s: float = 5.0
     replan_after_failure: bool = False
     max_moves: int = 0
+    finish_on_no_op: bool = True
 
     def __post_init__(self):
         require_positive_int('max_moves', self.max_moves, minimum=0)
-        if not isinstance(self.replan_after_failure, bool):
-            raise ValueError(f'replan_after_failure must be a bool, got '
-                             f'{self.replan_after_failure!r}')
+        for name in ('replan_after_failure', 'finish_on_no_op'):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f'{name} must be a bool, got {getattr(self, name)!r}')
         require_positive_int('max_steps', self.max_steps)
         if not (math.isfinite(self.command_ack_timeout_s) and self.command_ack_timeout_s > 0):
             raise ValueError(f'command_ack_timeout_s must be positive, got '

@@ -543,9 +543,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--seed', type=int, default=DEFAULT_SEED,
                         help='scene seed (odd seeds are test seeds)')
     parser.add_argument('--protocol', choices=PROTOCOLS, default='product',
-                        help="'paper': at most one step per block; 'product': one step that "
-                             'moves something per block, retries of steps that moved nothing '
-                             'up to --max-steps')
+                        help="'paper': at most one step per block; 'product': up to "
+                             '--max-steps steps, retries and further moves included, '
+                             'finishing when the next step would move nothing')
     parser.add_argument('--max-steps', type=int, default=None,
                         help='total step limit (default: the number of blocks for paper, '
                              'twice that for product)')
@@ -559,25 +559,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@dataclass(frozen=True)
+class ProtocolLimits:
+    """The planner's step limits under a protocol (planner_node's parameters of the same
+    names)."""
+
+    max_steps: int
+    max_moves: int = 0
+    finish_on_no_op: bool = False
+
+    def planner_parameters(self) -> Dict[str, object]:
+        return {'max_steps': self.max_steps, 'max_moves': self.max_moves,
+                'finish_on_no_op': self.finish_on_no_op}
+
+    def describe(self) -> str:
+        moves = f', {self.max_moves} that move something' if self.max_moves else ''
+        stop = ', finishing when the next step would move nothing' \
+            if self.finish_on_no_op else ''
+        return f'at most {self.max_steps} steps{moves}{stop}'
+
+
 def protocol_limits(protocol: str, num_blocks: int,
-                    max_steps: Optional[int] = None) -> Tuple[int, int]:
-    """The planner's (max_steps, max_moves) under a protocol: 'paper', at most one step
-    per block (every step counts, whatever it did); 'product', one step that moved
-    something per block, and steps that moved nothing (a missed grasp, a rejected command)
-    retried up to a total of `max_steps` (default twice the blocks)."""
+                    max_steps: Optional[int] = None) -> ProtocolLimits:
+    """The planner's limits under a protocol: 'paper', at most one step per block (every
+    step counts, whatever it did, and every planned step is sent); 'product' (the planner
+    node's defaults), up to `max_steps` steps (default twice the blocks) of any kind:
+    retries of steps that moved nothing (a missed grasp, a rejected command) and
+    further moves where the structure is not yet built, finishing early when the step
+    planned would move nothing."""
     if protocol == 'paper':
-        return (num_blocks if max_steps is None else max_steps), 0
+        return ProtocolLimits(num_blocks if max_steps is None else max_steps)
     if protocol == 'product':
-        return (2 * num_blocks if max_steps is None else max_steps), num_blocks
+        return ProtocolLimits(2 * num_blocks if max_steps is None else max_steps,
+                              finish_on_no_op=True)
     raise ValueError(f'protocol must be one of {PROTOCOLS}, got {protocol!r}')
 
 
-def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
+def _child_specs(args, limits: ProtocolLimits) -> List[ChildSpec]:
     executor = sim_executor_parameters()
     # Every node names the simulated arm's frames (fer_link0: sim_cameras.yaml's parent).
     robot = executor['robot']
-    planner = {'policy': args.policy, 'max_steps': max_steps, 'max_moves': max_moves,
-               'robot': robot}
+    planner = {'policy': args.policy, **limits.planner_parameters(), 'robot': robot}
     if args.policy != 'oracle':
         planner.update(gctn_checkpoint=str(args.gctn.resolve()),
                        vf_checkpoint=str(args.vf.resolve()))
@@ -595,15 +617,14 @@ def _child_specs(args, max_steps: int, max_moves: int = 0) -> List[ChildSpec]:
     ]
 
 
-def planner_spec(specs: Sequence[ChildSpec], max_steps: int, max_moves: int = 0
-                 ) -> ChildSpec:
-    """The planner of `specs` (from `_child_specs`) with other step limits; its log is
-    planner_<max_steps>steps[_<max_moves>moves].log (the node keeps its name)."""
+def planner_spec(specs: Sequence[ChildSpec], limits: ProtocolLimits) -> ChildSpec:
+    """The planner of `specs` (from `_child_specs`) with other limits; its log is
+    planner_<max_steps>steps[_<max_moves>moves][_noop].log (the node keeps its name)."""
     planner = next(spec for spec in specs if spec.name == 'planner')
-    suffix = f'_{max_moves}moves' if max_moves else ''
-    return replace(planner, name=f'planner_{max_steps}steps{suffix}',
-                   parameters=dict(planner.parameters, max_steps=max_steps,
-                                   max_moves=max_moves))
+    suffix = (f'_{limits.max_moves}moves' if limits.max_moves else '') \
+        + ('_noop' if limits.finish_on_no_op else '')
+    return replace(planner, name=f'planner_{limits.max_steps}steps{suffix}',
+                   parameters=dict(planner.parameters, **limits.planner_parameters()))
 
 
 def domain_in_use(domain_id: int, listen_s: float = DOMAIN_PROBE_S) -> bool:
@@ -688,9 +709,9 @@ def main(argv=None) -> int:
         spec = load_task(args.task)
         if args.seed < 0:
             raise ValueError(f'--seed must be >= 0, got {args.seed}')
-        max_steps, max_moves = protocol_limits(args.protocol, spec.num_blocks, args.max_steps)
-        if max_steps < 1:
-            raise ValueError(f'--max-steps must be >= 1, got {max_steps}')
+        limits = protocol_limits(args.protocol, spec.num_blocks, args.max_steps)
+        if limits.max_steps < 1:
+            raise ValueError(f'--max-steps must be >= 1, got {limits.max_steps}')
         needed = {'oracle': (), 'gctn': (args.gctn,)}.get(args.policy, (args.gctn, args.vf))
         for path in needed:
             if not path.is_file():
@@ -703,13 +724,12 @@ def main(argv=None) -> int:
     domain_id, env = ros_environment(args.domain_id)
     args.output.mkdir(parents=True, exist_ok=True)
     print(f'tvf-demo: policy {args.policy}, task {args.task} ({spec.num_blocks} blocks, '
-          f'{spec.split}), seed {args.seed}, {args.protocol} protocol: at most {max_steps} '
-          f'steps{f", {max_moves} that move something" if max_moves else ""}; ROS_DOMAIN_ID='
-          f'{domain_id}; logs in {args.output / "logs"}', flush=True)
+          f'{spec.split}), seed {args.seed}, {args.protocol} protocol: {limits.describe()}; '
+          f'ROS_DOMAIN_ID={domain_id}; logs in {args.output / "logs"}', flush=True)
     previous_handler = signal.signal(signal.SIGTERM, raise_on_sigterm)
     code = 1
     try:
-        with running_graph(_child_specs(args, max_steps, max_moves), env,
+        with running_graph(_child_specs(args, limits), env,
                            args.output / 'logs') as driver:
             summary = run_demo(args, driver)
         built = bool(summary['evaluation'].get('success'))
