@@ -16,7 +16,9 @@ the tolerance that lost it.
 
 Summary: success with the paper's budget, success at the end of the extra steps, success
 at any step (what a perfect goal test would stop on), structures built and then broken by
-the extra steps, and the lost episodes by the first tolerance a placed block missed.
+the extra steps, success where the product protocol's planner would have stopped (before
+the first step that moves nothing, planning_loop.moves_nothing; recorded per step, never
+acted on), and the lost episodes by the first tolerance a placed block missed.
 Writes JSON and the same name with .md, atomically.
 """
 
@@ -33,6 +35,7 @@ from tvf_perception.atomic_io import atomic_write_results
 from tvf_perception.workspace import XY_TOLERANCE_M, YAW_TOLERANCE_RAD, Z_TOLERANCE_M
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
+from tvf_planner.runtime.planning_loop import moves_nothing, tip_heights
 from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL
 from tvf_planner.search.policies import NoActionError, POLICY_NAMES
 from tvf_planner.search.proposals import REFINE_ROTATION
@@ -80,10 +83,14 @@ def run_episode(policy, world: SimWorld, spec, seed: int, goal, steps: int) -> D
     for step in range(steps):
         before = world.block_poses()
         try:
-            plan = policy.select_action(world.observe().observation, goal)
+            observation = world.observe().observation
+            plan = policy.select_action(observation, goal)
         except NoActionError as error:
             records.append({'step': step, 'no_action': str(error)})
             break
+        pick_top = tip_heights(observation.height_m, plan.action, world.workspace).pick_m
+        no_op = moves_nothing(plan.action, pick_top, picked_at_centre=plan.info.get(
+            'alignment', {}).get('pick') == 'aligned')
         world.pick_and_place(plan.action)
         after = world.block_poses()
         moved = int(np.argmax(np.linalg.norm(after[:, :3] - before[:, :3], axis=1)))
@@ -93,14 +100,20 @@ def run_episode(policy, world: SimWorld, spec, seed: int, goal, steps: int) -> D
                         'missed': missed_tolerance(error),
                         'rotation_deg': math.degrees(plan.action.place.yaw
                                                      - plan.action.pick.yaw),
-                        'success': bool(score.success), 'progress': float(score.progress)})
+                        'success': bool(score.success), 'progress': float(score.progress),
+                        'moves_nothing': no_op})
     successes = [r.get('success', False) for r in records]
     first = next((i + 1 for i, s in enumerate(successes) if s), None)
+    # The product protocol's planner would not send the first step that moves nothing:
+    # its outcome is the state before that step.
+    stop = next((i for i, r in enumerate(records) if r.get('moves_nothing')), len(records))
     return {'seed': seed, 'num_blocks': spec.num_blocks, 'steps': records,
             'first_success_step': first,
             'paper_success': first is not None and first <= spec.num_blocks,
             'final_success': bool(successes[-1]) if successes else False,
-            'broken_after_built': first is not None and not all(successes[first - 1:])}
+            'broken_after_built': first is not None and not all(successes[first - 1:]),
+            'no_op_stop_step': stop if stop < len(records) else None,
+            'no_op_stop_success': bool(successes[stop - 1]) if stop > 0 else False}
 
 
 def summary(episodes: List[Dict[str, Any]]) -> Dict[str, Any]:
@@ -115,6 +128,9 @@ def summary(episodes: List[Dict[str, Any]]) -> Dict[str, Any]:
     return {'episodes': len(episodes),
             'paper_success_rate': float(np.mean([e['paper_success'] for e in episodes])),
             'final_success_rate': float(np.mean([e['final_success'] for e in episodes])),
+            'no_op_stop_success_rate': float(np.mean([e['no_op_stop_success']
+                                                      for e in episodes])),
+            'no_op_stops': sum(e['no_op_stop_step'] is not None for e in episodes),
             'any_step_success_rate': float(np.mean([e['first_success_step'] is not None
                                                     for e in episodes])),
             'broken_after_built': sum(e['broken_after_built'] for e in episodes),
@@ -133,13 +149,15 @@ def markdown(payload: Dict[str, Any]) -> str:
              '', f'{payload["episodes_per_task"]} seeds per task from base {payload["seed"]} '
              '(validation), carry execution; never stopped early.', '',
              '| task | paper % | after extra steps % | at any step % | built then broken | '
-             'lost by (first missed tolerance) |', '|---|---:|---:|---:|---:|---|']
+             'stopped on a no-op % (stops) | lost by (first missed tolerance) |',
+             '|---|---:|---:|---:|---:|---:|---|']
     for name, row in list(payload['tasks'].items()) + [('**all**', payload['all'])]:
         lost_by = sorted(row['lost_by_first_missed_tolerance'].items())
         causes = ', '.join(f'{cause} {count}' for cause, count in lost_by) or '-'
         lines.append(f'| {name} | {100 * row["paper_success_rate"]:.1f} | '
                      f'{100 * row["final_success_rate"]:.1f} | '
                      f'{100 * row["any_step_success_rate"]:.1f} | {row["broken_after_built"]} '
+                     f'| {100 * row["no_op_stop_success_rate"]:.1f} ({row["no_op_stops"]}) '
                      f'| {causes} |')
     yaw = payload['all']['yaw_error_deg']
     if yaw['placements']:

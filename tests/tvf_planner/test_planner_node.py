@@ -310,22 +310,30 @@ class ProposingPolicy:
         return PlanStep(self.PLANNED, imagined_next=goal, proposals=self.PROPOSALS)
 
 
-class PuttingBackPolicy:
-    """Picks the block at (0.5, 0) by its centre and sets it down 1 mm away, turned by a
-    quarter: what a policy does on a structure it sees as built."""
+class FixedPolicy:
+    """Answers one action, its pick reported as aligned to a block's centre."""
 
-    name = 'putting-back'
-    ACTION = PickPlace(Pose2D(0.5, 0.0, 0.0), Pose2D(0.501, 0.0, math.pi / 2))
+    name = 'fixed'
+
+    def __init__(self, action: PickPlace):
+        self.action = action
 
     def select_action(self, observation, goal):
-        return PlanStep(self.ACTION, imagined_next=goal, info={'alignment': {'pick': 'aligned'}})
+        return PlanStep(self.action, imagined_next=goal, info={'alignment': {'pick': 'aligned'}})
 
 
-@pytest.mark.parametrize('finish_on_no_op', [True, False])
+# Picking the block at (0.5, 0) by its centre and setting it down 1 mm away turned by a
+# quarter, and picking at the bare table: what a policy does on a structure it sees built.
+PUT_BACK = PickPlace(Pose2D(0.5, 0.0, 0.0), Pose2D(0.501, 0.0, math.pi / 2))
+BARE_TABLE = PickPlace(Pose2D(0.7, 0.2, 0.0), Pose2D(0.45, 0.0, 0.3))
+
+
+@pytest.mark.parametrize('action, finish_on_no_op', [(PUT_BACK, True), (BARE_TABLE, True),
+                                                     (PUT_BACK, False)])
 def test_a_step_that_would_move_nothing_finishes_the_run_unless_told_to_send_it(
-        ros, workspace, finish_on_no_op):
+        ros, workspace, action, finish_on_no_op):
     graph = Graph(ros, workspace, policy='oracle', finish_on_no_op=finish_on_no_op)
-    graph.node.policy = PuttingBackPolicy()
+    graph.node.policy = FixedPolicy(action)
     graph.publish_map(blocks_map(workspace, GOAL))
     assert graph.call(ros_interfaces.CAPTURE_GOAL_SERVICE).success
     graph.executor('idle')

@@ -209,7 +209,11 @@ def test_an_action_moves_nothing_when_its_block_lands_where_it_stands(shift_m, t
                                                                       centred, nothing):
     pick = Pose2D(0.5, 0.1, 0.0)
     place = Pose2D(0.5 + shift_m * 0.6, 0.1 + shift_m * 0.8, math.radians(turn_deg))
-    assert moves_nothing(PickPlace(pick, place), picked_at_centre=centred) is nothing
+    action = PickPlace(pick, place)
+    assert moves_nothing(action, BLOCK_SIZE_M, picked_at_centre=centred) is nothing
+    # Nothing under the pick (the bare table, or less than half a block): nothing to move.
+    assert moves_nothing(action, 0.0, picked_at_centre=centred)
+    assert moves_nothing(action, 0.45 * BLOCK_SIZE_M, picked_at_centre=centred)
 
 
 def test_finish_on_no_op_must_be_a_bool():

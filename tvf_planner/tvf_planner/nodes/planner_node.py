@@ -24,8 +24,9 @@ planning_loop's: `max_steps` is the total step limit, retries included, and `max
 missed grasp the planner plans again from a fresh observation; any other executor failure
 or rejection ends the run with 'error: step i: executor failed: <reason>' unless
 `replan_after_failure` is true. With `finish_on_no_op` (the default) a planned action that
-would set its block down where it stands is not sent and the run finishes ('finished:
-nothing left to move'; planning_loop.moves_nothing). Planning runs on a worker thread, so
+would leave the scene as it is (no block under its pick, or its block set down where it
+stands) is not sent and the run finishes ('finished: nothing left to move';
+planning_loop.moves_nothing). Planning runs on a worker thread, so
 the services stay responsive while TVF-Large thinks. The command goes out on
 `pick_place_topic` (command QoS) as geometry_msgs/PoseArray [pick, place] stamped now in
 the workspace frame: position x, y the SE(2) position, z the suction-tip height (pick: the
@@ -415,8 +416,8 @@ class PlannerNode(Node):
             else:
                 command = self._policy_command(decision.observation, goal)
                 if self.loop.config.finish_on_no_op and moves_nothing(
-                        command.action, picked_at_centre=command.info.get(
-                            'alignment', {}).get('pick') == 'aligned'):
+                        command.action, command.heights.pick_m, picked_at_centre=command.info
+                        .get('alignment', {}).get('pick') == 'aligned'):
                     self.get_logger().info(commanding.describe_command(
                         f'step {decision.step} not sent: it moves nothing', command.action,
                         command.heights.pick_m, command.heights.place_m))

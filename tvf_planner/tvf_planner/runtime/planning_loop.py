@@ -15,9 +15,10 @@ in flight) and answers `next_decision(now_ns)` with wait, plan or finish:
    limit;
 7. otherwise plan from that observation: after a missed grasp (or, with
    replan_after_failure, any failure) that is the retry, from a fresh observation. A
-   plan whose action would set its block down where it stands (`moves_nothing`) is not
-   sent when `LoopConfig.finish_on_no_op` is on: the scene would not change, so the next
-   plan would be the same one; the run finishes, nothing left to move.
+   plan whose action would leave the scene as it is (`moves_nothing`: no block under its
+   pick, or its block set down where it stands) is not sent when
+   `LoopConfig.finish_on_no_op` is on: the next plan, from the same scene, would be the
+   same one; the run finishes, nothing left to move.
 
 Every command sent is a step, whatever the executor makes of it (succeeded, failed or
 rejected), so `max_steps` is the total step limit retries included. A step moved
@@ -59,21 +60,28 @@ PLAN = 'plan'
 FINISH = 'finish'
 
 FINISHED_NOTHING_TO_MOVE = 'finished: nothing left to move'
-# An action moves nothing when its block would land within these of where it stands: well
-# inside the success tolerance (1 cm, 15 degrees) and above the map's reading of a block
-# top (about 1 mm and 1 to 3 degrees, search.goal_alignment).
+# An action moves nothing when the map shows no block top under its pick lower than this
+# above the table (half a block: the suction cup would find nothing), or when its block
+# would land within these of where it stands: well inside the success tolerance (1 cm, 15
+# degrees) and above the map's reading of a block top (about 1 mm and 1 to 3 degrees,
+# search.goal_alignment).
+NO_OP_MIN_PICK_TOP_M = 0.5 * BLOCK_SIZE_M
 NO_OP_SHIFT_M = 0.003
 NO_OP_TURN_RAD = math.radians(3.0)
 
 
-def moves_nothing(action: PickPlace, picked_at_centre: bool,
+def moves_nothing(action: PickPlace, pick_top_m: float, picked_at_centre: bool,
                   max_shift_m: float = NO_OP_SHIFT_M,
                   max_turn_rad: float = NO_OP_TURN_RAD) -> bool:
-    """Whether `action` would set the block it picks down where it stands: its place
-    within `max_shift_m` of its pick and its turn within `max_turn_rad` of no turn, or,
-    when the pick is the block's centre (`picked_at_centre`, as the goal alignment makes
-    it), of any quarter turn (a cube turned by a quarter about its centre looks the
-    same)."""
+    """Whether `action` would leave the scene as it is: the map's top under its pick,
+    `pick_top_m` (tip_heights' pick height), is below NO_OP_MIN_PICK_TOP_M, so there is no
+    block to pick (a policy that sees its structure built points at the bare table), or
+    it would set its block down where it stands: its place within `max_shift_m` of its
+    pick and its turn within `max_turn_rad` of no turn or, when the pick is the block's
+    centre (`picked_at_centre`, as the goal alignment makes it), of any quarter turn (a
+    cube turned by a quarter about its centre looks the same)."""
+    if pick_top_m < NO_OP_MIN_PICK_TOP_M:
+        return True
     shift = math.hypot(action.place.x - action.pick.x, action.place.y - action.pick.y)
     turn = float(yaw_error(action.place.yaw, action.pick.yaw)) if picked_at_centre \
         else abs(float(wrap_angle(action.place.yaw - action.pick.yaw)))
