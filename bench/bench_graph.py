@@ -437,8 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--log-dir', type=Path, default=DEFAULT_LOG_DIR,
                         help="the graph's node logs")
     parser.add_argument('--protocols', nargs='+', choices=PROTOCOLS, default=['paper'],
-                        help="'paper': at most one step per block; 'product': one step that "
-                             'moves something per block, retries up to twice the blocks')
+                        help="'paper': at most one step per block; 'product': up to twice the "
+                             'blocks, finishing when the next step would move nothing '
+                             '(tvf_sim_bridge.tools.demo.protocol_limits)')
     parser.add_argument('--execution', choices=EXECUTIONS, default='arm',
                         help="how tvf-evaluate's reference run executes actions ('arm': the "
                              "executor's motions on the simulated Panda, as the graph does)")
