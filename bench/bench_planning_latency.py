@@ -197,9 +197,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     missing = [str(path) for path in (args.gctn, args.vf) if not path.is_file()]
     if missing:
-        print(f'error: missing checkpoint(s) {missing}: train GCTN and the foresight model '
-              f'first (tvf-train), or pass --gctn / --vf', file=sys.stderr)
-        return 2
+        return refuse(f'missing checkpoint(s) {missing}: train GCTN and the foresight model '
+                      f'first (tvf-train), or pass --gctn / --vf')
     if any(width < 0 for width in args.beam_widths):
         return refuse(f'--beam-widths must be >= 0 (0: the full tree), got {args.beam_widths}')
     started = time.monotonic()
@@ -209,18 +208,20 @@ def main(argv=None) -> int:
         if args.plain:
             policies.update({f'{name}-plain': plain_twin(name, args.gctn, args.vf)
                              for name in POLICIES})
+
+        def tvf_large_with(**search_changes):
+            """TVF-Large with its SearchConfig changed as given."""
+            twin = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
+            twin.config = dataclasses.replace(twin.config, **search_changes)
+            return twin
+
         for width in args.beam_widths:
-            beam = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
-            beam.config = dataclasses.replace(beam.config, beam_width=width or None)
-            policies[f'tvf-large-beam{width}' if width else 'tvf-large-full'] = beam
+            policies[f'tvf-large-beam{width}' if width else 'tvf-large-full'] = \
+                tvf_large_with(beam_width=width or None)
         if args.without_overshoot:
-            twin = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
-            twin.config = dataclasses.replace(twin.config, overshoot_penalty=0.0)
-            policies['tvf-large-no-overshoot'] = twin
+            policies['tvf-large-no-overshoot'] = tvf_large_with(overshoot_penalty=0.0)
         if args.without_goal_places:
-            twin = load_sim_policy('tvf-large', world, gctn_path=args.gctn, vf_path=args.vf)
-            twin.config = dataclasses.replace(twin.config, goal_places=False)
-            policies['tvf-large-no-goal-places'] = twin
+            policies['tvf-large-no-goal-places'] = tvf_large_with(goal_places=False)
         if args.without_alignment:
             policies.update({f'{name}-no-alignment': load_sim_policy(
                 name, world, gctn_path=args.gctn, vf_path=args.vf, align_to_goal=False)
@@ -230,9 +231,8 @@ def main(argv=None) -> int:
         stride = len(states) / args.max_states
         states = [states[int(i * stride)] for i in range(args.max_states)]
     if len(states) < args.min_steps:
-        print(f'error: only {len(states)} states from {args.tasks} x {args.episodes} '
-              f'episodes; need {args.min_steps} (add tasks or episodes)', file=sys.stderr)
-        return 2
+        return refuse(f'only {len(states)} states from {args.tasks} x {args.episodes} '
+                      f'episodes; need {args.min_steps} (add tasks or episodes)')
     if any(threads < 1 for threads in args.threads):
         return refuse(f'--threads must be >= 1, got {args.threads}')
     load_before = os.getloadavg()
