@@ -193,7 +193,6 @@ def test_heights_reject_actions_off_the_grid_and_bad_maps(workspace):
         HeightConfig(release_clearance_m=-0.001)
 
 
-# --- the loop ------------------------------------------------------------------------------
 # --- an action that moves nothing ----------------------------------------------------------
 @pytest.mark.parametrize('shift_m, turn_deg, centred, nothing', [
     (0.0, 0.0, True, True),
@@ -221,6 +220,7 @@ def test_finish_on_no_op_must_be_a_bool():
         LoopConfig(finish_on_no_op='yes')
 
 
+# --- the loop ------------------------------------------------------------------------------
 def test_stamp_text():
     assert stamp_text_to_ns('12.000000250') == 12 * S + 250
     assert stamp_text_to_ns('') is None
