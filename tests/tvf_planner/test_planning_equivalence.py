@@ -277,8 +277,11 @@ def test_the_windowed_foresight_model_predicts_the_whole_image_models_images(wor
             dtheta = torch.tensor(generator.uniform(-math.pi, math.pi, batch),
                                   dtype=torch.float32)
             expected = whole.predict(obs, pick, place, dtheta)
-            # On this project's ONNX Runtime the two agree bit for bit.
+            # The same arithmetic, but ONNX Runtime may pick another kernel (blocking,
+            # vector width) for the window's shape than for the whole image's, which rounds
+            # float32 sums differently in the last bits on some CPUs; a wrong window would be
+            # off by far more (the decision tests above hold the planner to its choices).
             torch.testing.assert_close(windowed.predict(obs, pick, place, dtheta), expected,
-                                       rtol=0, atol=1e-6)
+                                       rtol=0, atol=1e-5)
             torch.testing.assert_close(torch_windowed.predict(obs, pick, place, dtheta),
                                        expected, rtol=0, atol=1e-4)
