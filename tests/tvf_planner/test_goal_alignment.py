@@ -10,21 +10,23 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import (BLOCK_SIZE_M, load_workspace, moved_pose, PickPlace,
                                       Pose2D, yaw_error)
 from tvf_planner.search.goal_alignment import (align_to_goal, AlignmentConfig, block_top_pose,
-                                               structure_yaw)
+                                               lattice_block_pose, structure_yaw)
 from tvf_planner.search.policies import make_policy
 
 WORKSPACE = load_workspace()
 CONFIG = AlignmentConfig()
+MERGING_MARGIN_M = 0.004
 
 
-def height_map(*blocks):
+def height_map(*blocks, margin=CONFIG.footprint_margin_m):
     """A height map of cubes (x, y, yaw, bottom height) as the fusion shows them: a cell
-    holds a block's top where its centre lies within the block grown by the footprint
-    margin (the fusion keeps a cell with any point of the top)."""
+    holds a block's top where its centre lies within the block grown by `margin` (the
+    fusion keeps a cell with any point of the top; 4 mm merges the tops of blocks 1 cm
+    apart, as in the simulator's maps)."""
     rows, cols = np.indices(WORKSPACE.shape)
     x, y = WORKSPACE.pixel_to_world(rows, cols)
     height = np.zeros(WORKSPACE.shape, dtype=np.float32)
-    half = 0.5 * BLOCK_SIZE_M + CONFIG.footprint_margin_m
+    half = 0.5 * BLOCK_SIZE_M + margin
     for bx, by, yaw, bottom in blocks:
         u = math.cos(yaw) * (x - bx) + math.sin(yaw) * (y - by)
         v = -math.sin(yaw) * (x - bx) + math.cos(yaw) * (y - by)
@@ -33,8 +35,8 @@ def height_map(*blocks):
     return height
 
 
-def observation(*blocks):
-    height = height_map(*blocks)
+def observation(*blocks, margin=CONFIG.footprint_margin_m):
+    height = height_map(*blocks, margin=margin)
     color = np.where(height[..., None] > 0, 200, 0).astype(np.uint8).repeat(3, axis=2)
     return Observation(color, height)
 
@@ -123,24 +125,86 @@ def test_align_to_goal_keeps_the_landing_where_the_goal_has_no_block_there():
     assert got.as_array() == pytest.approx(wanted.as_array(), abs=1e-9)
 
 
-def test_align_to_goal_turns_onto_a_structure_whose_blocks_it_cannot_tell_apart():
+def turned_layer(offsets, yaw):
+    """Blocks at the layer's (dx, dy) offsets from the workspace centre, turned by `yaw`."""
+    x0, y0 = WORKSPACE.center
+    c, s = math.cos(yaw), math.sin(yaw)
+    return [(x0 + c * dx - s * dy, y0 + s * dx + c * dy, yaw, 0.0) for dx, dy in offsets]
+
+
+def test_align_to_goal_sets_the_block_on_its_place_in_a_layer_whose_tops_merge():
     x0, y0 = WORKSPACE.center
     block = (x0 - 0.1, y0 + 0.08, 0.4)
     current = observation((*block, 0.0))
     # the goal: a 2 x 2 layer of blocks 1 cm apart, turned by 0.25 rad, whose tops merge in
     # the map into one patch, so the place's block cannot be fitted alone
-    c, s = math.cos(0.25), math.sin(0.25)
-    layer = [(x0 + c * dx - s * dy, y0 + s * dx + c * dy, 0.25, 0.0)
-             for dx in (0.0, 0.05) for dy in (0.0, 0.05)]
-    goal = observation(*layer)
+    goal = observation(*turned_layer([(dx, dy) for dx in (0.0, 0.05) for dy in (0.0, 0.05)],
+                                     0.25), margin=MERGING_MARGIN_M)
     turn = 0.25 - 0.4 + math.radians(11)          # GCTN's turn, 11 degrees off
-    action = PickPlace(Pose2D(block[0], block[1], 0.0), Pose2D(x0 + 0.003, y0, turn))
+    action = PickPlace(Pose2D(block[0], block[1], 0.0), Pose2D(x0 + 0.004, y0 - 0.003, turn))
     aligned, report = align_to_goal(action, current, goal, WORKSPACE, 0.0)
-    assert report.turn_reason == ''
+    assert report.place_reason == '' and report.turn_reason == ''
+    landed = moved_pose(aligned, Pose2D(*block))
+    assert math.degrees(float(yaw_error(landed.yaw, 0.25))) < 4.0
+    assert math.hypot(landed.x - x0, landed.y - y0) < 0.002
+
+
+@pytest.mark.parametrize('offsets', [
+    [(dx, dy) for dx in (0.0, 0.05) for dy in (0.0, 0.05)],       # a 2 x 2 layer
+    [(0.0, dy) for dy in (-0.05, 0.0, 0.05)],                      # a row of three
+    [(0.0, 0.0), (0.05, 0.0), (0.0, 0.05), (0.0, 0.10)],           # an L
+])
+@pytest.mark.parametrize('yaw', [0.0, 0.25, -0.6])
+def test_lattice_block_pose_finds_each_block_of_a_merged_patch(offsets, yaw):
+    blocks = turned_layer(offsets, yaw)
+    height = height_map(*blocks, margin=MERGING_MARGIN_M)
+    for bx, by, _, _ in blocks:
+        block_alone, reason = block_top_pose(height, WORKSPACE, *pixel(bx, by))
+        assert block_alone is None and 'blocks in area' in reason       # the tops merge
+        # from the block's centre and from a pixel 8 mm off it, inside the block
+        for ox, oy in ((0.0, 0.0), (0.008 * math.cos(yaw + 1), 0.008 * math.sin(yaw + 1))):
+            pose, reason = lattice_block_pose(height, WORKSPACE, *pixel(bx + ox, by + oy))
+            assert pose is not None, reason
+            assert math.hypot(pose.x - bx, pose.y - by) < 0.0035
+            assert math.degrees(float(yaw_error(pose.yaw, yaw))) < 3.0
+
+
+def test_lattice_block_pose_refuses_a_block_off_the_grid_and_a_patch_of_no_whole_blocks():
+    # a T whose third block stands half a pitch along: the grid place nearest it is half
+    # empty
+    blocks = turned_layer([(0.0, 0.0), (0.0, 0.05), (0.05, 0.025)], 0.0)
+    x, y = blocks[2][:2]
+    pose, reason = lattice_block_pose(height_map(*blocks, margin=MERGING_MARGIN_M), WORKSPACE,
+                                      *pixel(x, y))
+    assert pose is None and 'covers' in reason
+    # two blocks 3 cm apart (centres): 7 cm of tops, no whole number of 5 cm pitches
+    x0, y0 = WORKSPACE.center
+    pose, reason = lattice_block_pose(
+        height_map((x0, y0, 0.0, 0.0), (x0, y0 + 0.03, 0.0, 0.0)), WORKSPACE, *pixel(x0, y0))
+    assert pose is None and 'not a row of blocks' in reason
+    # no lattice pitch: not read
+    pose, reason = lattice_block_pose(height_map(*turned_layer([(0.0, 0.0), (0.0, 0.05)], 0.0)),
+                                      WORKSPACE, *pixel(x0, y0),
+                                      AlignmentConfig(lattice_pitch_m=0.0))
+    assert pose is None and reason == 'no lattice pitch'
+
+
+def test_align_to_goal_turns_onto_a_structure_whose_block_it_cannot_place():
+    x0, y0 = WORKSPACE.center
+    block = (x0 - 0.1, y0 + 0.08, 0.4)
+    current = observation((*block, 0.0))
+    # the goal: a T turned by 0.25 rad whose third block stands half a pitch along, so the
+    # grid of its merged tops has no block where the place is; its edges still say the yaw
+    goal_blocks = turned_layer([(0.0, 0.0), (0.0, 0.05), (0.05, 0.025)], 0.25)
+    goal = observation(*goal_blocks, margin=MERGING_MARGIN_M)
+    turn = 0.25 - 0.4 + math.radians(11)          # GCTN's turn, 11 degrees off
+    place = goal_blocks[2]
+    action = PickPlace(Pose2D(block[0], block[1], 0.0), Pose2D(place[0], place[1], turn))
+    aligned, report = align_to_goal(action, current, goal, WORKSPACE, 0.0)
+    assert report.turn_reason == '' and 'covers' in report.place_reason
     landed, wanted = moved_pose(aligned, Pose2D(*block)), moved_pose(action, Pose2D(*block))
     assert math.degrees(float(yaw_error(landed.yaw, 0.25))) < 4.0
     assert math.hypot(landed.x - wanted.x, landed.y - wanted.y) < 0.002
-    assert report.place_reason != '' or math.hypot(landed.x - x0, landed.y - y0) < 0.002
 
 
 def test_structure_yaw_reads_the_shared_yaw_of_a_structure_and_refuses_mixed_edges():
@@ -191,7 +255,8 @@ def test_align_to_goal_does_not_match_a_goal_block_below_the_level_it_will_stand
 
 @pytest.mark.parametrize('change', [
     {'top_band_m': 0.0}, {'footprint_margin_m': -0.001}, {'area_range': (1.2, 1.6)},
-    {'window_px': 0}, {'max_place_shift_m': float('nan')},
+    {'window_px': 0}, {'max_place_shift_m': float('nan')}, {'lattice_pitch_m': 0.03},
+    {'lattice_pitch_m': float('inf')}, {'lattice_window_px': 0}, {'lattice_tolerance_m': 0.0},
     {'structure_radius_px': 0}, {'smoothing_px': 0.0}, {'min_coherence': 1.0},
 ])
 def test_alignment_config_rejects_bad_values(change):

@@ -10,8 +10,9 @@ from tvf_executor.status import ExecutorReport, stamp_text_to_ns
 from tvf_perception.observation import Observation
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
 from tvf_planner.runtime.planning_loop import (FINISH, goal_difference, goal_reached, GoalTest,
-                                               HeightConfig, LoopConfig, moves_nothing, PLAN,
-                                               PlanningLoop, tip_heights, WAIT)
+                                               HeightConfig, LoopConfig, moves_nothing,
+                                               place_support_m, PLAN, PlanningLoop,
+                                               tip_heights, WAIT)
 
 S = 1_000_000_000
 
@@ -177,6 +178,37 @@ def test_a_bridge_block_rests_on_the_taller_side(workspace):
     heights = tip_heights(observation.height_m, PickPlace(Pose2D(0.30, -0.2), Pose2D(
         0.50, 0.025)), workspace)
     assert heights.place_surface_m == pytest.approx(2 * BLOCK_SIZE_M, abs=1e-6)
+
+
+def test_the_place_support_is_what_most_of_the_footprint_rests_on(workspace):
+    # A block on the table beside a two-block tower 5 cm away (a pallet's row), and a
+    # column of ghost cells at the tower's near edge, as a camera a centimetre off its
+    # calibration shows: the release height must clear the ghost, the level must not.
+    observation = scene(workspace, [(0.50, 0.00, 0.0, 0.0), (0.50, 0.05, 0.0, 0.0),
+                                    (0.50, 0.05, 0.0, 0.04), (0.30, -0.2, 0.0, 0.0)])
+    height = observation.height_m.copy()
+    rows, cols = np.indices(workspace.shape)
+    px, py = workspace.pixel_to_world(rows, cols)
+    gap = (py > 0.02) & (py < 0.03) & (np.abs(px - 0.50) < 0.02)
+    ghost = gap & (py == py[gap].max())                 # the gap's cells beside the tower
+    height[ghost] = 2 * BLOCK_SIZE_M
+    # a place 9 mm off the block's centre: the footprint's disc reaches the ghost
+    action = PickPlace(Pose2D(0.30, -0.2), Pose2D(0.50, 0.009))
+    assert tip_heights(height, action, workspace).place_surface_m == \
+        pytest.approx(2 * BLOCK_SIZE_M, abs=1e-6)
+    assert place_support_m(height, action, workspace) == pytest.approx(BLOCK_SIZE_M, abs=1e-6)
+    # without the ghost both read the block; on the tower both read the tower; the picked
+    # block is lifted out as for the tip heights
+    assert place_support_m(observation.height_m, action, workspace) == \
+        pytest.approx(BLOCK_SIZE_M, abs=1e-6)
+    assert place_support_m(height, PickPlace(Pose2D(0.30, -0.2), Pose2D(0.50, 0.05)),
+                           workspace) == pytest.approx(2 * BLOCK_SIZE_M, abs=1e-6)
+    assert place_support_m(height, PickPlace(Pose2D(0.30, -0.2), Pose2D(0.30, -0.2)),
+                           workspace) == pytest.approx(0.0)
+    with pytest.raises(ValueError, match='height map'):
+        place_support_m(np.zeros((4, 4)), action, workspace)
+    with pytest.raises(ValueError, match='place'):
+        place_support_m(height, PickPlace(Pose2D(0.3, -0.2), Pose2D(0.9, 0.0)), workspace)
 
 
 def test_heights_reject_actions_off_the_grid_and_bad_maps(workspace):

@@ -234,6 +234,32 @@ def tip_heights(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
     if height_m.shape != tuple(workspace.shape):
         raise ValueError(f'height map is {height_m.shape}, the workspace grid '
                          f'{workspace.shape}')
+    pick_top, under = _under_the_place(height_m, action, workspace, config)
+    surface = max(float(under.max()) if under.size else 0.0, 0.0)
+    return TipHeights(pick_m=pick_top,
+                      place_m=surface + config.block_height_m + config.release_clearance_m,
+                      place_surface_m=surface)
+
+
+def place_support_m(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
+                    config: HeightConfig = HeightConfig()) -> float:
+    """The height most of the block's footprint at the place would rest on: the median of
+    the map (the picked block taken out) over the disc inscribed in the footprint. Unlike
+    `tip_heights`' surface (the largest value there, which the release height must clear),
+    one cell of a neighbour at the disc's rim, a flying pixel or a calibration ghost beside
+    a block, does not lift it by a block (what the alignment's level test needs)."""
+    height_m = np.asarray(height_m, dtype=np.float64)
+    if height_m.shape != tuple(workspace.shape):
+        raise ValueError(f'height map is {height_m.shape}, the workspace grid '
+                         f'{workspace.shape}')
+    _, under = _under_the_place(height_m, action, workspace, config)
+    return max(float(np.median(under)) if under.size else 0.0, 0.0)
+
+
+def _under_the_place(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
+                     config: HeightConfig):
+    """The pick height and the map's values under the place's footprint disc once the
+    picked block is lifted; ValueError if the pick or place lies outside the grid."""
     pick, place = action.pick, action.place
     row, col = _grid_pixel(workspace, pick.x, pick.y, 'pick')
     _grid_pixel(workspace, place.x, place.y, 'place')
@@ -248,9 +274,7 @@ def tip_heights(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
     near_pick = _distance_m(workspace, height_m.shape, pick.x, pick.y) <= block / math.sqrt(2)
     lifted = np.where(near_pick & (height_m > bottom + 0.5 * block), bottom, height_m)
     under = _distance_m(workspace, height_m.shape, place.x, place.y) <= 0.5 * block
-    surface = max(float(lifted[under].max()) if under.any() else 0.0, 0.0)
-    return TipHeights(pick_m=pick_top, place_m=surface + block + config.release_clearance_m,
-                      place_surface_m=surface)
+    return pick_top, lifted[under]
 
 
 # --- the loop ------------------------------------------------------------------------------

@@ -10,7 +10,10 @@ place agree on (`structure_yaw`). `align_to_goal` uses them in three ways:
 1. the pick moves to the centre of the block top under it, and the place moves with it so
    that the block's centre lands where GCTN's action would have set it down;
 2. where the goal shows a single block top there, at or above the level the block will
-   stand at and within `max_place_shift_m`, the place moves to that block's centre;
+   stand at and within `max_place_shift_m`, the place moves to that block's centre; where
+   the tops of neighbouring goal blocks merge into one patch (blocks a centimetre apart
+   are a cell apart in the map), the patch's outline read as a grid of blocks at the
+   stand's tile pitch (`lattice_block_pose`) gives the centre of the block at the place;
 3. where the goal is as high there as the block will stand and its edges near the place
    agree on a yaw, the turn changes by the least angle that gives the block that yaw.
 
@@ -46,6 +49,8 @@ ALIGN_TO_GOAL = True
 # the last leaves about half a degree and 0.8 mm between candidates.
 _FIT_STAGES = ((3.0, 45.0, 1.0), (1.0, 3.0, 0.5), (0.5, 1.0, 0.25))
 _FIT_OFFSETS = 5
+# The fraction of a grid place's cells a merged patch must hold to have a block there.
+LATTICE_MIN_COVER = 0.95
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,12 @@ class AlignmentConfig:
     structure_radius_px, smoothing_px, min_coherence: the goal's yaw at a place is read off
         the edges within this radius of it, in the map smoothed by a Gaussian of this
         sigma, where their coherence is at least this (`structure_yaw`).
+    lattice_pitch_m: the centre spacing of blocks side by side in a structure (the stand's
+        tile pitch) that `lattice_block_pose` reads a merged patch with; 0 = not read.
+    lattice_window_px: a merged patch is looked for within this many pixels of the place;
+        one that reaches the window's edge is not read.
+    lattice_tolerance_m: a patch's side may differ by at most this from a whole number of
+        blocks at the pitch.
     """
 
     footprint_margin_m: float = 0.002
@@ -74,11 +85,16 @@ class AlignmentConfig:
     structure_radius_px: int = 10
     smoothing_px: float = 0.7
     min_coherence: float = 0.3
+    lattice_pitch_m: float = 0.05
+    lattice_window_px: int = 24
+    lattice_tolerance_m: float = 0.008
 
     def __post_init__(self):
         require_positive_int('window_px', self.window_px)
         require_positive_int('structure_radius_px', self.structure_radius_px)
-        for name in ('top_band_m', 'min_top_m', 'max_place_shift_m', 'smoothing_px'):
+        require_positive_int('lattice_window_px', self.lattice_window_px)
+        for name in ('top_band_m', 'min_top_m', 'max_place_shift_m', 'smoothing_px',
+                     'lattice_tolerance_m'):
             require_positive_float(name, getattr(self, name))
         if not (math.isfinite(self.footprint_margin_m) and self.footprint_margin_m >= 0):
             raise ValueError(f'footprint_margin_m must be >= 0, got {self.footprint_margin_m!r}')
@@ -86,6 +102,10 @@ class AlignmentConfig:
         if not 0 < low < 1 < high:
             raise ValueError(f'area_range must be (low, high) with 0 < low < 1 < high, got '
                              f'{self.area_range!r}')
+        if not (math.isfinite(self.lattice_pitch_m) and (
+                self.lattice_pitch_m == 0.0 or self.lattice_pitch_m >= BLOCK_SIZE_M)):
+            raise ValueError(f'lattice_pitch_m must be 0 or at least the block size '
+                             f'{BLOCK_SIZE_M} m, got {self.lattice_pitch_m!r}')
         if not 0.0 <= self.min_coherence < 1.0:
             raise ValueError(f'min_coherence must lie in [0, 1), got {self.min_coherence!r}')
 
@@ -180,6 +200,80 @@ def _fit_square(x: np.ndarray, y: np.ndarray, target: np.ndarray, side: float, p
     return float(centres_x[cx]), float(centres_y[cy]), float(yaws[yaw])
 
 
+def lattice_block_pose(height_m: np.ndarray, workspace: Workspace, row: int, col: int,
+                       config: AlignmentConfig = AlignmentConfig()
+                       ) -> Tuple[Optional[Pose2D], str]:
+    """The pose of the block at pixel (row, col) of a patch of block tops that merge in the
+    map, or None and the reason.
+
+    The patch (cells connected to the pixel within `top_band_m` of its height, opened by a
+    3 x 3 square so that a ghost cell or a one-cell bridge does not join it to something
+    else) is read in the frame of the structure's yaw (`structure_yaw`): along each axis its
+    extent must be a whole number n of blocks at `lattice_pitch_m` (n - 1 pitches, a block
+    and the footprint margins, within `lattice_tolerance_m`), and the block centres lie at
+    the pitch, symmetric about the middle of that extent (the extent of the cell centres: a
+    block's reach half a cell beyond its edges). The pose is the centre nearest
+    the pixel, if the patch holds it. A structure's blocks side by side stand on its
+    stand's tiles, so its outline's corners are block corners whatever its shape.
+    """
+    if config.lattice_pitch_m <= 0.0:
+        return None, 'no lattice pitch'
+    rows, cols = height_m.shape
+    if not (0 <= row < rows and 0 <= col < cols):
+        return None, f'pixel {(row, col)} lies outside the map'
+    top = float(height_m[row, col])
+    if top < config.min_top_m:
+        return None, f'no block top at the pixel (height {1000 * top:.1f} mm)'
+    x, y = workspace.pixel_to_world(row, col)
+    yaw, reason = structure_yaw(height_m, workspace, float(x), float(y), config)
+    if yaw is None:
+        return None, reason
+    w = config.lattice_window_px
+    r0, c0 = max(row - w, 0), max(col - w, 0)
+    window = np.asarray(height_m[r0:row + w + 1, c0:col + w + 1], dtype=np.float64)
+    in_band = ndimage.binary_opening(np.abs(window - top) <= config.top_band_m,
+                                     structure=np.ones((3, 3), dtype=bool))
+    if not in_band[row - r0, col - c0]:
+        return None, 'the pixel lies on a sliver of the patch'
+    labels, _ = ndimage.label(in_band)
+    patch = labels == labels[row - r0, col - c0]
+    if patch[0, :].any() or patch[-1, :].any() or patch[:, 0].any() or patch[:, -1].any():
+        return None, 'the patch reaches the edge of the window or the map'
+    patch_rows, patch_cols = np.nonzero(patch)
+    px, py = workspace.pixel_to_world(patch_rows + r0, patch_cols + c0)
+    cos, sin = math.cos(yaw), math.sin(yaw)
+    pixel = workspace.pixel_size_m
+    pitch = config.lattice_pitch_m
+    # A cell holds a top when any of its points does: a block's cells reach half a cell,
+    # measured along the block's side, beyond each of its edges.
+    block = BLOCK_SIZE_M + pixel * (abs(cos) + abs(sin))
+    centre = []
+    for along, here in ((cos * px + sin * py, cos * x + sin * y),
+                        (-sin * px + cos * py, -sin * x + cos * y)):
+        low, high = float(along.min()), float(along.max())
+        extent = high - low
+        count = int(round((extent - block) / pitch)) + 1
+        if count < 1 or abs(extent - block - (count - 1) * pitch) > config.lattice_tolerance_m:
+            return None, (f'the patch spans {1000 * extent:.0f} mm, not a row of blocks '
+                          f'at {1000 * pitch:.0f} mm')
+        offset = np.clip(round((here - 0.5 * (low + high)) / pitch + 0.5 * (count - 1)),
+                         0, count - 1)
+        centre.append(0.5 * (low + high) + (offset - 0.5 * (count - 1)) * pitch)
+    u, v = centre
+    # The grid place must be a block of the patch: every cell within the block's square
+    # there in it (a block half a pitch off the grid, as in a T, leaves half of it out).
+    all_rows, all_cols = np.indices(patch.shape)
+    wx, wy = workspace.pixel_to_world(all_rows + r0, all_cols + c0)
+    inside = (np.abs(cos * wx + sin * wy - u) <= 0.5 * BLOCK_SIZE_M) \
+        & (np.abs(-sin * wx + cos * wy - v) <= 0.5 * BLOCK_SIZE_M)
+    covered = float(patch[inside].mean()) if inside.any() else 0.0
+    if covered < LATTICE_MIN_COVER:
+        return None, (f'the patch covers {100 * covered:.0f} % of the block at the nearest '
+                      f'grid place')
+    bx, by = cos * u - sin * v, sin * u + cos * v
+    return Pose2D(float(bx), float(by), yaw), ''
+
+
 def structure_yaw(height_m: np.ndarray, workspace: Workspace, x: float, y: float,
                   config: AlignmentConfig = AlignmentConfig()) -> Tuple[Optional[float], str]:
     """The yaw (modulo the quarter turn, in [0, quarter turn)) of the edges of whatever the
@@ -217,7 +311,7 @@ def align_to_goal(action: PickPlace, observation: Observation, goal: Observation
                   config: AlignmentConfig = AlignmentConfig()
                   ) -> Tuple[PickPlace, AlignmentReport]:
     """`action` aligned to the maps' blocks (module docstring). `place_surface_m`: the
-    height of the surface the block will be set on (planning_loop.tip_heights), so that
+    height of the surface the block will be set on (planning_loop.place_support_m), so that
     its top will stand at place_surface_m + its side."""
     pick_row, pick_col = workspace.world_to_pixel(action.pick.x, action.pick.y)
     picked, pick_reason = block_top_pose(observation.height_m, workspace, pick_row, pick_col,
@@ -243,6 +337,10 @@ def align_to_goal(action: PickPlace, observation: Observation, goal: Observation
             f'stand ({1000 * level:.0f} mm)')
     else:
         target, reason = block_top_pose(goal.height_m, workspace, row, col, config)
+        if target is None:
+            target, lattice_reason = lattice_block_pose(goal.height_m, workspace, row, col,
+                                                        config)
+            reason = f'{reason}; {lattice_reason}' if target is None else ''
         shift = math.inf if target is None else math.hypot(target.x - landing.x,
                                                            target.y - landing.y)
         if target is None:

@@ -38,7 +38,7 @@ from tvf_planner.models.gctn import GCTN, GoalEncoding
 from tvf_planner.models.normalization import observation_to_tensor, tensor_to_observation
 from tvf_planner.models.runtime import use_onnxruntime
 from tvf_planner.models.shipped import missing_model_message
-from tvf_planner.runtime.planning_loop import tip_heights
+from tvf_planner.runtime.planning_loop import place_support_m
 from tvf_planner.search.goal_alignment import ALIGN_TO_GOAL, align_to_goal, AlignmentConfig
 from tvf_planner.search.proposals import (argmax_action, ProposedAction, REFINE_ROTATION,
                                           rotation_bin_to_radians)
@@ -212,7 +212,7 @@ class _LearnedPolicy(Policy):
         what changed recorded in info['alignment']."""
         if self.alignment is None:
             return chosen
-        surface = tip_heights(observation.height_m, chosen, self.workspace).place_surface_m
+        surface = place_support_m(observation.height_m, chosen, self.workspace)
         aligned, report = align_to_goal(chosen, observation, goal, self.workspace, surface,
                                         self.alignment)
         info['alignment'] = report.as_info()
