@@ -10,7 +10,7 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import (BLOCK_SIZE_M, load_workspace, moved_pose, PickPlace,
                                       Pose2D, yaw_error)
 from tvf_planner.search.goal_alignment import (align_to_goal, AlignmentConfig, block_top_pose,
-                                               lattice_block_pose, structure_yaw)
+                                               GridConfig, lattice_block_pose, structure_yaw)
 from tvf_planner.search.policies import make_policy
 
 WORKSPACE = load_workspace()
@@ -182,11 +182,17 @@ def test_lattice_block_pose_refuses_a_block_off_the_grid_and_a_patch_of_no_whole
     pose, reason = lattice_block_pose(
         height_map((x0, y0, 0.0, 0.0), (x0, y0 + 0.03, 0.0, 0.0)), WORKSPACE, *pixel(x0, y0))
     assert pose is None and 'not a row of blocks' in reason
-    # no lattice pitch: not read
+    # no grid: not read
     pose, reason = lattice_block_pose(height_map(*turned_layer([(0.0, 0.0), (0.0, 0.05)], 0.0)),
-                                      WORKSPACE, *pixel(x0, y0),
-                                      AlignmentConfig(lattice_pitch_m=0.0))
-    assert pose is None and reason == 'no lattice pitch'
+                                      WORKSPACE, *pixel(x0, y0), AlignmentConfig(grid=None))
+    assert pose is None and 'no grid' in reason
+
+
+@pytest.mark.parametrize('change', [{'pitch_m': 0.03}, {'pitch_m': float('inf')},
+                                    {'window_px': 0}, {'tolerance_m': 0.0}])
+def test_grid_config_rejects_bad_values(change):
+    with pytest.raises(ValueError):
+        GridConfig(**change)
 
 
 def test_align_to_goal_turns_onto_a_structure_whose_block_it_cannot_place():
@@ -255,8 +261,7 @@ def test_align_to_goal_does_not_match_a_goal_block_below_the_level_it_will_stand
 
 @pytest.mark.parametrize('change', [
     {'top_band_m': 0.0}, {'footprint_margin_m': -0.001}, {'area_range': (1.2, 1.6)},
-    {'window_px': 0}, {'max_place_shift_m': float('nan')}, {'lattice_pitch_m': 0.03},
-    {'lattice_pitch_m': float('inf')}, {'lattice_window_px': 0}, {'lattice_tolerance_m': 0.0},
+    {'window_px': 0}, {'max_place_shift_m': float('nan')}, {'grid': 0.05},
     {'structure_radius_px': 0}, {'smoothing_px': 0.0}, {'min_coherence': 1.0},
 ])
 def test_alignment_config_rejects_bad_values(change):

@@ -34,6 +34,9 @@ DEFAULT_ROBOT = 'fr3'
 # The blocks of every task: cubes of this side, whose yaw matters only modulo a quarter turn.
 BLOCK_SIZE_M = 0.04
 BLOCK_YAW_SYMMETRY = math.pi / 2
+# The stands' tiles are this square: blocks side by side in a structure stand this far apart
+# (centre to centre), a centimetre between them.
+TILE_PITCH_M = 0.05
 # A block is on its target within these tolerances (the tasks' success; GCTN's accuracy).
 XY_TOLERANCE_M = 0.01
 Z_TOLERANCE_M = 0.005

@@ -32,11 +32,12 @@ from typing import Dict, FrozenSet, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from tvf_perception.config_files import load_yaml_strict, package_config_dir, package_config_path
-from tvf_perception.workspace import BLOCK_SIZE_M, load_workspace, Pose2D, Workspace, wrap_angle
+from tvf_perception.workspace import (BLOCK_SIZE_M, load_workspace, Pose2D, TILE_PITCH_M,
+                                      Workspace, wrap_angle)
 
 BLOCK_MASS_KG = 0.01
 BLOCK_FRICTION = 1.0
-TILE_SIZE_M = (0.05, 0.05, 0.005)
+TILE_SIZE_M = (TILE_PITCH_M, TILE_PITCH_M, 0.005)
 
 # Tile centres (x, y) in the stand frame, in metres; tiles are TILE_SIZE_M boxes lying on the
 # table, 5 cm apart, so neighbouring blocks on them have a 1 cm gap.

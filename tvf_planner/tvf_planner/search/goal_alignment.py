@@ -35,7 +35,8 @@ from scipy import ndimage
 from tvf_perception.observation import Observation
 from tvf_perception.validation import require_positive_float, require_positive_int
 from tvf_perception.workspace import (BLOCK_SIZE_M, BLOCK_YAW_SYMMETRY, moved_pose, PickPlace,
-                                      place_yaw_delta, Pose2D, Workspace, wrap_angle)
+                                      place_yaw_delta, Pose2D, TILE_PITCH_M, Workspace,
+                                      wrap_angle)
 
 # Every learned policy aligns its actions by default (docs/results.md, "Attempt 10");
 # `align_to_goal=False` (tvf-evaluate --no-align-to-goal, the planner's parameter) keeps
@@ -54,6 +55,29 @@ LATTICE_MIN_COVER = 0.95
 
 
 @dataclass(frozen=True)
+class GridConfig:
+    """How a merged patch of block tops is read as a grid of blocks (`lattice_block_pose`).
+
+    pitch_m: the centre spacing of blocks side by side in a structure (the stands' tiles).
+    window_px: the patch is looked for within this many pixels of the place; one that
+        reaches the window's edge is not read.
+    tolerance_m: a patch's side may differ by at most this from a whole number of blocks at
+        the pitch.
+    """
+
+    pitch_m: float = TILE_PITCH_M
+    window_px: int = 24
+    tolerance_m: float = 0.008
+
+    def __post_init__(self):
+        require_positive_int('window_px', self.window_px)
+        require_positive_float('tolerance_m', self.tolerance_m)
+        if not (math.isfinite(self.pitch_m) and self.pitch_m >= BLOCK_SIZE_M):
+            raise ValueError(f'pitch_m must be at least the block size {BLOCK_SIZE_M} m, '
+                             f'got {self.pitch_m!r}')
+
+
+@dataclass(frozen=True)
 class AlignmentConfig:
     """How block tops are read off a height map and how far an action may move.
 
@@ -68,12 +92,8 @@ class AlignmentConfig:
     structure_radius_px, smoothing_px, min_coherence: the goal's yaw at a place is read off
         the edges within this radius of it, in the map smoothed by a Gaussian of this
         sigma, where their coherence is at least this (`structure_yaw`).
-    lattice_pitch_m: the centre spacing of blocks side by side in a structure (the stand's
-        tile pitch) that `lattice_block_pose` reads a merged patch with; 0 = not read.
-    lattice_window_px: a merged patch is looked for within this many pixels of the place;
-        one that reaches the window's edge is not read.
-    lattice_tolerance_m: a patch's side may differ by at most this from a whole number of
-        blocks at the pitch.
+    grid: how `lattice_block_pose` reads a merged patch of goal block tops (GridConfig);
+        None = not read.
     """
 
     footprint_margin_m: float = 0.002
@@ -85,16 +105,14 @@ class AlignmentConfig:
     structure_radius_px: int = 10
     smoothing_px: float = 0.7
     min_coherence: float = 0.3
-    lattice_pitch_m: float = 0.05
-    lattice_window_px: int = 24
-    lattice_tolerance_m: float = 0.008
+    grid: Optional[GridConfig] = GridConfig()
 
     def __post_init__(self):
         require_positive_int('window_px', self.window_px)
         require_positive_int('structure_radius_px', self.structure_radius_px)
-        require_positive_int('lattice_window_px', self.lattice_window_px)
-        for name in ('top_band_m', 'min_top_m', 'max_place_shift_m', 'smoothing_px',
-                     'lattice_tolerance_m'):
+        if self.grid is not None and not isinstance(self.grid, GridConfig):
+            raise ValueError(f'grid must be a GridConfig or None, got {self.grid!r}')
+        for name in ('top_band_m', 'min_top_m', 'max_place_shift_m', 'smoothing_px'):
             require_positive_float(name, getattr(self, name))
         if not (math.isfinite(self.footprint_margin_m) and self.footprint_margin_m >= 0):
             raise ValueError(f'footprint_margin_m must be >= 0, got {self.footprint_margin_m!r}')
@@ -102,10 +120,6 @@ class AlignmentConfig:
         if not 0 < low < 1 < high:
             raise ValueError(f'area_range must be (low, high) with 0 < low < 1 < high, got '
                              f'{self.area_range!r}')
-        if not (math.isfinite(self.lattice_pitch_m) and (
-                self.lattice_pitch_m == 0.0 or self.lattice_pitch_m >= BLOCK_SIZE_M)):
-            raise ValueError(f'lattice_pitch_m must be 0 or at least the block size '
-                             f'{BLOCK_SIZE_M} m, got {self.lattice_pitch_m!r}')
         if not 0.0 <= self.min_coherence < 1.0:
             raise ValueError(f'min_coherence must lie in [0, 1), got {self.min_coherence!r}')
 
@@ -131,6 +145,19 @@ class AlignmentReport:
                 'turn': self.turn_reason or 'aligned'}
 
 
+def _top_at(height_m: np.ndarray, row: int, col: int,
+            config: AlignmentConfig) -> Tuple[Optional[float], str]:
+    """The map's height at pixel (row, col) if a block top can stand there, else None and
+    the reason (the pixel off the map, or lower than `min_top_m`)."""
+    rows, cols = height_m.shape
+    if not (0 <= row < rows and 0 <= col < cols):
+        return None, f'pixel {(row, col)} lies outside the map'
+    top = float(height_m[row, col])
+    if top < config.min_top_m:
+        return None, f'no block top at the pixel (height {1000 * top:.1f} mm)'
+    return top, ''
+
+
 def block_top_pose(height_m: np.ndarray, workspace: Workspace, row: int, col: int,
                    config: AlignmentConfig = AlignmentConfig()
                    ) -> Tuple[Optional[Pose2D], str]:
@@ -142,12 +169,9 @@ def block_top_pose(height_m: np.ndarray, workspace: Workspace, row: int, col: in
     covers that patch (`_fit_square`), over the cells of the window that are the patch or
     lower than it (a neighbour as high is another block).
     """
-    rows, cols = height_m.shape
-    if not (0 <= row < rows and 0 <= col < cols):
-        return None, f'pixel {(row, col)} lies outside the map'
-    top = float(height_m[row, col])
-    if top < config.min_top_m:
-        return None, f'no block top at the pixel (height {1000 * top:.1f} mm)'
+    top, reason = _top_at(height_m, row, col, config)
+    if top is None:
+        return None, reason
     w = config.window_px
     r0, c0 = max(row - w, 0), max(col - w, 0)
     patch = np.asarray(height_m[r0:row + w + 1, c0:col + w + 1], dtype=np.float64)
@@ -209,26 +233,24 @@ def lattice_block_pose(height_m: np.ndarray, workspace: Workspace, row: int, col
     The patch (cells connected to the pixel within `top_band_m` of its height, opened by a
     3 x 3 square so that a ghost cell or a one-cell bridge does not join it to something
     else) is read in the frame of the structure's yaw (`structure_yaw`): along each axis its
-    extent must be a whole number n of blocks at `lattice_pitch_m` (n - 1 pitches, a block
-    and the footprint margins, within `lattice_tolerance_m`), and the block centres lie at
+    extent must be a whole number n of blocks at the grid's pitch (n - 1 pitches and a block,
+    within its tolerance), and the block centres lie at
     the pitch, symmetric about the middle of that extent (the extent of the cell centres: a
     block's reach half a cell beyond its edges). The pose is the centre nearest
     the pixel, if the patch holds it. A structure's blocks side by side stand on its
     stand's tiles, so its outline's corners are block corners whatever its shape.
     """
-    if config.lattice_pitch_m <= 0.0:
-        return None, 'no lattice pitch'
-    rows, cols = height_m.shape
-    if not (0 <= row < rows and 0 <= col < cols):
-        return None, f'pixel {(row, col)} lies outside the map'
-    top = float(height_m[row, col])
-    if top < config.min_top_m:
-        return None, f'no block top at the pixel (height {1000 * top:.1f} mm)'
+    grid = config.grid
+    if grid is None:
+        return None, 'no grid to read merged tops with'
+    top, reason = _top_at(height_m, row, col, config)
+    if top is None:
+        return None, reason
     x, y = workspace.pixel_to_world(row, col)
     yaw, reason = structure_yaw(height_m, workspace, float(x), float(y), config)
     if yaw is None:
         return None, reason
-    w = config.lattice_window_px
+    w = grid.window_px
     r0, c0 = max(row - w, 0), max(col - w, 0)
     window = np.asarray(height_m[r0:row + w + 1, c0:col + w + 1], dtype=np.float64)
     in_band = ndimage.binary_opening(np.abs(window - top) <= config.top_band_m,
@@ -243,7 +265,7 @@ def lattice_block_pose(height_m: np.ndarray, workspace: Workspace, row: int, col
     px, py = workspace.pixel_to_world(patch_rows + r0, patch_cols + c0)
     cos, sin = math.cos(yaw), math.sin(yaw)
     pixel = workspace.pixel_size_m
-    pitch = config.lattice_pitch_m
+    pitch = grid.pitch_m
     # A cell holds a top when any of its points does: a block's cells reach half a cell,
     # measured along the block's side, beyond each of its edges.
     block = BLOCK_SIZE_M + pixel * (abs(cos) + abs(sin))
@@ -253,7 +275,7 @@ def lattice_block_pose(height_m: np.ndarray, workspace: Workspace, row: int, col
         low, high = float(along.min()), float(along.max())
         extent = high - low
         count = int(round((extent - block) / pitch)) + 1
-        if count < 1 or abs(extent - block - (count - 1) * pitch) > config.lattice_tolerance_m:
+        if count < 1 or abs(extent - block - (count - 1) * pitch) > grid.tolerance_m:
             return None, (f'the patch spans {1000 * extent:.0f} mm, not a row of blocks '
                           f'at {1000 * pitch:.0f} mm')
         offset = np.clip(round((here - 0.5 * (low + high)) / pitch + 0.5 * (count - 1)),
