@@ -6,9 +6,9 @@
 For each task and scene (test seeds from `--seed`, a validation base disjoint from the test
 seeds 0..) the oracle builds the goal and SimWorld.observe() maps it, exactly (`clean`) or
 through a sensor model profile with its temporal frames. At every target block's centre
-pixel the alignment reads the goal's block as `align_to_goal` does: a single block top
-(`goal_alignment.block_top_pose`), else the patch of merged tops read as a block grid
-(`goal_alignment.lattice_block_pose`). Per task and row: how many targets each way found,
+pixel the alignment reads the goal's block as `align_to_goal` does
+(`goal_alignment.goal_block_pose`: a single block top, else the patch of merged tops read as
+a block grid). Per task and row: how many targets each way found,
 the distance of what was found from the target's centre (median, p90, max, mm), and the
 reasons of the targets found neither way.
 
@@ -27,7 +27,7 @@ from tvf_perception.atomic_io import atomic_write_results
 from tvf_perception.temporal_filter import load_temporal_filter
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.learning.train import git_commit
-from tvf_planner.search.goal_alignment import block_top_pose, lattice_block_pose
+from tvf_planner.search.goal_alignment import goal_block_pose
 from tvf_sim_bridge.sensor_model import load_sensor_model_config
 from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.evaluate import oracle_goal
@@ -38,20 +38,16 @@ DEFAULT_OUTPUT = Path(__file__).resolve().parent / 'results' / 'goal_blocks.json
 CLEAN = 'clean'
 
 
-def read_targets(world: SimWorld, goal) -> dict:
+def read_targets(world: SimWorld, goal) -> list:
     """Per target of the built goal: how its block was read ('single', 'grid' or None),
-    the distance from the target's centre (m) and the reason when not read."""
+    the distance from the target's centre (m) and the reasons when not read."""
     found = []
     workspace = world.workspace
     for target in world.target_poses():
         row, col = workspace.world_to_pixel(target[0], target[1])
-        pose, reason = block_top_pose(goal.height_m, workspace, row, col)
-        how = 'single'
-        if pose is None:
-            pose, grid_reason = lattice_block_pose(goal.height_m, workspace, row, col)
-            how, reason = ('grid', '') if pose is not None else (None, grid_reason)
+        pose, how, reason = goal_block_pose(goal.height_m, workspace, row, col)
         error = None if pose is None else math.hypot(pose.x - target[0], pose.y - target[1])
-        found.append({'how': how, 'error_m': error, 'reason': reason})
+        found.append({'how': how or None, 'error_m': error, 'reason': reason})
     return found
 
 

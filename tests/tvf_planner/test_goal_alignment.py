@@ -10,7 +10,8 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import (BLOCK_SIZE_M, load_workspace, moved_pose, PickPlace,
                                       Pose2D, yaw_error)
 from tvf_planner.search.goal_alignment import (align_to_goal, AlignmentConfig, block_top_pose,
-                                               GridConfig, lattice_block_pose, structure_yaw)
+                                               goal_block_pose, GridConfig, lattice_block_pose,
+                                               structure_yaw)
 from tvf_planner.search.policies import make_policy
 
 WORKSPACE = load_workspace()
@@ -189,10 +190,26 @@ def test_lattice_block_pose_refuses_a_block_off_the_grid_and_a_patch_of_no_whole
 
 
 @pytest.mark.parametrize('change', [{'pitch_m': 0.03}, {'pitch_m': float('inf')},
-                                    {'window_px': 0}, {'tolerance_m': 0.0}])
+                                    {'window_px': 0}, {'tolerance_m': 0.0},
+                                    {'min_cover': 0.0}, {'min_cover': 1.5}])
 def test_grid_config_rejects_bad_values(change):
     with pytest.raises(ValueError):
         GridConfig(**change)
+
+
+def test_goal_block_pose_reads_a_single_top_first_then_the_grid_and_gives_both_reasons():
+    x0, y0 = WORKSPACE.center
+    alone = height_map((x0, y0, 0.3, 0.0))
+    pose, how, reason = goal_block_pose(alone, WORKSPACE, *pixel(x0, y0))
+    assert how == 'single' and reason == '' and pose == block_top_pose(
+        alone, WORKSPACE, *pixel(x0, y0))[0]
+    layer = height_map(*turned_layer([(dx, dy) for dx in (0.0, 0.05) for dy in (0.0, 0.05)],
+                                     0.25), margin=MERGING_MARGIN_M)
+    pose, how, reason = goal_block_pose(layer, WORKSPACE, *pixel(x0, y0))
+    assert how == 'grid' and reason == '' and pose == lattice_block_pose(
+        layer, WORKSPACE, *pixel(x0, y0))[0]
+    pose, how, reason = goal_block_pose(height_map(), WORKSPACE, *pixel(x0, y0))
+    assert pose is None and how == '' and reason.count('no block top') == 2
 
 
 def test_align_to_goal_turns_onto_a_structure_whose_block_it_cannot_place():

@@ -230,10 +230,6 @@ def tip_heights(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
                 config: HeightConfig = HeightConfig()) -> TipHeights:
     """The pick and place tip heights of `action` on height map `height_m` (module
     docstring); ValueError if the pick or place lies outside the grid."""
-    height_m = np.asarray(height_m, dtype=np.float64)
-    if height_m.shape != tuple(workspace.shape):
-        raise ValueError(f'height map is {height_m.shape}, the workspace grid '
-                         f'{workspace.shape}')
     pick_top, under = _under_the_place(height_m, action, workspace, config)
     surface = max(float(under.max()) if under.size else 0.0, 0.0)
     return TipHeights(pick_m=pick_top,
@@ -248,10 +244,6 @@ def place_support_m(height_m: np.ndarray, action: PickPlace, workspace: Workspac
     `tip_heights`' surface (the largest value there, which the release height must clear),
     one cell of a neighbour at the disc's rim, a flying pixel or a calibration ghost beside
     a block, does not lift it by a block (what the alignment's level test needs)."""
-    height_m = np.asarray(height_m, dtype=np.float64)
-    if height_m.shape != tuple(workspace.shape):
-        raise ValueError(f'height map is {height_m.shape}, the workspace grid '
-                         f'{workspace.shape}')
     _, under = _under_the_place(height_m, action, workspace, config)
     return max(float(np.median(under)) if under.size else 0.0, 0.0)
 
@@ -259,7 +251,12 @@ def place_support_m(height_m: np.ndarray, action: PickPlace, workspace: Workspac
 def _under_the_place(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
                      config: HeightConfig):
     """The pick height and the map's values under the place's footprint disc once the
-    picked block is lifted; ValueError if the pick or place lies outside the grid."""
+    picked block is lifted; ValueError if the map is not the workspace grid or the pick or
+    place lies outside it."""
+    height_m = np.asarray(height_m, dtype=np.float64)
+    if height_m.shape != tuple(workspace.shape):
+        raise ValueError(f'height map is {height_m.shape}, the workspace grid '
+                         f'{workspace.shape}')
     pick, place = action.pick, action.place
     row, col = _grid_pixel(workspace, pick.x, pick.y, 'pick')
     _grid_pixel(workspace, place.x, place.y, 'place')

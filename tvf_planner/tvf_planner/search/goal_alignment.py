@@ -50,8 +50,6 @@ ALIGN_TO_GOAL = True
 # the last leaves about half a degree and 0.8 mm between candidates.
 _FIT_STAGES = ((3.0, 45.0, 1.0), (1.0, 3.0, 0.5), (0.5, 1.0, 0.25))
 _FIT_OFFSETS = 5
-# The fraction of a grid place's cells a merged patch must hold to have a block there.
-LATTICE_MIN_COVER = 0.95
 
 
 @dataclass(frozen=True)
@@ -63,15 +61,20 @@ class GridConfig:
         reaches the window's edge is not read.
     tolerance_m: a patch's side may differ by at most this from a whole number of blocks at
         the pitch.
+    min_cover: the fraction of the cells of a grid place's block square the patch must hold
+        to have a block there.
     """
 
     pitch_m: float = TILE_PITCH_M
     window_px: int = 24
     tolerance_m: float = 0.008
+    min_cover: float = 0.95
 
     def __post_init__(self):
         require_positive_int('window_px', self.window_px)
         require_positive_float('tolerance_m', self.tolerance_m)
+        if not 0.0 < self.min_cover <= 1.0:
+            raise ValueError(f'min_cover must lie in (0, 1], got {self.min_cover!r}')
         if not (math.isfinite(self.pitch_m) and self.pitch_m >= BLOCK_SIZE_M):
             raise ValueError(f'pitch_m must be at least the block size {BLOCK_SIZE_M} m, '
                              f'got {self.pitch_m!r}')
@@ -234,11 +237,11 @@ def lattice_block_pose(height_m: np.ndarray, workspace: Workspace, row: int, col
     3 x 3 square so that a ghost cell or a one-cell bridge does not join it to something
     else) is read in the frame of the structure's yaw (`structure_yaw`): along each axis its
     extent must be a whole number n of blocks at the grid's pitch (n - 1 pitches and a block,
-    within its tolerance), and the block centres lie at
-    the pitch, symmetric about the middle of that extent (the extent of the cell centres: a
-    block's reach half a cell beyond its edges). The pose is the centre nearest
-    the pixel, if the patch holds it. A structure's blocks side by side stand on its
-    stand's tiles, so its outline's corners are block corners whatever its shape.
+    within its tolerance), and the block centres lie at the pitch, symmetric about the middle
+    of that extent (the extent of the cell centres: a block's cells reach half a cell beyond
+    its edges). The pose is the centre nearest the pixel, if the patch holds it. A
+    structure's blocks side by side stand on its stand's tiles, so its outline's corners are
+    block corners whatever its shape.
     """
     grid = config.grid
     if grid is None:
@@ -289,11 +292,26 @@ def lattice_block_pose(height_m: np.ndarray, workspace: Workspace, row: int, col
     inside = (np.abs(cos * wx + sin * wy - u) <= 0.5 * BLOCK_SIZE_M) \
         & (np.abs(-sin * wx + cos * wy - v) <= 0.5 * BLOCK_SIZE_M)
     covered = float(patch[inside].mean()) if inside.any() else 0.0
-    if covered < LATTICE_MIN_COVER:
+    if covered < grid.min_cover:
         return None, (f'the patch covers {100 * covered:.0f} % of the block at the nearest '
                       f'grid place')
     bx, by = cos * u - sin * v, sin * u + cos * v
     return Pose2D(float(bx), float(by), yaw), ''
+
+
+def goal_block_pose(height_m: np.ndarray, workspace: Workspace, row: int, col: int,
+                    config: AlignmentConfig = AlignmentConfig()
+                    ) -> Tuple[Optional[Pose2D], str, str]:
+    """The goal's block at pixel (row, col) as the alignment reads it: a single block top
+    (`block_top_pose`), else a block of a merged patch read as a grid (`lattice_block_pose`).
+    Returns (pose, how: 'single', 'grid' or '', and the reasons when there is none)."""
+    pose, single_reason = block_top_pose(height_m, workspace, row, col, config)
+    if pose is not None:
+        return pose, 'single', ''
+    pose, grid_reason = lattice_block_pose(height_m, workspace, row, col, config)
+    if pose is not None:
+        return pose, 'grid', ''
+    return None, '', f'{single_reason}; {grid_reason}'
 
 
 def structure_yaw(height_m: np.ndarray, workspace: Workspace, x: float, y: float,
@@ -358,11 +376,7 @@ def align_to_goal(action: PickPlace, observation: Observation, goal: Observation
             f'the goal is lower at the place ({1000 * goal_top:.0f} mm) than the block will '
             f'stand ({1000 * level:.0f} mm)')
     else:
-        target, reason = block_top_pose(goal.height_m, workspace, row, col, config)
-        if target is None:
-            target, lattice_reason = lattice_block_pose(goal.height_m, workspace, row, col,
-                                                        config)
-            reason = f'{reason}; {lattice_reason}' if target is None else ''
+        target, _, reason = goal_block_pose(goal.height_m, workspace, row, col, config)
         shift = math.inf if target is None else math.hypot(target.x - landing.x,
                                                            target.y - landing.y)
         if target is None:
