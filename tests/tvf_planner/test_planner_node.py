@@ -347,6 +347,44 @@ def test_a_step_that_would_move_nothing_finishes_the_run_unless_told_to_send_it(
         assert (place.position.x, place.position.y) == pytest.approx((0.501, 0.0))
 
 
+class SequencePolicy(FixedPolicy):
+    """Answers its actions in turn."""
+
+    def __init__(self, actions):
+        super().__init__(actions[0])
+        self.actions = list(actions)
+
+    def select_action(self, observation, goal):
+        self.action = self.actions.pop(0)
+        return super().select_action(observation, goal)
+
+
+@pytest.mark.parametrize('finish_on_no_op', [True, False])
+def test_a_place_where_blocks_twice_did_not_stay_is_not_tried_a_third_time(
+        ros, workspace, finish_on_no_op):
+    graph = Graph(ros, workspace, policy='oracle', finish_on_no_op=finish_on_no_op)
+    # The loose block of START is stacked on the block at (0.5, 0) and slides off each
+    # time, coming to rest elsewhere on the table, where the next step picks it.
+    loose = [(0.35, -0.15), (0.42, -0.06), (0.40, 0.08)]
+    graph.node.policy = SequencePolicy([PickPlace(Pose2D(x, y, 0.0), Pose2D(0.5, 0.0, 0.0))
+                                        for x, y in loose])
+    graph.publish_map(blocks_map(workspace, GOAL))
+    assert graph.call(ros_interfaces.CAPTURE_GOAL_SERVICE).success
+    graph.executor('idle')
+    assert graph.call(ros_interfaces.START_SERVICE).success
+    for step, (x, y) in enumerate(loose, start=1):
+        graph.publish_map(blocks_map(workspace, [START[0], (x, y, 0.0), START[2]]))
+        if step == 3 and finish_on_no_op:
+            assert graph.wait_status('finished') == 'finished: the place does not hold'
+            assert len(graph.commands) == 2
+            return
+        command = graph.wait_command(step)
+        graph.executor('succeeded', command, completed=True)
+        assert ros.spin_until(lambda: graph.node.loop.last_outcome is not None
+                              and graph.node.loop.steps == step)
+    assert not finish_on_no_op and len(graph.commands) == 3
+
+
 def test_markers_and_health_follow_the_run(ros, workspace):
     diagnostics = ros.subscribe(DiagnosticArray, ros_interfaces.DIAGNOSTICS_TOPIC)
     markers = ros.subscribe(MarkerArray, ros_interfaces.PLANNER_MARKERS_TOPIC,

@@ -11,8 +11,8 @@ from tvf_perception.observation import Observation
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace, Pose2D
 from tvf_planner.runtime.planning_loop import (FINISH, goal_difference, goal_reached, GoalTest,
                                                HeightConfig, LoopConfig, moves_nothing,
-                                               place_support_m, PLAN, PlanningLoop,
-                                               tip_heights, WAIT)
+                                               place_support_m, PlaceAttempts, PLAN,
+                                               PlanningLoop, tip_heights, WAIT)
 
 S = 1_000_000_000
 
@@ -395,3 +395,72 @@ def test_start_needs_a_goal_and_the_goal_is_fixed_while_running(workspace):
         LoopConfig(max_steps=0)
     with pytest.raises(ValueError, match='executor state'):
         ExecutorReport('sleeping', 0)
+
+
+# --- places that do not hold ----------------------------------------------------------------
+# A tower of two and a block on the table; the action stacks the loose block on the tower.
+TOWER = [(0.50, 0.00, 0.0, 0.0), (0.50, 0.00, 0.0, 0.04)]
+LOOSE = (0.35, -0.15, 0.0, 0.0)
+STACK = PickPlace(Pose2D(0.35, -0.15, 0.0), Pose2D(0.50, 0.00, 0.0))
+
+
+def fell_off(workspace):
+    """The map after the block slid off the tower's top: it lies on the table beside it."""
+    return scene(workspace, TOWER + [(0.58, 0.02, 0.4, 0.0)])
+
+
+def test_a_third_try_where_blocks_twice_did_not_stay_is_refused(workspace):
+    before = scene(workspace, TOWER + [LOOSE])
+    places = PlaceAttempts()
+    for tries in range(2):
+        # The block set down on the tower slid off: the map there is as high as before.
+        observation = before if tries == 0 else fell_off(workspace)
+        assert not places.repeats_a_failed_place(STACK, observation, workspace)
+        places.record(STACK, observation, workspace)
+    after = fell_off(workspace)
+    assert places.repeats_a_failed_place(STACK, after, workspace)
+    assert [attempt.stayed for attempt in places.attempts] == [False, False]
+    # Within a centimetre is the same place; two centimetres off is another one.
+    near = PickPlace(STACK.pick, Pose2D(0.507, 0.005, 0.3))
+    far = PickPlace(STACK.pick, Pose2D(0.52, 0.00, 0.0))
+    assert places.repeats_a_failed_place(near, after, workspace)
+    assert not places.repeats_a_failed_place(far, after, workspace)
+
+
+def test_a_block_that_stayed_or_a_changed_level_allows_the_place_again(workspace):
+    before = scene(workspace, TOWER + [LOOSE])
+    stayed = PlaceAttempts()
+    for observation in (before, scene(workspace, TOWER + [(0.50, 0.00, 0.0, 0.08)])):
+        assert not stayed.repeats_a_failed_place(STACK, observation, workspace)
+        stayed.record(STACK, observation, workspace)
+    # The second block was set down a level higher (the first one stayed): both stayed.
+    assert not stayed.repeats_a_failed_place(
+        STACK, scene(workspace, TOWER + [(0.50, 0.00, 0.0, 0.08), (0.50, 0.00, 0.0, 0.12)]),
+        workspace)
+    assert [attempt.stayed for attempt in stayed.attempts] == [True, True]
+    # Two that did not stay on the tower, then the tower grown by a block by other means:
+    # the place is a level higher now, so it is tried again.
+    failed = PlaceAttempts()
+    for observation in (before, fell_off(workspace)):
+        failed.repeats_a_failed_place(STACK, observation, workspace)
+        failed.record(STACK, observation, workspace)
+    failed.repeats_a_failed_place(STACK, fell_off(workspace), workspace)
+    taller = scene(workspace, TOWER + [(0.50, 0.00, 0.0, 0.08)])
+    assert not failed.repeats_a_failed_place(STACK, taller, workspace)
+
+
+def test_a_missed_grasp_placed_nothing_so_it_is_no_try_and_a_new_run_forgets(loop, workspace):
+    before = scene(workspace, TOWER + [LOOSE])
+    loop.start(11 * S)
+    for step, outcome in enumerate((GRASP_MISS, ''), start=1):
+        loop.observe(before, (10 * step + 2) * S)
+        assert loop.next_decision((10 * step + 2) * S).kind == PLAN
+        loop.command_sent(loop.begin_planning(), (10 * step + 3) * S, (10 * step + 3) * S)
+        loop.places.record(STACK, before, workspace)
+        loop.report(done('failed' if outcome else 'succeeded', 10 * step + 3, 10 * step + 8,
+                         outcome))
+        # The missed grasp's place is dropped; the command that set its block down stays.
+        assert len(loop.places.attempts) == step - 1
+    loop.stop()
+    loop.start(40 * S)
+    assert loop.places.attempts == []

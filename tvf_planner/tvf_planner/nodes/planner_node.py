@@ -26,7 +26,9 @@ or rejection ends the run with 'error: step i: executor failed: <reason>' unless
 `replan_after_failure` is true. With `finish_on_no_op` (the default) a planned action that
 would leave the scene as it is (no block under its pick, or its block set down where it
 stands) is not sent and the run finishes ('finished: nothing left to move';
-planning_loop.moves_nothing). Planning runs on a worker thread, so
+planning_loop.moves_nothing); so is one that would set its block down a third time where
+blocks twice did not stay ('finished: the place does not hold'; planning_loop.PlaceAttempts).
+Planning runs on a worker thread, so
 the services stay responsive while TVF-Large thinks. The command goes out on
 `pick_place_topic` (command QoS) as geometry_msgs/PoseArray [pick, place] stamped now in
 the workspace frame: position x, y the SE(2) position, z the suction-tip height (pick: the
@@ -35,8 +37,8 @@ orientation the yaw about z.
 The predicted next observation (TVF) goes out on the imagined topics with the command's
 stamp. std_msgs/String statuses on `status_topic` (latched): 'waiting for goal', 'goal
 captured', 'running step i', 'finished: goal reached', 'finished: step limit', 'finished:
-nothing left to move', 'finished: the oracle has nothing left to do', 'stopped', 'error:
-...'.
+nothing left to move', 'finished: the place does not hold', 'finished: the oracle has
+nothing left to do', 'stopped', 'error: ...'.
 
 Operator view: with each command, visualization_msgs/MarkerArray on `markers_topic`
 (latched; tvf_planner.runtime.plan_markers): the planned pick and place and the other
@@ -76,6 +78,7 @@ from tvf_planner.nodes import commanding
 from tvf_planner.runtime.plan_markers import (alternatives_of, clear_markers, MarkedAction,
                                               plan_markers)
 from tvf_planner.runtime.planning_loop import (Decision, FINISH, FINISHED_NOTHING_TO_MOVE,
+                                               FINISHED_PLACE_DOES_NOT_HOLD,
                                                GoalTest, LoopConfig, moves_nothing, PLAN,
                                                planner_health, PlanningLoop, tip_heights,
                                                TipHeights, WAIT)
@@ -435,6 +438,13 @@ class PlannerNode(Node):
                 self.get_logger().info(f'dropping the plan of step {decision.step}: the run '
                                        f'was stopped meanwhile')
                 return
+            if command is not None and self.loop.config.finish_on_no_op and \
+                    self.loop.places.repeats_a_failed_place(command.action, decision.observation,
+                                                            self.workspace, self.heights):
+                self.get_logger().info(commanding.describe_command(
+                    f'step {decision.step} not sent: blocks set down there did not stay',
+                    command.action, command.heights.pick_m, command.heights.place_m))
+                command, finish_reason = None, FINISHED_PLACE_DOES_NOT_HOLD
             if command is None:
                 self.loop.finish()
                 self._set_status(finish_reason)
@@ -444,6 +454,8 @@ class PlannerNode(Node):
                 command.heights.place_m, self.workspace.frame_id)
             self._last_sent_ns = now_ns
             step = self.loop.command_sent(run_id, now_ns, now_ns)
+            self.loop.places.record(command.action, decision.observation, self.workspace,
+                                    self.heights)
             if command.imagined is not None:
                 self._publish_pair(self._imagined_pubs, command.imagined, message.header.stamp)
             self._markers_pub.publish(plan_markers(

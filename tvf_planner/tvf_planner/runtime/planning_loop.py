@@ -18,7 +18,11 @@ in flight) and answers `next_decision(now_ns)` with wait, plan or finish:
    plan whose action would leave the scene as it is (`moves_nothing`: no block under its
    pick, or its block set down where it stands) is not sent when
    `LoopConfig.finish_on_no_op` is on: the next plan, from the same scene, would be the
-   same one; the run finishes, nothing left to move.
+   same one; the run finishes, nothing left to move. With the same option, a plan that
+   would set its block down, a third time, where a block twice did not stay (the map
+   there no higher after the step, the level under it as it was: `PlaceAttempts`) is not
+   sent either: the run finishes, the place does not hold, instead of dropping blocks
+   there until the step limit.
 
 Every command sent is a step, whatever the executor makes of it (succeeded, failed or
 rejected), so `max_steps` is the total step limit retries included. A step moved
@@ -68,6 +72,12 @@ FINISHED_NOTHING_TO_MOVE = 'finished: nothing left to move'
 NO_OP_MIN_PICK_TOP_M = 0.5 * BLOCK_SIZE_M
 NO_OP_SHIFT_M = 0.003
 NO_OP_TURN_RAD = math.radians(3.0)
+
+FINISHED_PLACE_DOES_NOT_HOLD = 'finished: the place does not hold'
+# A place is the same as an earlier one within this (the success tolerance), and tried at
+# most this many times while its block does not stay and the level under it is unchanged.
+SAME_PLACE_M = 0.01
+MAX_TRIES_AT_A_PLACE = 2
 
 
 def moves_nothing(action: PickPlace, pick_top_m: float, picked_at_centre: bool,
@@ -274,6 +284,63 @@ def _under_the_place(height_m: np.ndarray, action: PickPlace, workspace: Workspa
     return pick_top, lifted[under]
 
 
+# --- places that do not hold ----------------------------------------------------------------
+@dataclass
+class PlaceAttempt:
+    """A block set down by a command: where (the place's x, y), the level under it before
+    (`place_support_m`), and whether it stayed, read off the first map after the command
+    (None until then)."""
+
+    x: float
+    y: float
+    support_m: float
+    stayed: Optional[bool] = None
+
+
+class PlaceAttempts:
+    """The places of a run's commands and whether their blocks stayed, so that the planner
+    does not set blocks down again and again where they do not stay: a block that slides
+    off a tilted or too narrow top, whose next plan, from the same scene, is the same.
+
+    attempts.record(action, observation, ...)   # a command sent, planned on `observation`
+    attempts.discard_last()                     # it moved nothing (a missed grasp)
+    attempts.repeats_a_failed_place(action, observation, ...)   # before the next command
+    """
+
+    def __init__(self):
+        self.attempts = []
+
+    def record(self, action: PickPlace, observation: Observation, workspace: Workspace,
+               config: HeightConfig = HeightConfig()) -> None:
+        support = place_support_m(observation.height_m, action, workspace, config)
+        self.attempts.append(PlaceAttempt(action.place.x, action.place.y, support))
+
+    def discard_last(self) -> None:
+        if self.attempts:
+            self.attempts.pop()
+
+    def repeats_a_failed_place(self, action: PickPlace, observation: Observation,
+                               workspace: Workspace,
+                               config: HeightConfig = HeightConfig()) -> bool:
+        """Whether `action` would set its block down where MAX_TRIES_AT_A_PLACE blocks did
+        not stay on the same level; first reads, on `observation` (the first map after the
+        last command), whether the last command's block stayed: the map's median over its
+        footprint at least half a block above the level it was set down on."""
+        height_m = np.asarray(observation.height_m, dtype=np.float64)
+        block = config.block_height_m
+        last = self.attempts[-1] if self.attempts else None
+        if last is not None and last.stayed is None:
+            here = _distance_m(workspace, height_m.shape, last.x, last.y) <= 0.5 * block
+            last.stayed = bool(np.median(height_m[here]) >= last.support_m + 0.5 * block) \
+                if here.any() else True
+        support = place_support_m(height_m, action, workspace, config)
+        failed = [a for a in self.attempts
+                  if a.stayed is False
+                  and math.hypot(a.x - action.place.x, a.y - action.place.y) <= SAME_PLACE_M
+                  and abs(a.support_m - support) <= 0.25 * block]
+        return len(failed) >= MAX_TRIES_AT_A_PLACE
+
+
 # --- the loop ------------------------------------------------------------------------------
 def is_grasp_miss(report: ExecutorReport) -> bool:
     """Whether a concluded command failed because the suction gripped nothing."""
@@ -342,6 +409,7 @@ class PlanningLoop:
         self.observation_stamp_ns: Optional[int] = None
         self.executor: Optional[ExecutorReport] = None
         self.last_outcome: Optional[ExecutorReport] = None
+        self.places = PlaceAttempts()  # the blocks this run's commands set down
         self._pending_stamp_ns: Optional[int] = None
         self._pending_acked = False
         self._pending_sent_ns = 0
@@ -366,7 +434,9 @@ class PlanningLoop:
         self._fresh_after_ns = max(self._fresh_after_ns, completion)
         self._pending_stamp_ns = None
         self.last_outcome = report
-        if not moved_nothing(report):
+        if moved_nothing(report):
+            self.places.discard_last()
+        else:
             self.moves += 1
         return report
 
@@ -395,6 +465,7 @@ class PlanningLoop:
         self.moves = 0
         self.run_id += 1
         self.last_outcome = None
+        self.places = PlaceAttempts()
         self._pending_stamp_ns = None
         self._fresh_after_ns = int(now_ns)
 
