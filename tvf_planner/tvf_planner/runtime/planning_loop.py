@@ -258,6 +258,12 @@ def place_support_m(height_m: np.ndarray, action: PickPlace, workspace: Workspac
     return max(float(np.median(under)) if under.size else 0.0, 0.0)
 
 
+def _footprint_disc(workspace: Workspace, shape, x: float, y: float,
+                    block_m: float) -> np.ndarray:
+    """The cells of the disc inscribed in a block's footprint centred at (x, y)."""
+    return _distance_m(workspace, shape, x, y) <= 0.5 * block_m
+
+
 def _under_the_place(height_m: np.ndarray, action: PickPlace, workspace: Workspace,
                      config: HeightConfig):
     """The pick height and the map's values under the place's footprint disc once the
@@ -280,8 +286,7 @@ def _under_the_place(height_m: np.ndarray, action: PickPlace, workspace: Workspa
     bottom = max(pick_top - block, 0.0)
     near_pick = _distance_m(workspace, height_m.shape, pick.x, pick.y) <= block / math.sqrt(2)
     lifted = np.where(near_pick & (height_m > bottom + 0.5 * block), bottom, height_m)
-    under = _distance_m(workspace, height_m.shape, place.x, place.y) <= 0.5 * block
-    return pick_top, lifted[under]
+    return pick_top, lifted[_footprint_disc(workspace, height_m.shape, place.x, place.y, block)]
 
 
 # --- places that do not hold ----------------------------------------------------------------
@@ -330,9 +335,8 @@ class PlaceAttempts:
         block = config.block_height_m
         last = self.attempts[-1] if self.attempts else None
         if last is not None and last.stayed is None:
-            here = _distance_m(workspace, height_m.shape, last.x, last.y) <= 0.5 * block
-            last.stayed = bool(np.median(height_m[here]) >= last.support_m + 0.5 * block) \
-                if here.any() else True
+            here = _footprint_disc(workspace, height_m.shape, last.x, last.y, block)
+            last.stayed = bool(np.median(height_m[here]) >= last.support_m + 0.5 * block)
         support = place_support_m(height_m, action, workspace, config)
         failed = [a for a in self.attempts
                   if a.stayed is False
