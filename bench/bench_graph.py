@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_graph.py [--policy tvf-small] [--tasks unseen] [--episodes 5]
         [--seed 0] [--output bench/results/graph_vs_evaluate.json] [--log-dir runs/...]
-        [--execution arm] [--reference runs/ref/results.json]
+        [--execution arm] [--reference runs/ref/results.json] [--sensor-model d4xx_combined]
 
 First `evaluate_policy` (tvf-evaluate's ROS-free loop, by default with `--execution arm`:
 the executor's own motions on the simulated arm, so that only ROS, perception and timing
@@ -13,7 +13,9 @@ all episodes; the planner is restarted only when the step limit, the task's numb
 blocks as in the paper, changes), with the same policy and checkpoints (by default the
 shipped ones). `--reference` takes that ROS-free run from a file instead (tvf-evaluate's
 results.json, or an earlier bench_graph JSON), so that it can run beside the graph in another
-process; its policy, base seed, episodes per task and execution must match the arguments.
+process; its policy, base seed, episodes per task, execution and sensor model must match
+the arguments. `--sensor-model PROFILE` (tvf_sim_bridge.sensor_model) gives the ROS-free
+loop's SimWorld and the graph's sim bridge the same simulated real camera.
 
 Per step of a graph episode, on the driver's ROS clock:
 - perception: from the capture stamp of the camera frames (the heightmap's stamp) to the
@@ -54,13 +56,15 @@ from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.nodes.planner_node import STATUS_WAITING
 from tvf_planner.search.policies import POLICY_NAMES, TVF_VARIANTS
 from tvf_sim_bridge.oracle_policy import load_sim_policy
+from tvf_sim_bridge.sensor_model import add_sensor_model_arguments, sensor_model_from_arguments
 from tvf_sim_bridge.tasks import TaskSpec
 from tvf_sim_bridge.tools.cli import refuse
 from tvf_sim_bridge.tools.demo import (_child_specs, DemoDriver, DemoError, EpisodeRun,
                                        ExecutorFinal, planner_spec, protocol_limits, PROTOCOLS,
                                        raise_on_sigterm,
                                        restart_child, ros_environment, run_episode, running_graph,
-                                       StampedArrival, STARTUP_TIMEOUT_S, wait_for_graph)
+                                       sim_bridge_sensor_parameters, StampedArrival,
+                                       STARTUP_TIMEOUT_S, wait_for_graph)
 from tvf_sim_bridge.tools.evaluate import (evaluate_policy, EXECUTIONS, results_markdown,
                                            split_averages, timing_summary)
 from tvf_sim_bridge.tools.generate_demos import resolve_tasks
@@ -249,8 +253,9 @@ def bench_markdown(graph: Mapping[str, Any], evaluated: Mapping[str, Any]) -> st
     evaluated_times = [step['planning_time_s'] for row in done.values()
                        for episode in row['episodes_detail'] for step in episode['steps']]
     protocol = graph.get('protocol', 'paper')
+    sensor = evaluated.get('sensor_model', 'off')
     lines = [f'# {graph["policy"]}, {protocol} protocol: the ROS graph against tvf-evaluate, '
-             'same test seeds', '',
+             f'same test seeds, sensor model {sensor}', '',
              results_markdown({GRAPH: graph, EVALUATE: dict(
                  evaluated, tasks=done, averages=split_averages(done),
                  planning_time_s=timing_summary(evaluated_times))}).rstrip('\n'), '',
@@ -386,7 +391,9 @@ def run_graph(args, specs: Sequence[TaskSpec], evaluated: Mapping[str, Any],
     order = sorted(specs, key=lambda spec: spec.num_blocks)  # fewest planner restarts
     first = order[0]
     demo_args = argparse.Namespace(policy=args.policy, gctn=args.gctn, vf=args.vf,
-                                   task=first.name, seed=seeds[first.name][0])
+                                   task=first.name, seed=seeds[first.name][0],
+                                   sensor_model=args.sensor_model,
+                                   sensor_seed=args.sensor_seed)
     limits = protocol_limits(args.protocols[0], first.num_blocks)
     specs_of_graph = _child_specs(demo_args, limits)
     domain_id, env = ros_environment(None)
@@ -446,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--reference', type=Path, default=None,
                         help="tvf-evaluate's results.json (or a bench_graph JSON) to use as "
                              'the ROS-free run instead of running it here')
+    add_sensor_model_arguments(parser)
     return parser
 
 
@@ -464,9 +472,11 @@ def load_reference(path: Path, args, specs: Sequence[TaskSpec]) -> Dict[str, Any
     if not isinstance(results, dict) or not isinstance(results.get('tasks'), dict):
         raise ValueError(f'--reference {path}: no {args.policy} results in it')
     wanted = {'policy': args.policy, 'base_seed': args.seed,
-              'episodes_per_task': args.episodes, 'execution': args.execution}
+              'episodes_per_task': args.episodes, 'execution': args.execution,
+              'sensor_model': args.sensor_model, 'sensor_seed': args.sensor_seed}
+    defaults = {'sensor_model': 'off', 'sensor_seed': None}  # files from before the option
     for key, value in wanted.items():
-        if results.get(key) != value:
+        if results.get(key, defaults.get(key)) != value:
             raise ValueError(f'--reference {path}: {key} is {results.get(key)!r}, the '
                              f'arguments want {value!r}')
     missing = [spec.name for spec in specs if spec.name not in results['tasks']]
@@ -487,17 +497,21 @@ def _checked(args) -> List[TaskSpec]:
     if missing:
         raise ValueError(f'missing checkpoint(s) {missing}: train the models first, or pass '
                          f'--gctn / --vf')
+    sim_bridge_sensor_parameters(args)
     return resolve_tasks(args.tasks)
 
 
 def run_reference(args, specs: Sequence[TaskSpec]) -> Dict[str, Any]:
     """tvf-evaluate's loop on the test seeds of `specs`, as `args` say."""
-    with SimWorld(with_robot=args.execution == 'arm') as world:
+    with SimWorld(with_robot=args.execution == 'arm',
+                  sensor_model=sensor_model_from_arguments(args)) as world:
         policy = load_sim_policy(args.policy, world, gctn_path=args.gctn, vf_path=args.vf)
         with tqdm(total=len(specs) * args.episodes, unit='episode', desc=EVALUATE,
                   file=sys.stderr) as progress:
-            return evaluate_policy(policy, specs, args.episodes, world, base_seed=args.seed,
-                                   progress=progress, execution=args.execution)
+            results = evaluate_policy(policy, specs, args.episodes, world,
+                                      base_seed=args.seed, progress=progress,
+                                      execution=args.execution)
+    return dict(results, sensor_model=args.sensor_model, sensor_seed=args.sensor_seed)
 
 
 def main(argv=None) -> int:
@@ -512,13 +526,14 @@ def main(argv=None) -> int:
     code_commit = git_commit()  # the code this run starts, whatever lands meanwhile
     variant = TVF_VARIANTS.get(args.policy)
     print(f'bench_graph: policy {args.policy}{f" (K, depth = {variant})" if variant else ""}, '
-          f'{len(specs)} task(s) x {args.episodes} episode(s), base seed {args.seed}',
-          flush=True)
+          f'{len(specs)} task(s) x {args.episodes} episode(s), base seed {args.seed}, '
+          f'sensor model {args.sensor_model}', flush=True)
     evaluated = reference if reference is not None else run_reference(args, specs)
     payload: Dict[str, Any] = {
         'policy': args.policy, 'tasks': [spec.name for spec in specs],
         'episodes_per_task': args.episodes, 'base_seed': args.seed, 'code_commit': code_commit,
-        'tvf_evaluate_execution': args.execution,
+        'tvf_evaluate_execution': args.execution, 'sensor_model': args.sensor_model,
+        'sensor_seed': args.sensor_seed,
         'tvf_evaluate_from': 'this run' if args.reference is None else str(args.reference),
         'checkpoints': {'gctn': str(args.gctn.resolve()), 'vf': str(args.vf.resolve())},
         'phases': {'perception': 'camera capture stamp to the heightmap at the driver',

@@ -41,7 +41,12 @@ drops instead. `sensor_model` names a profile of config/sensor_model.yaml
 (tvf_sim_bridge.sensor_model; default 'off', exact images) and `sensor_seed` its seed (-1:
 the profile's): the cameras then render from their mounted poses (calibration plus the
 profile's calibration errors) and publish a real camera's noise, holes and quantisation,
-while camera_info and the calibration stay as they were.
+while camera_info and the calibration stay as they were. Each image published is then the
+temporal filter's result over the perception config's window of noise draws of one
+render (SimWorld.observation_frames): what the perception node's temporal filter makes of
+a 30 fps camera, which the sim cameras at 2 Hz cannot feed it (perception_sim.yaml turns
+that filter off), so the graph sees the maps tvf-evaluate's SimWorld sees; a capture then
+takes about three times as long.
 
 Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
 and `seed`: set them first, e.g. with rclpy's AsyncParameterClient). `task` takes only the
@@ -607,7 +612,8 @@ class SimBridgeNode(Node):
             self._capture_timer.cancel()
             return
         began = time.monotonic()
-        capture.views.append(self.world.render_view(len(capture.views), workspace_only=True))
+        capture.views.append(self.world.render_view(len(capture.views), workspace_only=True,
+                                                    frames=self.world.observation_frames))
         capture.render_s += time.monotonic() - began
         if len(capture.views) < len(self.world.cameras):
             return

@@ -357,6 +357,13 @@ class SimWorld:
         return tuple(self._block_ids)
 
     # --- perception -------------------------------------------------------------------
+    @property
+    def observation_frames(self) -> int:
+        """Frames per camera view of an observation: the perception config's temporal
+        window with a sensor model (a live camera's frames of the scene at rest), else 1
+        (an exact render needs no filtering)."""
+        return self.temporal.frames if self.sensor is not None else 1
+
     def render_views(self, workspace_only: bool = False, frames: int = 1) -> List[CameraView]:
         """One RGB-D capture per camera, each camera's pose resolved into the base frame.
 
@@ -404,8 +411,7 @@ class SimWorld:
         every camera (against the table, and against each other on the blocks) and replace
         the calibration of each camera that warns by its refined one; the cameras stay
         mounted where they are. Returns the checks made before the refinement."""
-        frames = self.temporal.frames if self.sensor is not None else 1
-        views = self.render_views(workspace_only=True, frames=frames)
+        views = self.render_views(workspace_only=True, frames=self.observation_frames)
         checks = check_views(views, self.workspace, config)
         for index, check in enumerate(checks):
             if check.level == WARN and self._camera_parents[index] is None:
@@ -416,8 +422,8 @@ class SimWorld:
     def observe(self) -> FusedHeightmap:
         """The fused top-down observation, through the same fusion and background filter as
         the real cell (rendering only the pixels that see the workspace)."""
-        frames = self.temporal.frames if self.sensor is not None else 1
-        return fuse_views(self.render_views(workspace_only=True, frames=frames),
+        return fuse_views(self.render_views(workspace_only=True,
+                                            frames=self.observation_frames),
                           self.workspace, self.background, self.robust)
 
     # --- data-generation primitive ----------------------------------------------------

@@ -1,6 +1,7 @@
 """tvf-demo: the whole TVF graph in simulation, headless, on one block task.
 
     tvf-demo [--policy tvf-large] [--task stair-2] [--seed 1] [--output runs/demo]
+        [--sensor-model d4xx_combined]
 
 Starts, as a launch file would, sim_bridge_node, perception_node (with the sim camera
 calibration), executor_node and planner_node as subprocesses of their console scripts, on
@@ -10,8 +11,9 @@ FASTRTPS_DEFAULT_PROFILES_FILE is set); their logs go to OUTPUT/logs. An in-proc
 driver node then sets the bridge's task and seed, shows the goal (the oracle builds it),
 captures it as the planner's goal from a heightmap taken after that (`capture_goal`),
 resets the scene, starts the planner, prints every pick-and-place it sends, waits for it
-to finish, and asks the bridge to score the
-structure. It writes OUTPUT/rollout.png
+to finish, and asks the bridge to score the structure. `--sensor-model` makes the bridge's
+cameras those of a real cell (tvf_sim_bridge.sensor_model: depth noise, holes, colour
+noise, a camera off its calibration). It writes OUTPUT/rollout.png
 (the goal, the observation before each action with the action drawn on it, and under each
 real observation the one TVF imagined for it) and OUTPUT/summary.json, both atomically.
 Every child process is stopped on exit, on Ctrl-C and on errors. The exit code is 0 only
@@ -63,6 +65,7 @@ from tvf_perception.workspace import load_workspace
 from tvf_planner.learning.dataset import episode_seed
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path
 from tvf_planner.search.policies import POLICY_NAMES
+from tvf_sim_bridge.sensor_model import add_sensor_model_arguments, load_sensor_model_config
 from tvf_sim_bridge.sim_cameras import load_sim_cameras
 from tvf_sim_bridge.tasks import load_task
 from tvf_sim_bridge.tools.cli import refuse
@@ -515,6 +518,7 @@ def run_demo(args, driver: DemoDriver) -> Dict[str, object]:
     timings['total_s'] = time.monotonic() - began
     summary = {
         'policy': args.policy, 'task': args.task, 'seed': args.seed, 'protocol': args.protocol,
+        'sensor_model': args.sensor_model,
         'planner_status': driver.planner_status, 'evaluation': score,
         'steps': [{'pick': [a.pick.x, a.pick.y, pick_z], 'place': [a.place.x, a.place.y, place_z],
                    'place_yaw': a.place.yaw}
@@ -556,7 +560,19 @@ def build_parser() -> argparse.ArgumentParser:
                         help='seconds the planner may take to finish')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID (default: random in 1..101)')
+    add_sensor_model_arguments(parser)
     return parser
+
+
+def sim_bridge_sensor_parameters(args) -> Dict[str, object]:
+    """The sim bridge's sensor_model / sensor_seed parameters for --sensor-model and
+    --sensor-seed (ValueError for an unknown profile or a negative seed)."""
+    profile = getattr(args, 'sensor_model', 'off')
+    seed = getattr(args, 'sensor_seed', None)
+    if seed is not None and seed < 0:
+        raise ValueError(f'--sensor-seed must be >= 0, got {seed}')
+    load_sensor_model_config(profile, seed=seed)  # refuses an unknown profile here
+    return {'sensor_model': profile, 'sensor_seed': -1 if seed is None else seed}
 
 
 @dataclass(frozen=True)
@@ -606,7 +622,7 @@ def _child_specs(args, limits: ProtocolLimits) -> List[ChildSpec]:
     cameras = package_config_path('tvf_sim_bridge', 'sim_cameras.yaml')
     return [
         ChildSpec('sim_bridge', 'sim_bridge_node', 'tvf_sim_bridge.sim_bridge_node',
-                  {'task': args.task, 'seed': args.seed}),
+                  {'task': args.task, 'seed': args.seed, **sim_bridge_sensor_parameters(args)}),
         ChildSpec('perception', 'perception_node', 'tvf_perception.perception_node',
                   # Between processes only reliable delivery gets megabyte images through;
                   # the sim cameras' 2 Hz would make a temporal window hold maps back.
@@ -717,6 +733,7 @@ def main(argv=None) -> int:
             if not path.is_file():
                 raise ValueError(f'checkpoint {path} does not exist (train the models, or '
                                  f'pass --gctn / --vf, or --policy oracle)')
+        sim_bridge_sensor_parameters(args)
         check_output_dir(args.output, '--output')
         check_output_file(args.output / 'summary.json', '--output summary')
     except ValueError as error:
@@ -725,6 +742,7 @@ def main(argv=None) -> int:
     args.output.mkdir(parents=True, exist_ok=True)
     print(f'tvf-demo: policy {args.policy}, task {args.task} ({spec.num_blocks} blocks, '
           f'{spec.split}), seed {args.seed}, {args.protocol} protocol: {limits.describe()}; '
+          f'sensor model {args.sensor_model}; '
           f'ROS_DOMAIN_ID={domain_id}; logs in {args.output / "logs"}', flush=True)
     previous_handler = signal.signal(signal.SIGTERM, raise_on_sigterm)
     code = 1

@@ -477,6 +477,8 @@ def main(argv=None) -> int:
             results = evaluate_policy(policy, specs, args.episodes, world, base_seed=args.seed,
                                       pictures_dir=pictures, progress=progress,
                                       execution=args.execution)
+    results['sensor_model'] = args.sensor_model
+    results['sensor_seed'] = args.sensor_seed
     results['refine_rotation'] = bool(args.refine_rotation)
     results['align_to_goal'] = bool(args.align_to_goal)
     results['checkpoints'] = {'gctn': str(args.gctn) if args.policy != 'oracle' else None,
