@@ -476,8 +476,9 @@ def load_reference(path: Path, args, specs: Sequence[TaskSpec]) -> Dict[str, Any
               'sensor_model': args.sensor_model, 'sensor_seed': args.sensor_seed}
     defaults = {'sensor_model': 'off', 'sensor_seed': None}  # files from before the option
     for key, value in wanted.items():
-        if results.get(key, defaults.get(key)) != value:
-            raise ValueError(f'--reference {path}: {key} is {results.get(key)!r}, the '
+        found = results.get(key, defaults.get(key))
+        if found != value:
+            raise ValueError(f'--reference {path}: {key} is {found!r}, the '
                              f'arguments want {value!r}')
     missing = [spec.name for spec in specs if spec.name not in results['tasks']]
     if missing:

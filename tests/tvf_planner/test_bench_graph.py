@@ -237,13 +237,24 @@ def test_a_reference_run_is_taken_only_when_it_matches_the_arguments(bench, tmp_
                              ({'episodes_per_task': 20}, 'episodes_per_task is 20'),
                              ({'execution': 'carry'}, "execution is 'carry'"),
                              ({'tasks': {'plane-t': {}}}, 'no results for task'),
-                             ({'policy': 'tvf-large'}, "policy is 'tvf-large'")):
+                             ({'policy': 'tvf-large'}, "policy is 'tvf-large'"),
+                             ({'sensor_model': 'd435'}, "sensor_model is 'd435'")):
         with pytest.raises(ValueError, match=message):
             bench['load_reference'](reference_file(tmp_path, **changes), args, specs)
     graph_file = tmp_path / 'graph.json'
     graph_file.write_text(json.dumps({'tvf-evaluate': json.loads(reference_file(tmp_path)
                                                                  .read_text())}))
     assert bench['load_reference'](graph_file, args, specs)['tasks'] == loaded['tasks']
+    # A run with the sensor model wants a reference taken with the same one and seed.
+    noisy = bench['build_parser']().parse_args(['--tasks', 'stair-2', '--sensor-model',
+                                                'd4xx_combined'])
+    with pytest.raises(ValueError, match="sensor_model is 'off'"):
+        bench['load_reference'](reference_file(tmp_path), noisy, specs)
+    matching = reference_file(tmp_path, sensor_model='d4xx_combined', sensor_seed=None)
+    assert bench['load_reference'](matching, noisy, specs)['tasks'] == loaded['tasks']
+    noisy.sensor_seed = 5
+    with pytest.raises(ValueError, match='sensor_seed is None'):
+        bench['load_reference'](matching, noisy, specs)
     (tmp_path / 'broken.json').write_text('{')
     with pytest.raises(ValueError, match='cannot read it'):
         bench['load_reference'](tmp_path / 'broken.json', args, specs)

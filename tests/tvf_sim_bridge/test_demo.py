@@ -131,6 +131,26 @@ def test_the_protocols_step_limits():
         protocol_limits('fast', 3)
 
 
+def test_the_sensor_model_arguments_reach_the_sim_bridge_and_a_bad_one_starts_nothing(
+        tmp_path, capsys):
+    from tvf_sim_bridge.tools import demo
+    args = demo.build_parser().parse_args(['--policy', 'oracle'])
+    assert demo.sim_bridge_sensor_parameters(args) == {'sensor_model': 'off', 'sensor_seed': -1}
+    args = demo.build_parser().parse_args(['--policy', 'oracle', '--sensor-model',
+                                           'd4xx_combined', '--sensor-seed', '4'])
+    bridge = next(spec for spec in demo._child_specs(args, protocol_limits('product', 3))
+                  if spec.name == 'sim_bridge')
+    assert bridge.parameters['sensor_model'] == 'd4xx_combined'
+    assert bridge.parameters['sensor_seed'] == 4
+    for argv, message in ((['--sensor-model', 'd9'], "unknown sensor model profile 'd9'"),
+                          (['--sensor-model', 'd435', '--sensor-seed', '-1'],
+                           '--sensor-seed must be >= 0')):
+        output = tmp_path / argv[1]
+        assert demo.main(['--policy', 'oracle', '--output', str(output), *argv]) == 2
+        error = capsys.readouterr().err.strip()
+        assert message in error and '\n' not in error and not output.exists()
+
+
 def test_demo_refuses_an_output_it_cannot_write_before_starting_anything(tmp_path, capsys):
     from tvf_sim_bridge.tools import demo
     occupied = tmp_path / 'a_file'

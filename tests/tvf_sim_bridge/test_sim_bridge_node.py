@@ -337,23 +337,47 @@ def test_cameras_publish_colour_depth_and_info_with_one_stamp():
             assert np.count_nonzero(depth) > 0.3 * depth.size
 
 
-def test_the_sensor_model_parameter_perturbs_the_published_cameras():
+def test_the_sensor_model_parameter_publishes_a_filtered_real_camera_drawn_while_physics_runs():
     with RosHarness() as ros:
         node = ros.add_node(SimBridgeNode(context=ros.context, parameter_overrides=[
             Parameter('camera_rate_hz', value=5.0), Parameter('depth_encoding', value='16UC1'),
             Parameter('joint_state_rate_hz', value=20.0),
             Parameter('sensor_model', value='d4xx_combined'), Parameter('sensor_seed', value=3)]))
-        assert node.world.sensor is not None and node.world.sensor.config.seed == 3
+        sensor = node.world.sensor
+        assert sensor is not None and sensor.config.seed == 3
+        assert node.world.observation_frames == node.world.temporal.frames > 1
+        # Physics time when each camera's faults are drawn: it must move on meanwhile.
+        draw = node.world.sensor_view
+        drawn_at = []
+
+        def slow_draw(view, frames):
+            drawn_at.append(node._physics_ns())
+            time.sleep(0.2)
+            return draw(view, frames)
+        node.world.sensor_view = slow_draw
         log = ros.subscribe(Image, ros_interfaces.CAMERA_DEPTH_TOPIC.format(camera='front'),
                             ros_interfaces.SENSOR_QOS)
-        assert ros.spin_until(lambda: len(log) >= 1, timeout_s=5.0)
+        assert ros.spin_until(lambda: len(log) >= 1, timeout_s=10.0)
+        assert len(drawn_at) >= len(node.world.cameras)
+        assert drawn_at[len(node.world.cameras) - 1] - drawn_at[0] > 0.2e9
+        captured_ns = log[0].header.stamp.sec * 10**9 + log[0].header.stamp.nanosec
+        assert captured_ns <= drawn_at[0]  # stamped when the scene was rendered
         depth, _ = image_to_array(log[0])
-        node.world.sensor = None
-        exact = depth_to_millimetres(node.world.render_views(workspace_only=True)[0].depth_m)
-        both = (depth > 0) & (exact > 0)
-        # Noise of millimetres on most pixels, and holes where the exact image has depth.
+        exact_view = node.world.render_exact_view(0, workspace_only=True)
+        exact = depth_to_millimetres(exact_view.depth_m)
+        _, one_frame_m = sensor.apply(exact_view.color, exact_view.depth_m,
+                                      exact_view.camera.depth_range_m)
+        one_frame = depth_to_millimetres(one_frame_m)
+        both = (depth > 0) & (exact > 0) & (one_frame > 0)
+        # Noise of millimetres on most pixels, less than one raw frame's, and fewer holes
+        # than one frame has: the temporal filter's median over the window.
         assert np.mean(depth[both] != exact[both]) > 0.5
-        assert np.count_nonzero((depth == 0) & (exact > 0)) > 0.02 * np.count_nonzero(exact)
+        error = np.abs(depth[both].astype(np.int64) - exact[both]).mean()
+        raw_error = np.abs(one_frame[both].astype(np.int64) - exact[both]).mean()
+        assert error < 0.7 * raw_error
+        holes = np.count_nonzero((depth == 0) & (exact > 0))
+        raw_holes = np.count_nonzero((one_frame == 0) & (exact > 0))
+        assert raw_holes > 0.02 * np.count_nonzero(exact) and holes < 0.5 * raw_holes
 
 
 def test_an_unknown_sensor_model_is_refused_by_name():
@@ -378,7 +402,7 @@ def test_a_suction_request_is_answered_between_the_renders_of_a_slow_capture():
         assert ros.spin_until(client.service_is_ready, timeout_s=10.0)
         infos = ros.subscribe(CameraInfo, ros_interfaces.CAMERA_INFO_TOPIC.format(
             camera=node.world.cameras[-1].name), ros_interfaces.SENSOR_QOS)
-        render = node.world.render_view
+        render = node.world.render_exact_view
         sent, renders = [], []  # renders: (camera index, start) of the slow capture
 
         def slow_render(index, *args, **kwargs):
@@ -388,7 +412,7 @@ def test_a_suction_request_is_answered_between_the_renders_of_a_slow_capture():
                 renders.append((index, time.monotonic()))
             time.sleep(slow_render_s)
             return render(index, *args, **kwargs)
-        node.world.render_view = slow_render
+        node.world.render_exact_view = slow_render
         published_before = len(infos)
         assert ros.spin_until(lambda: sent and sent[0].done() and len(renders) >= cameras
                               and len(infos) > published_before, timeout_s=15.0)

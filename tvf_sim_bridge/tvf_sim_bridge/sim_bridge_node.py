@@ -45,8 +45,9 @@ while camera_info and the calibration stay as they were. Each image published is
 temporal filter's result over the perception config's window of noise draws of one
 render (SimWorld.observation_frames): what the perception node's temporal filter makes of
 a 30 fps camera, which the sim cameras at 2 Hz cannot feed it (perception_sim.yaml turns
-that filter off), so the graph sees the maps tvf-evaluate's SimWorld sees; a capture then
-takes about three times as long.
+that filter off), so the graph sees the maps tvf-evaluate's SimWorld sees. The faults are
+drawn after the last camera rendered, one camera per callback, with physics running again:
+they need no scene, and a capture with them takes about three times as long.
 
 Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
 and `seed`: set them first, e.g. with rclpy's AsyncParameterClient). `task` takes only the
@@ -143,13 +144,19 @@ _CAPTURE_CHUNK_PERIOD_S = 0.001
 @dataclass
 class _Capture:
     """A capture in progress: its stamp, depth encoding, when it began (monotonic s), the
-    views rendered so far and the seconds spent rendering them."""
+    exact views rendered so far, the views with the sensor's faults made of them so far,
+    and the seconds spent on both."""
 
     stamp: object
     encoding: str
     began_s: float
+    exact: list = field(default_factory=list)
     views: list = field(default_factory=list)
     render_s: float = 0.0
+
+    def rendering(self, cameras: int) -> bool:
+        """Whether cameras are still to render the scene (physics holds meanwhile)."""
+        return len(self.exact) < cameras
 
 
 def sim_bridge_health(task: str, seed: int, silent: bool, camera_tick_s: Optional[float],
@@ -454,7 +461,7 @@ class SimBridgeNode(Node):
         return (stamp_ns - self._origin_ns) * 1e-9
 
     def _on_physics_tick(self) -> None:
-        if self._capture is not None:
+        if self._capture is not None and self._capture.rendering(len(self.world.cameras)):
             return  # the scene holds while the cameras of a capture render; caught up after
         now_ns = self.get_clock().now().nanoseconds
         due = (now_ns - self._physics_ns()) * _STEPS_PER_S // ros_interfaces.NS_PER_S
@@ -612,17 +619,22 @@ class SimBridgeNode(Node):
             self._capture_timer.cancel()
             return
         began = time.monotonic()
-        capture.views.append(self.world.render_view(len(capture.views), workspace_only=True,
-                                                    frames=self.world.observation_frames))
+        cameras = len(self.world.cameras)
+        if capture.rendering(cameras):
+            capture.exact.append(self.world.render_exact_view(len(capture.exact),
+                                                              workspace_only=True))
+        else:  # the sensor's faults need no scene: physics runs again between these
+            capture.views.append(self.world.sensor_view(capture.exact[len(capture.views)],
+                                                        self.world.observation_frames))
         capture.render_s += time.monotonic() - began
-        if len(capture.views) < len(self.world.cameras):
+        views = capture.views if self.world.sensor is not None else capture.exact
+        if len(views) < cameras:
             return
         self._capture_timer.cancel()
         self._capture = None
         published = time.monotonic()
         stamp = capture.stamp
-        for (camera, info_pub, color_pub, depth_pub), view in zip(self._camera_pubs,
-                                                                  capture.views):
+        for (camera, info_pub, color_pub, depth_pub), view in zip(self._camera_pubs, views):
             depth = view.depth_m if capture.encoding == '32FC1' \
                 else depth_to_millimetres(view.depth_m)
             info_pub.publish(camera_info_message(camera, stamp))

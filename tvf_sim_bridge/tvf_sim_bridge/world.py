@@ -380,6 +380,12 @@ class SimWorld:
                     frames: int = 1) -> CameraView:
         """The capture of camera `index` alone (render_views); rendering the cameras one
         by one in order gives what render_views gives for a scene that did not change."""
+        return self.sensor_view(self.render_exact_view(index, workspace_only), frames)
+
+    def render_exact_view(self, index: int, workspace_only: bool = False) -> CameraView:
+        """Camera `index`'s exact render of the scene as it stands, from where the camera
+        is mounted, carrying its calibration's camera (render_view without the sensor's
+        faults: the part that needs the scene)."""
         if self._robot_id is not None:
             self._sync_robot_visuals()
         camera, parent = self.cameras[index], self._camera_parents[index]
@@ -396,14 +402,22 @@ class SimWorld:
             mounted = mounted.with_parent_pose(parent_in_base, self.workspace.frame_id)
         window = workspace_window(mounted, self.workspace) if workspace_only else None
         color, depth_m = render_rgbd(self.client_id, mounted, window)
-        if self.sensor is not None:
-            exact_color, exact_depth = color, depth_m
-            temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
-            for _ in range(frames):
-                temporal.add(*self.sensor.apply(exact_color, exact_depth,
-                                                camera.depth_range_m), camera.depth_range_m)
-            color, depth_m = temporal.result()
         return CameraView(camera=camera, color=color, depth_m=depth_m)
+
+    def sensor_view(self, exact: CameraView, frames: int = 1) -> CameraView:
+        """An exact view (render_exact_view) as the sensor model's camera delivers it: with
+        `frames` > 1, the temporal filter over that many frames, the faults drawn anew per
+        frame; the view itself without a sensor model. Needs no scene: a caller may let
+        physics run meanwhile."""
+        if self.sensor is None:
+            return exact
+        depth_range = exact.camera.depth_range_m
+        temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
+        for _ in range(frames):
+            temporal.add(*self.sensor.apply(exact.color, exact.depth_m, depth_range),
+                         depth_range)
+        color, depth_m = temporal.result()
+        return CameraView(camera=exact.camera, color=color, depth_m=depth_m)
 
     def refine_calibration(self, config: SelfCheckConfig = SelfCheckConfig()
                            ) -> List[CameraCheck]:
