@@ -12,7 +12,7 @@ from tvf_executor.execution import (command_from_poses, CommandRejected, Executo
                                     plan_command, reversed_samples, Stamp, StatusBoard,
                                     SuctionReply)
 from tvf_executor.kinematics import PandaKinematics, UnreachableError
-from tvf_executor.trajectory import check_limits, plan_joint_motion
+from tvf_executor.trajectory import check_limits, JointTrajectorySamples, plan_joint_motion
 from tvf_perception.workspace import load_workspace
 
 WORKSPACE = load_workspace()
@@ -320,20 +320,77 @@ def test_the_suction_switches_only_once_the_arm_has_come_to_rest(plan, kinematic
     ({'grasp': False}, 'the grasp sensor reported no grip'),
     ({'refuse': True}, 'the suction service refused: refused'),
 ])
-def test_missed_grasp_releases_and_backs_up_without_lifting(plan, kinematics, options,
-                                                            detail):
+def test_missed_grasp_searches_down_then_releases_and_backs_up_without_lifting(
+        plan, kinematics, options, detail):
     link = SimulatedLink(kinematics.description.home_joint_positions, **options)
     outcome, phases, _ = run(plan, kinematics, link)
     assert not outcome.succeeded
     assert outcome.reason.startswith(f'no grasp: {detail}'), outcome.reason
+    assert '(nor down to 6 mm below the pick height)' in outcome.reason
+    # Three 2 mm steps down, the suction switched on at each, then back up the same way.
+    assert len(plan.pick_search) == 3
+    assert phases == ['approach', 'descend_to_pick'] + ['search_pick'] * 3 + \
+        ['retreat_from_pick', 'home']
+    assert link.kinds() == ['trajectory', 'trajectory', 'on'] + ['trajectory', 'on'] * 3 + \
+        ['off', 'trajectory', 'trajectory']
+    touch = kinematics.fk(plan.phase('descend_to_pick').samples.final_positions)
+    lowest = kinematics.fk(plan.pick_search[-1].final_positions)
+    assert touch[2, 3] - lowest[2, 3] == pytest.approx(0.006, abs=1e-4)
+    np.testing.assert_allclose(lowest[:2, 3], touch[:2, 3], atol=1e-4)
+    retreat = link.events[10][1]
+    way_down = JointTrajectorySamples.concatenate(
+        [plan.phase('descend_to_pick').samples, *plan.pick_search])
+    np.testing.assert_array_equal(retreat.positions, way_down.positions[::-1])
+    np.testing.assert_allclose(link.q, kinematics.description.home_joint_positions,
+                               atol=CONFIG.goal_tolerance_rad)
+
+
+def test_without_a_pick_search_a_missed_grasp_backs_up_at_once(kinematics):
+    config = ExecutorConfig(pick_search_depth_m=0.0)
+    command = command_from_poses(GOOD_POSITIONS, GOOD_QUATS, WORKSPACE.frame_id, WORKSPACE,
+                                 config.max_tilt_rad)
+    plan = plan_command(command, kinematics.description.home_joint_positions, kinematics,
+                        WORKSPACE, config)
+    assert plan.pick_search == ()
+    link = SimulatedLink(kinematics.description.home_joint_positions, grasp=False)
+    outcome, phases, _ = run(plan, kinematics, link, pick_search_depth_m=0.0)
+    assert outcome.reason == 'no grasp: the grasp sensor reported no grip within 0.50 s of ' \
+        'switching the suction on'
     assert phases == ['approach', 'descend_to_pick', 'retreat_from_pick', 'home']
     assert link.kinds() == ['trajectory', 'trajectory', 'on', 'off', 'trajectory',
                             'trajectory']
-    retreat = link.events[4][1]
-    np.testing.assert_array_equal(retreat.positions,
-                                  plan.phase('descend_to_pick').samples.positions[::-1])
-    np.testing.assert_allclose(link.q, kinematics.description.home_joint_positions,
-                               atol=CONFIG.goal_tolerance_rad)
+
+
+class LowBlockLink(SimulatedLink):
+    """The block's top stands `below_m` under the commanded pick height: the suction takes
+    hold only with the tip within `reach_m` of it."""
+
+    def __init__(self, q0, kinematics, top_m, reach_m=0.002):
+        super().__init__(q0)
+        self.kinematics, self.top_m, self.reach_m = kinematics, top_m, reach_m
+
+    def call_suction(self, on, timeout_s):
+        self.events.append(('suction', on))
+        tip_z = float(self.kinematics.fk(self.q)[2, 3])
+        holds = abs(tip_z - self.top_m) <= self.reach_m
+        return SuctionReply(holds or not on, 'ok' if holds else 'touches no block')
+
+
+def test_the_pick_search_grips_a_block_whose_top_the_map_read_high(plan, kinematics):
+    # The map read the top 5 mm high: the second 2 mm step (4 mm down) is within reach.
+    link = LowBlockLink(kinematics.description.home_joint_positions, kinematics,
+                        top_m=GOOD_POSITIONS[0][2] - 0.005)
+    outcome, phases, _ = run(plan, kinematics, link)
+    assert outcome.succeeded, outcome.reason
+    assert phases[:6] == ['approach', 'descend_to_pick', 'search_pick', 'search_pick',
+                          'back_from_search', 'lift']
+    assert link.kinds()[:8] == ['trajectory', 'trajectory', 'on', 'trajectory', 'on',
+                                'trajectory', 'on', 'trajectory']
+    # Back up at the bottom of the descent before the plan's lift starts from there.
+    back = link.events[7][1]
+    np.testing.assert_allclose(back.final_positions,
+                               plan.phase('descend_to_pick').samples.final_positions,
+                               atol=1e-9)
 
 
 def test_missed_grasp_without_going_home(plan, kinematics):

@@ -30,7 +30,7 @@ from tests.tvf_executor.fake_robot import FakePanda, samples_from_trajectory
 from tvf_executor.executor_node import ExecutorNode
 from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.robot import load_robot_description
-from tvf_executor.trajectory import check_limits
+from tvf_executor.trajectory import check_limits, JointTrajectorySamples
 from tvf_perception.image_messages import array_to_image
 from tvf_perception.ros_interfaces import (COMMAND_QOS, DIAGNOSTICS_TOPIC,
                                            EXECUTOR_PUT_DOWN_SERVICE,
@@ -387,15 +387,19 @@ def test_no_grasp_retreats_straight_up_without_lifting(rig, switch):
     harness.send(pick_place(601))
     text, values, _ = harness.wait_final(601)
     assert values['state'] == 'failed' and text.startswith('failed: no grasp'), text
-    assert harness.phases(601) == ['approach', 'descend_to_pick', 'retreat_from_pick', 'home']
+    # The default pick search: three 2 mm steps further down (one phase in the status),
+    # switching on at each.
+    assert harness.phases(601) == ['approach', 'descend_to_pick', 'search_pick',
+                                   'retreat_from_pick', 'home']
     messages = assert_trajectories_within_limits(harness.robot)
-    assert len(messages) == 4
-    approach, descent, retreat, _ = (samples_from_trajectory(m, DESCRIPTION.arm_joint_names)
-                                     for m in messages)
-    # Back up the descent's own path: the same straight vertical line, reversed.
-    np.testing.assert_allclose(retreat.positions, descent.positions[::-1], atol=1e-12)
+    assert len(messages) == 7
+    approach, descent, *searched, retreat, _ = (
+        samples_from_trajectory(m, DESCRIPTION.arm_joint_names) for m in messages)
+    # Back up the way down's own path: the same straight vertical line, reversed.
+    way_down = JointTrajectorySamples.concatenate([descent, *searched])
+    np.testing.assert_allclose(retreat.positions, way_down.positions[::-1], atol=1e-12)
     np.testing.assert_allclose(retreat.final_positions, approach.final_positions, atol=1e-12)
-    assert harness.robot.suction_calls() == [True, False]
+    assert harness.robot.suction_calls() == [True] * 4 + [False]
     harness.wait(lambda: at_home(harness.robot), 1.0, 'the robot at home')
 
 

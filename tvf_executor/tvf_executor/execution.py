@@ -36,7 +36,7 @@ from typing import Callable, List, Optional, Protocol, Sequence, Tuple
 import numpy as np
 
 from tvf_executor.kinematics import PandaKinematics
-from tvf_executor.motion import MotionPlan, MotionRejected, plan_pick_place
+from tvf_executor.motion import MotionPlan, MotionRejected, plan_pick_place, plan_pick_search
 from tvf_executor.robot import JointLimits, RobotDescription
 from tvf_executor.status import (KEY_COMMAND_STAMP, KEY_COMPLETION_TIME, KEY_PHASE, KEY_REASON,
                                  KEY_STATE, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, READY_STATES,
@@ -46,7 +46,10 @@ from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, limit
                                      plan_joint_motion, TrajectoryError)
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
 
-# Phases the run adds to the plan's own (motion.PHASE_*) after a failed grasp.
+# Phases the run adds to the plan's own (motion.PHASE_*): going down the plan's pick
+# search, and after a failed grasp.
+PHASE_SEARCH_PICK = 'search_pick'
+PHASE_BACK_FROM_SEARCH = 'back_from_search'
 PHASE_RETREAT_FROM_PICK = 'retreat_from_pick'
 PHASE_HOME_AFTER_MISS = 'home'
 
@@ -98,6 +101,14 @@ class ExecutorConfig:
         controller starts a trajectory when it arrives, so the arm can still be closing the
         last millimetres when the run's own clock says the motion is over.
     settle_window_s: the span of joint states that speed is measured over.
+    pick_search_depth_m: where the suction holds nothing at the pick height the command
+        gave, the tip goes on down, `pick_search_step_m` at a time at the final approach
+        speed, switching the suction on at each step, this far at most (0 = no search): a
+        map made from real depth cameras reads a block's top a few millimetres high now and
+        then, and a fresh map of the same scene reads it the same. The retreat after a
+        missed grasp goes back up the same way.
+    pick_search_step_m: the step of that search; at most the distance at which the
+        gripper takes hold of a block (a suction cup's compliance).
     """
 
     goal_tolerance_rad: float = 5e-3
@@ -122,6 +133,8 @@ class ExecutorConfig:
     poll_period_s: float = 0.005
     settle_speed_rad_s: float = 0.005
     settle_window_s: float = 0.05
+    pick_search_depth_m: float = 0.006
+    pick_search_step_m: float = 0.002
 
     def __post_init__(self):
         for name in ('goal_tolerance_rad', 'motion_timeout_s', 'joint_state_timeout_s',
@@ -129,7 +142,7 @@ class ExecutorConfig:
                      'approach_height_m', 'sample_dt_s', 'max_tilt_rad', 'hold_time_s',
                      'poll_period_s', 'max_tip_speed_m_s', 'final_approach_speed_m_s',
                      'settle_speed_rad_s', 'settle_window_s',
-                     'put_down_tip_height_m'):
+                     'put_down_tip_height_m', 'pick_search_step_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'executor {name} must be a positive number, got {value!r}')
@@ -146,6 +159,10 @@ class ExecutorConfig:
                 and 0 <= distance < self.approach_height_m):
             raise ValueError(f'executor final_approach_distance_m must be in [0, '
                              f'approach_height_m), got {distance!r}')
+        depth = self.pick_search_depth_m
+        if not (isinstance(depth, (int, float)) and math.isfinite(depth) and depth >= 0):
+            raise ValueError(f'executor pick_search_depth_m must be a number >= 0, got '
+                             f'{depth!r}')
         if not isinstance(self.return_home, bool):
             raise ValueError(f'executor return_home must be a bool, got {self.return_home!r}')
 
@@ -216,13 +233,19 @@ def plan_command(command: PickPlaceCommand, q_start, kinematics: PandaKinematics
                                max_tip_speed_m_s=config.max_tip_speed_m_s,
                                final_approach_distance_m=config.final_approach_distance_m,
                                final_approach_speed_m_s=config.final_approach_speed_m_s)
+        plan = plan_pick_search(plan, kinematics, description.joint_limits, workspace,
+                                config.pick_search_step_m, config.pick_search_depth_m,
+                                dt=config.sample_dt_s, safety_factor=config.safety_factor,
+                                speed_m_s=min(config.final_approach_speed_m_s,
+                                              config.max_tip_speed_m_s))
     except MotionRejected as error:
         raise CommandRejected(str(error)) from error
-    for phase in plan.phases:
-        problems = check_limits(phase.samples, description.joint_limits,
-                                require_rest_at_ends=True)
+    checked = [(phase.name, phase.samples) for phase in plan.phases] \
+        + [(PHASE_SEARCH_PICK, samples) for samples in plan.pick_search]
+    for name, samples in checked:
+        problems = check_limits(samples, description.joint_limits, require_rest_at_ends=True)
         if problems:
-            raise CommandRejected(f'phase {phase.name} fails the limit check: '
+            raise CommandRejected(f'phase {name} fails the limit check: '
                                   + '; '.join(problems[:3]))
     return plan
 
@@ -624,23 +647,9 @@ class PickPlaceRun:
             for phase in self._plan.phases:
                 self._move(phase.name, phase.samples, settle=phase.suction_after is not None)
                 if phase.suction_after is True:
-                    request_s = self._robot.now_s()
-                    self._check_stopped()
-                    self._suction_maybe_on = True
-                    reply = self._robot.call_suction(True, self._config.suction_timeout_s)
-                    if reply is None:
-                        # Unanswered at the pick: once switching off is confirmed the
-                        # block is where it was, as after a missed grasp.
-                        outcome = self._unanswered_at_pick(phase.samples)
-                        if outcome is not None:
-                            return outcome
-                        raise ExecutionFailed(
-                            f'suction service did not answer within '
-                            f'{self._config.suction_timeout_s:.2f} s (switching it on after '
-                            f'{self._phase}); switching it off got no confirmation either')
-                    problem = self._grasp_problem(reply, request_s)
-                    if problem is not None:
-                        return self._after_missed_grasp(phase.samples, problem)
+                    outcome = self._grip_at_pick(phase.samples)
+                    if outcome is not None:
+                        return outcome
                 elif phase.suction_after is False:
                     reply = self._suction(False)
                     if not reply.success:
@@ -655,6 +664,45 @@ class PickPlaceRun:
                               suction_left_on=self._suction_maybe_on)
         except ExecutionFailed as failure:
             return self._abort(str(failure))
+
+    def _grip_at_pick(self, descent: JointTrajectorySamples) -> Optional[RunOutcome]:
+        """Switch the suction on at the bottom of the pick descent and, while it holds
+        nothing, go down the plan's pick search a step at a time, switching it on at each.
+        None once it holds (back up at the bottom of the descent, where the plan's lift
+        starts); else the outcome of the missed grasp, retreating up the way the tip came
+        down."""
+        way_down = [descent]
+        searched_m = 0.0
+        for step in (None, *self._plan.pick_search):
+            if step is not None:
+                self._move(PHASE_SEARCH_PICK, step, settle=True)
+                way_down.append(step)
+                searched_m += self._config.pick_search_step_m
+            request_s = self._robot.now_s()
+            self._check_stopped()
+            self._suction_maybe_on = True
+            reply = self._robot.call_suction(True, self._config.suction_timeout_s)
+            path = JointTrajectorySamples.concatenate(way_down)
+            if reply is None:
+                # Unanswered at the pick: once switching off is confirmed the block is
+                # where it was, as after a missed grasp.
+                outcome = self._unanswered_at_pick(path)
+                if outcome is not None:
+                    return outcome
+                raise ExecutionFailed(
+                    f'suction service did not answer within '
+                    f'{self._config.suction_timeout_s:.2f} s (switching it on after '
+                    f'{self._phase}); switching it off got no confirmation either')
+            problem = self._grasp_problem(reply, request_s)
+            if problem is None:
+                if searched_m:
+                    self._log(f'gripped {searched_m * 1000:.0f} mm below the pick height')
+                    self._move(PHASE_BACK_FROM_SEARCH, reversed_samples(
+                        JointTrajectorySamples.concatenate(way_down[1:])))
+                return None
+        if searched_m:
+            problem += f' (nor down to {searched_m * 1000:.0f} mm below the pick height)'
+        return self._after_missed_grasp(path, problem)
 
     def _suction_note(self) -> str:
         return ('; suction left on, a held block stays held (release it with the release '

@@ -10,7 +10,8 @@ equally far from its centre at the pick and at the place, which leaves room for 
 [-pi, pi).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+import math
 from typing import Optional, Tuple
 
 import numpy as np
@@ -38,9 +39,14 @@ class MotionPhase:
 
 @dataclass(frozen=True)
 class MotionPlan:
+    """The phases of a command, the wrist yaws at pick and place, and `pick_search`: short
+    descents below the pick, each from where the previous one ends, taken one by one only
+    while the suction finds no block there (plan_pick_search; empty: none)."""
+
     phases: Tuple[MotionPhase, ...]
     pick_tip_yaw: float
     place_tip_yaw: float
+    pick_search: Tuple[JointTrajectorySamples, ...] = ()
 
     @property
     def duration(self) -> float:
@@ -276,6 +282,37 @@ def plan_pick_place(action: PickPlace, pick_height_m: float, place_height_m: flo
     _verify_pick_place(phases, kinematics, limits, pick_touch, place_touch, place_travel,
                        place_yaw)
     return MotionPlan(tuple(phases), pick_yaw, place_yaw)
+
+
+def plan_pick_search(plan: MotionPlan, kinematics: PandaKinematics, limits: JointLimits,
+                     workspace: Workspace, step_m: float, depth_m: float, dt: float = 0.01,
+                     safety_factor: float = 0.9, speed_m_s: Optional[float] = None,
+                     line_max_deviation_m: float = 0.005) -> MotionPlan:
+    """`plan` with its pick search: straight down from the bottom of the pick descent in
+    steps of `step_m`, at most `depth_m` in all and never below the workspace's z_min, each
+    at no more than `speed_m_s`. A map from real cameras can read a block's top a few
+    millimetres high; a suction gripper that finds nothing at the top the map gave goes
+    on down a step at a time until it holds (execution.PickPlaceRun). MotionRejected when
+    a step cannot be planned."""
+    if not (math.isfinite(step_m) and step_m > 0 and math.isfinite(depth_m) and depth_m >= 0):
+        raise MotionRejected(f'pick search step must be > 0 and depth >= 0, got {step_m} '
+                             f'and {depth_m}')
+    q = plan.phase(PHASE_DESCEND_TO_PICK).samples.final_positions
+    touch = kinematics.fk(q)[:3, 3]
+    chain = _PhaseChain(kinematics, limits, dt, safety_factor, line_max_deviation_m,
+                        speed_m_s, 0.0, None)
+    steps = []
+    for index in range(1, int(math.floor(depth_m / step_m + 1e-9)) + 1):
+        goal = touch - np.array([0.0, 0.0, index * step_m])
+        if goal[2] < workspace.z_min:
+            break
+        try:
+            steps.append(chain.segment(q, goal))
+        except (UnreachableError, TrajectoryError) as error:
+            raise MotionRejected(f'the pick search {index * step_m * 1000:.0f} mm below the '
+                                 f'pick cannot be planned: {error}') from error
+        q = steps[-1].final_positions
+    return replace(plan, pick_search=tuple(steps))
 
 
 PHASE_PUT_DOWN_LIFT = 'put_down_lift'

@@ -61,3 +61,10 @@
     # be closing the last millimetres when the trajectory's duration is over).
     settle_speed_rad_s: 0.005
     settle_window_s: 0.05
+    # Where the suction holds nothing at the commanded pick height, the tip goes on down
+    # pick_search_step_m at a time at the final approach speed, switching the suction on at
+    # each step, at most pick_search_depth_m (0: no search): a map from real depth cameras
+    # reads a block's top a few millimetres high now and then. The step must not exceed the
+    # distance at which the cup takes hold of a block (its compliance).
+    pick_search_depth_m: 0.006
+    pick_search_step_m: 0.002
