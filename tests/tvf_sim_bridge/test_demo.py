@@ -151,6 +151,18 @@ def test_the_sensor_model_arguments_reach_the_sim_bridge_and_a_bad_one_starts_no
         assert message in error and '\n' not in error and not output.exists()
 
 
+def test_child_parameters_reach_the_command_line_as_yaml_of_their_own_type():
+    import yaml
+    from tvf_sim_bridge.tools import demo
+    values = {'sensor_model': 'off', 'task': 'yes', 'file': '/a b/c.yaml', 'seed': 3,
+              'rate': 2.5, 'silent': False}
+    line = demo._command_line(demo.ChildSpec('sim_bridge', 'sim_bridge_node',
+                                             'tvf_sim_bridge.sim_bridge_node', values))
+    assert line[line.index('--ros-args') + 1::2] == ['-p'] * len(values)
+    parsed = dict(argument.split(':=', 1) for argument in line[line.index('--ros-args') + 2::2])
+    assert {name: yaml.safe_load(text) for name, text in parsed.items()} == values
+
+
 def test_demo_refuses_an_output_it_cannot_write_before_starting_anything(tmp_path, capsys):
     from tvf_sim_bridge.tools import demo
     occupied = tmp_path / 'a_file'

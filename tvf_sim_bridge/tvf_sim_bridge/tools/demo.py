@@ -152,7 +152,11 @@ def _command_line(spec: ChildSpec) -> List[str]:
     base = [str(script)] if script.is_file() else [sys.executable, '-m', spec.module]
     arguments = ['--ros-args']
     for name, value in spec.parameters.items():
-        text = ('true' if value else 'false') if isinstance(value, bool) else str(value)
+        # rcl reads each value as YAML: a string goes quoted, or 'off' would be a bool.
+        if isinstance(value, bool):
+            text = 'true' if value else 'false'
+        else:
+            text = json.dumps(value) if isinstance(value, str) else str(value)
         arguments += ['-p', f'{name}:={text}']
     return base + arguments
 
