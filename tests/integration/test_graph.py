@@ -13,6 +13,7 @@ import time
 from geometry_msgs.msg import PoseArray
 import pytest
 
+from tvf_executor.parameter_files import sim_executor_config
 from tvf_perception import ros_interfaces
 from tvf_perception.pick_place_messages import tip_pose
 from tvf_perception.ros_interfaces import stamp_to_ns
@@ -67,15 +68,18 @@ def test_oracle_through_the_graph_builds_a_tower(graph, trajectories):
 
 def test_a_missed_grasp_is_retried_from_a_fresh_observation_then_the_tower_is_built(
         graph, trajectories, monkeypatch):
-    # The suction cup fails to seal once (the bridge answers 'touches no block'): the
+    # The suction cup fails to seal at the first pick (the bridge answers 'touches no
+    # block'), at its height and at every step of the executor's pick search below it: the
     # executor reports the missed grasp, the planner plans that step again from a fresh
     # observation, and the tower is built in one step more than it has blocks.
     world = graph.bridge.world
     real_suction_on, calls = world.suction_on, []
+    config = sim_executor_config()
+    tries_at_a_pick = 1 + round(config.pick_search_depth_m / config.pick_search_step_m)
 
     def suction_on_failing_once(*args, **kwargs):
         calls.append(time.monotonic())
-        return False if len(calls) == 1 else real_suction_on(*args, **kwargs)
+        return False if len(calls) <= tries_at_a_pick else real_suction_on(*args, **kwargs)
 
     monkeypatch.setattr(world, 'suction_on', suction_on_failing_once)
     commands = graph.record(PoseArray, ros_interfaces.PICK_PLACE_TOPIC,
@@ -92,6 +96,8 @@ def test_a_missed_grasp_is_retried_from_a_fresh_observation_then_the_tower_is_bu
     sent = commands.messages()
     first, _ = graph.executor_outcome(sent[0])
     assert first.startswith('failed: no grasp') and 'touches no block' in first, first
+    searched = f'nor down to {config.pick_search_depth_m * 1000:.0f} mm below the pick height'
+    assert searched in first and len(calls) > tries_at_a_pick, first
     # The retry: the same block (the scene did not change), planned from a map taken after
     # the miss was over.
     retry = sent[1]
