@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_soak.py [--episodes 100] [--policy gctn]
         [--tasks stair-2 plane-t] [--protocol product] [--seed 0]
+        [--sensor-model d4xx_combined [--sensor-seed N]]
         [--output bench/results/soak.json] [--log-dir runs/bench_soak/logs]
 
 Starts the graph once, as tvf-demo does (sim_bridge_node, perception_node, executor_node,
@@ -9,7 +10,8 @@ planner_node as subprocesses on a private ROS domain), then runs `--episodes` ep
 through it, the tasks taken in turn with test seeds --seed, --seed + 1, ... (the sim
 bridge's reset / show_goal / evaluate services between episodes; nothing is restarted).
 The planner's step limits are those of `--protocol` for the task with the most blocks
-(tasks of one size keep the protocol exact).
+(tasks of one size keep the protocol exact). `--sensor-model` gives the sim bridge's cameras
+a real camera's faults, as tvf-demo's option does.
 
 Recorded per episode: success, progress, the planner's final status, every step's phases
 (perception, planning, execution as bench_graph measures them) and executor outcome, the
@@ -46,11 +48,12 @@ from tvf_perception.atomic_io import atomic_write_bytes, atomic_write_json  # no
 from tvf_planner.learning.dataset import episode_seed  # noqa: E402
 from tvf_planner.models.shipped import default_gctn_path, default_vf_path  # noqa: E402
 from tvf_planner.search.policies import POLICY_NAMES  # noqa: E402
+from tvf_sim_bridge.sensor_model import add_sensor_model_arguments  # noqa: E402
 from tvf_sim_bridge.tasks import load_task  # noqa: E402
 from tvf_sim_bridge.tools.demo import (_child_specs, DemoDriver, DemoError,  # noqa: E402
                                        protocol_limits, PROTOCOLS, raise_on_sigterm,
                                        ros_environment, run_episode, running_graph,
-                                       wait_for_graph)
+                                       sim_bridge_sensor_parameters, wait_for_graph)
 
 DEFAULT_OUTPUT = Path('bench/results/soak.json')
 DEFAULT_LOG_DIR = Path('runs/bench_soak/logs')
@@ -172,10 +175,12 @@ def _mb(value: Optional[float]) -> str:
 def soak_markdown(summary: Mapping[str, Any], settings: Mapping[str, Any]) -> str:
     floors = summary['floors']
     yes = {True: 'yes', False: '**no**'}
+    sensor = settings.get('sensor_model', 'off')
+    camera = '' if sensor in (None, 'off') else f', sensor model {sensor}'
     lines = [
         '# Soak: the graph, many episodes without restarting a node', '',
         f'Policy {settings["policy"]}, tasks {", ".join(settings["tasks"])}, protocol '
-        f'{settings["protocol"]}, test seeds from {settings["seed"]}; load average '
+        f'{settings["protocol"]}{camera}, test seeds from {settings["seed"]}; load average '
         f'{settings["load_average_start"]:.1f} at start, {settings["load_average_end"]:.1f} '
         f'at the last episode; {settings["wall_time_s"] / 60:.1f} min.', '',
         '| floor | measured | met |', '|---|---|---|',
@@ -274,11 +279,13 @@ def main(argv=None) -> int:
     parser.add_argument('--vf', type=Path, default=default_vf_path())
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
     parser.add_argument('--log-dir', type=Path, default=DEFAULT_LOG_DIR)
+    add_sensor_model_arguments(parser)
     args = parser.parse_args(argv)
     try:
         if args.episodes < 1 or args.seed < 0:
             raise ValueError('--episodes must be >= 1 and --seed >= 0')
         specs = [load_task(name) for name in args.tasks]
+        sim_bridge_sensor_parameters(args)
     except (ValueError, FileNotFoundError) as error:
         print(f'error: {error}', file=sys.stderr)
         return 2
@@ -287,10 +294,13 @@ def main(argv=None) -> int:
     limits = protocol_limits(args.protocol, largest.num_blocks)
     timeout_s = EPISODE_TIMEOUT_BASE_S + EPISODE_TIMEOUT_PER_BLOCK_S * limits.max_steps
     demo_args = argparse.Namespace(policy=args.policy, gctn=args.gctn, vf=args.vf,
-                                   task=specs[0].name, seed=episode_seed('test', args.seed))
+                                   task=specs[0].name, seed=episode_seed('test', args.seed),
+                                   sensor_model=args.sensor_model,
+                                   sensor_seed=args.sensor_seed)
     domain_id, env = ros_environment(None)
     settings = {'policy': args.policy, 'tasks': [spec.name for spec in specs],
                 'protocol': args.protocol, 'seed': args.seed, **limits.planner_parameters(),
+                'sensor_model': args.sensor_model, 'sensor_seed': args.sensor_seed,
                 'episode_timeout_s': timeout_s,
                 'load_average_start': os.getloadavg()[0]}
     print(f'bench_soak: {args.episodes} episodes of {settings["tasks"]}, policy '

@@ -108,3 +108,22 @@ def test_the_log_watcher_returns_new_error_lines_once(soak, tmp_path):
 def test_resident_memory_of_a_live_and_a_gone_process(soak):
     assert soak['resident_mb'](os.getpid()) > 1.0
     assert soak['resident_mb'](2 ** 22 + 12345) is None
+
+
+def test_an_unknown_sensor_model_is_refused_before_the_graph_starts(soak, capsys, tmp_path):
+    code = soak['main'](['--episodes', '1', '--sensor-model', 'no-such-camera',
+                         '--output', str(tmp_path / 'soak.json')])
+    assert code == 2
+    assert "unknown sensor model profile 'no-such-camera'" in capsys.readouterr().err
+    assert not (tmp_path / 'soak.json').exists()
+
+
+def test_the_summary_names_the_sensor_model(soak):
+    episodes = [episode(soak, 1, [step()], {'executor': 200.0})]
+    summary = soak['soak_summary'](episodes, {'executor': 200.0}, [], 1)
+    settings = {'policy': 'tvf-large', 'tasks': ['stair-2'], 'protocol': 'product', 'seed': 0,
+                'load_average_start': 1.0, 'load_average_end': 2.0, 'wall_time_s': 60.0}
+    assert 'sensor model' not in soak['soak_markdown'](summary, settings)
+    settings.update(sensor_model='d4xx_combined')
+    assert 'protocol product, sensor model d4xx_combined, test seeds' in \
+        soak['soak_markdown'](summary, settings)

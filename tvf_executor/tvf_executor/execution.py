@@ -29,7 +29,6 @@ stops answering is a wall-clock matter even when the ROS clock runs on simulatio
 """
 
 from dataclasses import dataclass, replace
-import math
 import threading
 from typing import Callable, List, Optional, Protocol, Sequence, Tuple
 
@@ -44,6 +43,8 @@ from tvf_executor.status import (KEY_COMMAND_STAMP, KEY_COMPLETION_TIME, KEY_PHA
                                  STATE_REJECTED, STATE_STOPPED, STATE_SUCCEEDED)
 from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, limit_tip_speed,
                                      plan_joint_motion, TrajectoryError)
+from tvf_perception.validation import (require_bool, require_nonnegative_float,
+                                       require_positive_float)
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
 
 # Phases the run adds to the plan's own (motion.PHASE_*): going down the plan's pick
@@ -143,28 +144,16 @@ class ExecutorConfig:
                      'poll_period_s', 'max_tip_speed_m_s', 'final_approach_speed_m_s',
                      'settle_speed_rad_s', 'settle_window_s',
                      'put_down_tip_height_m', 'pick_search_step_m'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'executor {name} must be a positive number, got {value!r}')
-        if not (isinstance(self.safety_factor, (int, float))
-                and 0 < self.safety_factor <= 1):
+            require_positive_float(f'executor {name}', getattr(self, name))
+        require_positive_float('executor safety_factor', self.safety_factor)
+        if self.safety_factor > 1:
             raise ValueError(f'executor safety_factor must be in (0, 1], got '
                              f'{self.safety_factor!r}')
-        height = self.transfer_height_m
-        if not (isinstance(height, (int, float)) and math.isfinite(height) and height >= 0):
-            raise ValueError(f'executor transfer_height_m must be a number >= 0, got '
-                             f'{height!r}')
-        distance = self.final_approach_distance_m
-        if not (isinstance(distance, (int, float)) and math.isfinite(distance)
-                and 0 <= distance < self.approach_height_m):
-            raise ValueError(f'executor final_approach_distance_m must be in [0, '
-                             f'approach_height_m), got {distance!r}')
-        depth = self.pick_search_depth_m
-        if not (isinstance(depth, (int, float)) and math.isfinite(depth) and depth >= 0):
-            raise ValueError(f'executor pick_search_depth_m must be a number >= 0, got '
-                             f'{depth!r}')
-        if not isinstance(self.return_home, bool):
-            raise ValueError(f'executor return_home must be a bool, got {self.return_home!r}')
+        require_nonnegative_float('executor transfer_height_m', self.transfer_height_m)
+        require_nonnegative_float('executor pick_search_depth_m', self.pick_search_depth_m)
+        require_nonnegative_float('executor final_approach_distance_m',
+                                  self.final_approach_distance_m, below=self.approach_height_m)
+        require_bool('executor return_home', self.return_home)
 
 
 @dataclass(frozen=True)
@@ -672,21 +661,18 @@ class PickPlaceRun:
         starts); else the outcome of the missed grasp, retreating up the way the tip came
         down."""
         way_down = [descent]
-        searched_m = 0.0
         for step in (None, *self._plan.pick_search):
             if step is not None:
                 self._move(PHASE_SEARCH_PICK, step, settle=True)
                 way_down.append(step)
-                searched_m += self._config.pick_search_step_m
             request_s = self._robot.now_s()
             self._check_stopped()
             self._suction_maybe_on = True
             reply = self._robot.call_suction(True, self._config.suction_timeout_s)
-            path = JointTrajectorySamples.concatenate(way_down)
             if reply is None:
                 # Unanswered at the pick: once switching off is confirmed the block is
                 # where it was, as after a missed grasp.
-                outcome = self._unanswered_at_pick(path)
+                outcome = self._unanswered_at_pick(JointTrajectorySamples.concatenate(way_down))
                 if outcome is not None:
                     return outcome
                 raise ExecutionFailed(
@@ -695,14 +681,17 @@ class PickPlaceRun:
                     f'{self._phase}); switching it off got no confirmation either')
             problem = self._grasp_problem(reply, request_s)
             if problem is None:
-                if searched_m:
-                    self._log(f'gripped {searched_m * 1000:.0f} mm below the pick height')
-                    self._move(PHASE_BACK_FROM_SEARCH, reversed_samples(
-                        JointTrajectorySamples.concatenate(way_down[1:])))
-                return None
-        if searched_m:
-            problem += f' (nor down to {searched_m * 1000:.0f} mm below the pick height)'
-        return self._after_missed_grasp(path, problem)
+                break
+        searched_mm = (len(way_down) - 1) * self._config.pick_search_step_m * 1000
+        if problem is None:
+            if searched_mm:
+                self._log(f'gripped {searched_mm:.0f} mm below the pick height')
+                self._move(PHASE_BACK_FROM_SEARCH, reversed_samples(
+                    JointTrajectorySamples.concatenate(way_down[1:])))
+            return None
+        if searched_mm:
+            problem += f' (nor down to {searched_mm:.0f} mm below the pick height)'
+        return self._after_missed_grasp(JointTrajectorySamples.concatenate(way_down), problem)
 
     def _suction_note(self) -> str:
         return ('; suction left on, a held block stays held (release it with the release '

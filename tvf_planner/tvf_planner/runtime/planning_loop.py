@@ -53,7 +53,8 @@ from tvf_executor.status import (DONE_STATES, ExecutorReport, NS_PER_S, REASON_N
                                  STATE_FAILED, STATE_REJECTED)
 from tvf_perception.node_health import format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, NodeHealth
 from tvf_perception.observation import Observation
-from tvf_perception.validation import require_positive_int
+from tvf_perception.validation import (require_nonnegative_float, require_positive_float,
+                                       require_positive_int)
 from tvf_perception.workspace import (BLOCK_SIZE_M, PickPlace, Workspace, wrap_angle,
                                       yaw_error)
 
@@ -140,8 +141,7 @@ class GoalTest:
         """The test whose match radius is `xy_tolerance_m` on the workspace grid, plus one
         pixel for the partly covered pixels along block edges; 0 (the default): no
         tolerance (class docstring)."""
-        if not (math.isfinite(xy_tolerance_m) and xy_tolerance_m >= 0):
-            raise ValueError(f'xy_tolerance_m must be >= 0, got {xy_tolerance_m!r}')
+        require_nonnegative_float('xy_tolerance_m', xy_tolerance_m)
         radius = xy_tolerance_m / workspace.pixel_size_m + 1.0 if xy_tolerance_m > 0 \
             else cls.match_radius_px
         return cls(match_radius_px=radius, **options)
@@ -205,11 +205,8 @@ class HeightConfig:
 
     def __post_init__(self):
         require_positive_int('pick_window_px', self.pick_window_px, minimum=0)
-        if not (math.isfinite(self.block_height_m) and self.block_height_m > 0):
-            raise ValueError(f'block_height_m must be positive, got {self.block_height_m!r}')
-        if not (math.isfinite(self.release_clearance_m) and self.release_clearance_m >= 0):
-            raise ValueError(f'release_clearance_m must be >= 0, got '
-                             f'{self.release_clearance_m!r}')
+        require_positive_float('block_height_m', self.block_height_m)
+        require_nonnegative_float('release_clearance_m', self.release_clearance_m)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,8 @@ import numpy as np
 from scipy import ndimage
 
 from tvf_perception.observation import Observation
-from tvf_perception.validation import require_positive_float, require_positive_int
+from tvf_perception.validation import (require_nonnegative_float, require_positive_float,
+                                       require_positive_int)
 from tvf_perception.workspace import (BLOCK_SIZE_M, BLOCK_YAW_SYMMETRY, moved_pose, PickPlace,
                                       place_yaw_delta, Pose2D, TILE_PITCH_M, Workspace,
                                       wrap_angle)
@@ -117,8 +118,7 @@ class AlignmentConfig:
             raise ValueError(f'grid must be a GridConfig or None, got {self.grid!r}')
         for name in ('top_band_m', 'min_top_m', 'max_place_shift_m', 'smoothing_px'):
             require_positive_float(name, getattr(self, name))
-        if not (math.isfinite(self.footprint_margin_m) and self.footprint_margin_m >= 0):
-            raise ValueError(f'footprint_margin_m must be >= 0, got {self.footprint_margin_m!r}')
+        require_nonnegative_float('footprint_margin_m', self.footprint_margin_m)
         low, high = self.area_range
         if not 0 < low < 1 < high:
             raise ValueError(f'area_range must be (low, high) with 0 < low < 1 < high, got '
