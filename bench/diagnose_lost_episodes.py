@@ -6,9 +6,9 @@
         [--output bench/results/lost_episodes_tvf-small.json]
 
 Runs the policy ROS-free (carry execution, as tvf-evaluate does by default) on `--episodes`
-seeds per task from base `--seed` (a validation base, disjoint from the test seeds 0..),
-for the paper's budget of one step per block and then `--extra-steps-per-block` more per
-block, never stopping early (the simulator's score is read after every step, never acted
+seeds per task from base `--seed` (by default a validation base, disjoint from the test
+seeds of base 0; `--seed 0` reads the tables' own episodes), for the paper's budget of one
+step per block and then `--extra-steps-per-block` more per block, never stopping early (the simulator's score is read after every step, never acted
 on). Per step it records which block moved and how far it landed from its nearest target:
 distance in the plane (mm), height (mm) and yaw modulo the cube's 90 degrees (deg), against
 the success tolerances (1 cm, 5 mm, 15 degrees), so that a lost episode names the step and
@@ -142,12 +142,18 @@ def summary(episodes: List[Dict[str, Any]]) -> Dict[str, Any]:
                               if yaw.size else None}}
 
 
+def seeds_kind(base_seed: int) -> str:
+    """What the seeds from `base_seed` are for: base 0 gives the test seeds of the
+    results tables (docs/results.md), any other base is a validation set."""
+    return "the results tables' test seeds" if base_seed == 0 else 'validation'
+
+
 def markdown(payload: Dict[str, Any]) -> str:
     refined = ', rotation refined' if payload.get('refine_rotation') else ''
     lines = [f'# Lost episodes of {payload["policy"]}{refined}: paper budget and '
              f'{payload["extra_steps_per_block"]} extra step(s) per block',
              '', f'{payload["episodes_per_task"]} seeds per task from base {payload["seed"]} '
-             '(validation), carry execution; never stopped early.', '',
+             f'({seeds_kind(payload["seed"])}), carry execution; never stopped early.', '',
              '| task | paper % | after extra steps % | at any step % | built then broken | '
              'stopped on a no-op % (stops) | lost by (first missed tolerance) |',
              '|---|---:|---:|---:|---:|---:|---|']

@@ -32,3 +32,8 @@ def test_the_missed_tolerance_is_named_in_order(bench):
     assert missed({'xy_mm': 10.5, 'z_mm': 9.0, 'yaw_deg': 40.0}) == 'xy'
     assert missed({'xy_mm': 2.0, 'z_mm': -6.0, 'yaw_deg': 40.0}) == 'z'
     assert missed({'xy_mm': 2.0, 'z_mm': 1.0, 'yaw_deg': -15.5}) == 'yaw'
+
+
+def test_the_table_says_which_seeds_it_read(bench):
+    assert bench['seeds_kind'](0) == "the results tables' test seeds"
+    assert bench['seeds_kind'](1000) == 'validation'
