@@ -8,11 +8,12 @@
 Runs the policy ROS-free (carry execution, as tvf-evaluate does by default) on `--episodes`
 seeds per task from base `--seed` (by default a validation base, disjoint from the test
 seeds of base 0; `--seed 0` reads the tables' own episodes), for the paper's budget of one
-step per block and then `--extra-steps-per-block` more per block, never stopping early (the simulator's score is read after every step, never acted
-on). Per step it records which block moved and how far it landed from its nearest target:
-distance in the plane (mm), height (mm) and yaw modulo the cube's 90 degrees (deg), against
-the success tolerances (1 cm, 5 mm, 15 degrees), so that a lost episode names the step and
-the tolerance that lost it.
+step per block and then `--extra-steps-per-block` more per block, never stopping early
+(the simulator's score is read after every step, never acted on). Per step it records
+which block moved and how far it landed from its nearest target: distance in the plane
+(mm), height (mm) and yaw modulo the cube's 90 degrees (deg), against the success
+tolerances (1 cm, 5 mm, 15 degrees), so that a lost episode names the step and the
+tolerance that lost it.
 
 Summary: success with the paper's budget, success at the end of the extra steps, success
 at any step (what a perfect goal test would stop on), structures built and then broken by

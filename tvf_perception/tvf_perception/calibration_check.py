@@ -25,8 +25,6 @@ keeping the old file as a backup.
 
 from dataclasses import dataclass, replace
 import datetime
-import math
-import numbers
 from pathlib import Path
 import shutil
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
@@ -40,6 +38,7 @@ from tvf_perception.fusion import CameraView, view_points_in_base
 from tvf_perception.registration import (CameraRegistration, register_cameras,
                                          RegistrationConfig, shift_matrix)
 from tvf_perception.table_plane import fit_table_plane, TablePlane, TablePlaneConfig
+from tvf_perception.validation import require_positive_float
 from tvf_perception.workspace import Workspace
 
 OK, WARN, ERROR = 'ok', 'warn', 'error'
@@ -58,11 +57,8 @@ class SelfCheckConfig:
 
     def __post_init__(self):
         for name in ('max_tilt_deg', 'max_height_offset_m', 'max_horizontal_shift_m'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                    or not math.isfinite(value) or value <= 0:
-                raise ValueError(f'SelfCheckConfig.{name} must be a number > 0, got {value!r}')
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, require_positive_float(
+                f'SelfCheckConfig.{name}', getattr(self, name)))
         if not isinstance(self.table, TablePlaneConfig):
             raise ValueError('SelfCheckConfig.table must be a TablePlaneConfig')
         if not isinstance(self.registration, RegistrationConfig):

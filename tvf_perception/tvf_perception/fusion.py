@@ -41,7 +41,6 @@ degree off:
 
 from dataclasses import dataclass
 import functools
-import numbers
 from pathlib import Path
 from typing import Optional, Sequence, Tuple, Union
 
@@ -51,6 +50,7 @@ from tvf_perception.camera import CameraModel
 from tvf_perception.config_files import load_config_section
 from tvf_perception.observation import Observation
 from tvf_perception.table_plane import fit_table_plane, TablePlane, TablePlaneConfig
+from tvf_perception.validation import require_number, require_positive_int
 from tvf_perception.workspace import Workspace
 
 # A rigid pose whose rotation is further than this from orthonormal is a broken calibration.
@@ -111,13 +111,9 @@ class BackgroundFilter:
     min_value: float = 0.0
 
     def __post_init__(self):
-        for field, value, high in (('min_height_m', self.min_height_m, 1.0),
-                                   ('min_value', self.min_value, 255.0)):
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                    or not 0.0 <= float(value) <= high:
-                raise ValueError(f'BackgroundFilter.{field} must be a number in [0, {high:g}], '
-                                 f'got {value!r}')
-            object.__setattr__(self, field, float(value))
+        for field, high in (('min_height_m', 1.0), ('min_value', 255.0)):
+            object.__setattr__(self, field, require_number(
+                f'BackgroundFilter.{field}', getattr(self, field), low=0.0, high=high))
 
 
 @dataclass(frozen=True)
@@ -144,17 +140,10 @@ class RobustFusionConfig:
                              f'{type(self.table).__name__}')
         for name, high in (('top_band_m', 0.1), ('agreement_m', 0.1),
                            ('noise_band_factor', 10.0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                    or not 0.0 <= float(value) <= high:
-                raise ValueError(f'RobustFusionConfig.{name} must be a number in [0, {high:g}], '
-                                 f'got {value!r}')
-            object.__setattr__(self, name, float(value))
-        neighbors = self.min_neighbors
-        if isinstance(neighbors, bool) or not isinstance(neighbors, numbers.Integral) \
-                or not 0 <= neighbors <= 8:
-            raise ValueError(f'RobustFusionConfig.min_neighbors must be an integer in 0..8, got '
-                             f'{self.min_neighbors!r}')
+            object.__setattr__(self, name, require_number(
+                f'RobustFusionConfig.{name}', getattr(self, name), low=0.0, high=high))
+        require_positive_int('RobustFusionConfig.min_neighbors', self.min_neighbors, minimum=0,
+                             maximum=8)
 
 
 @dataclass(frozen=True)

@@ -17,10 +17,12 @@ deals with those.
 
 from dataclasses import dataclass
 import math
-import numbers
 from typing import Optional
 
 import numpy as np
+
+from tvf_perception.validation import (require_number, require_positive_float,
+                                       require_positive_int)
 
 
 @dataclass(frozen=True)
@@ -48,24 +50,17 @@ class TablePlaneConfig:
 
     def __post_init__(self):
         for name in ('search_band_m', 'noise_factor', 'max_tilt_deg', 'max_offset_m'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                    or not math.isfinite(value) or value <= 0:
-                raise ValueError(f'TablePlaneConfig.{name} must be a number > 0, got {value!r}')
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, require_positive_float(
+                f'TablePlaneConfig.{name}', getattr(self, name)))
         bands = tuple(float(band) for band in self.inlier_bands_m)
         if not bands or any(not math.isfinite(band) or band <= 0 for band in bands):
             raise ValueError(f'TablePlaneConfig.inlier_bands_m must be numbers > 0, got '
                              f'{self.inlier_bands_m!r}')
         object.__setattr__(self, 'inlier_bands_m', bands)
         for name in ('sample_points', 'min_points'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 3:
-                raise ValueError(f'TablePlaneConfig.{name} must be an integer >= 3, got '
-                                 f'{value!r}')
-        if not 0.0 < float(self.min_inlier_fraction) <= 1.0:
-            raise ValueError(f'TablePlaneConfig.min_inlier_fraction must be in (0, 1], got '
-                             f'{self.min_inlier_fraction!r}')
+            require_positive_int(f'TablePlaneConfig.{name}', getattr(self, name), minimum=3)
+        require_number('TablePlaneConfig.min_inlier_fraction', self.min_inlier_fraction,
+                       low=0.0, high=1.0, low_open=True)
 
 
 @dataclass(frozen=True)

@@ -20,13 +20,13 @@ only frames of the new scene (tvf_perception.perception_node).
 
 from dataclasses import dataclass
 import math
-import numbers
 from pathlib import Path
 from typing import Optional, Tuple, Union
 
 import numpy as np
 
 from tvf_perception.config_files import load_config_section
+from tvf_perception.validation import require_number, require_positive_int
 
 
 @dataclass(frozen=True)
@@ -43,21 +43,12 @@ class TemporalFilterConfig:
     motion_fraction: float = 0.02
 
     def __post_init__(self):
-        if isinstance(self.frames, bool) or not isinstance(self.frames, numbers.Integral) \
-                or not 1 <= self.frames <= 64:
-            raise ValueError(f'TemporalFilterConfig.frames must be an integer in 1..64, got '
-                             f'{self.frames!r}')
-        value = self.min_valid_fraction
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                or not math.isfinite(value) or not 0.0 <= value <= 1.0:
-            raise ValueError(f'TemporalFilterConfig.min_valid_fraction must be a number in '
-                             f'[0, 1], got {value!r}')
-        for name, low, high in (('motion_m', 0.0, 1.0), ('motion_fraction', 0.0, 1.0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                    or not math.isfinite(value) or not low < value <= high:
-                raise ValueError(f'TemporalFilterConfig.{name} must be a number in '
-                                 f'({low:g}, {high:g}], got {value!r}')
+        require_positive_int('TemporalFilterConfig.frames', self.frames, maximum=64)
+        require_number('TemporalFilterConfig.min_valid_fraction', self.min_valid_fraction,
+                       low=0.0, high=1.0)
+        for name in ('motion_m', 'motion_fraction'):
+            require_number(f'TemporalFilterConfig.{name}', getattr(self, name), low=0.0,
+                           high=1.0, low_open=True)
 
 
 class TemporalDepthFilter:
