@@ -28,6 +28,7 @@ import numpy as np
 
 from tvf_perception.camera import CameraModel
 from tvf_perception.config_files import load_config_section
+from tvf_perception.validation import require_bool, require_number, require_positive_int
 
 _MM_PER_M = 1000.0
 _UINT16_MAX = 65535
@@ -47,14 +48,6 @@ def rotation_from_vector(rotvec) -> np.ndarray:
     x, y, z = rotvec / angle
     skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     return np.eye(3) + math.sin(angle) * skew + (1.0 - math.cos(angle)) * skew @ skew
-
-
-def _check_number(owner: str, name: str, value, low: float, high: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-            or not math.isfinite(float(value)) or not low <= float(value) <= high:
-        raise ValueError(f'{owner}.{name} must be a finite number in [{low:g}, {high:g}], '
-                         f'got {value!r}')
-    return float(value)
 
 
 def _vector3(owner: str, name: str, value) -> Tuple[float, float, float]:
@@ -140,9 +133,7 @@ class SensorModelConfig:
 
     def __post_init__(self):
         owner = 'SensorModelConfig'
-        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) \
-                or self.seed < 0:
-            raise ValueError(f'{owner}.seed must be an integer >= 0, got {self.seed!r}')
+        require_positive_int(f'{owner}.seed', self.seed, minimum=0)
         for name, low, high in (('depth_baseline_m', 1e-4, 10.0), ('depth_focal_px', 1.0, 1e5),
                                 ('depth_subpixel', 0.0, 10.0),
                                 ('depth_noise_scale', 0.0, 100.0),
@@ -150,15 +141,11 @@ class SensorModelConfig:
                                 ('edge_dropout', 0.0, 1.0), ('flying_pixel', 0.0, 1.0),
                                 ('exposure_gain', 0.0, 10.0), ('exposure_sigma', 0.0, 2.0),
                                 ('color_noise_sigma', 0.0, 255.0)):
-            object.__setattr__(self, name, _check_number(owner, name, getattr(self, name),
-                                                         low, high))
+            object.__setattr__(self, name, require_number(f'{owner}.{name}',
+                                                          getattr(self, name), low, high))
         for name, low in (('hole_size_px', 1), ('left_band_px', 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) \
-                    or value < low:
-                raise ValueError(f'{owner}.{name} must be an integer >= {low}, got {value!r}')
-        if not isinstance(self.quantize_mm, bool):
-            raise ValueError(f'{owner}.quantize_mm must be a bool, got {self.quantize_mm!r}')
+            require_positive_int(f'{owner}.{name}', getattr(self, name), minimum=low)
+        require_bool(f'{owner}.quantize_mm', self.quantize_mm)
         errors = tuple(self.calibration_errors)
         if not all(isinstance(error, CalibrationError) for error in errors):
             raise ValueError(f'{owner}.calibration_errors must hold CalibrationError entries')

@@ -110,6 +110,7 @@ from tvf_perception.node_health_messages import NodeHealthPublisher
 from tvf_perception.node_main import (declare_dataclass_parameters,
                                       refuse_bad_parameter_changes, run_node)
 from tvf_perception.pick_place_messages import pick_place_message
+from tvf_perception.validation import require_number, require_positive_float
 from tvf_perception.workspace import BLOCK_SIZE_M, PickPlace
 from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.oracle_rollout import run_oracle_episode
@@ -293,11 +294,9 @@ class SimBridgeParameters(ros_interfaces.CameraTopics):
                     (value == 0 and name == 'joint_state_rate_hz'):
                 raise ValueError(f'parameter {name} must be a finite rate > 0 (camera and '
                                  f'suction rates: >= 0, 0 = off), got {value}')
-        if not (math.isfinite(self.max_camera_duty) and 0 < self.max_camera_duty <= 1):
-            raise ValueError(f'parameter max_camera_duty must be in (0, 1], got '
-                             f'{self.max_camera_duty}')
-        if not (math.isfinite(self.max_catch_up_s) and self.max_catch_up_s > 0):
-            raise ValueError(f'parameter max_catch_up_s must be > 0, got {self.max_catch_up_s}')
+        require_number('parameter max_camera_duty', self.max_camera_duty, low=0.0, high=1.0,
+                       low_open=True)
+        require_positive_float('parameter max_catch_up_s', self.max_catch_up_s)
 
 
 @dataclass(frozen=True)

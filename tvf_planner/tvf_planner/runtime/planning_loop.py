@@ -53,8 +53,8 @@ from tvf_executor.status import (DONE_STATES, ExecutorReport, NS_PER_S, REASON_N
                                  STATE_FAILED, STATE_REJECTED)
 from tvf_perception.node_health import format_age, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, NodeHealth
 from tvf_perception.observation import Observation
-from tvf_perception.validation import (require_nonnegative_float, require_positive_float,
-                                       require_positive_int)
+from tvf_perception.validation import (require_bool, require_nonnegative_float,
+                                       require_positive_float, require_positive_int)
 from tvf_perception.workspace import (BLOCK_SIZE_M, PickPlace, Workspace, wrap_angle,
                                       yaw_error)
 
@@ -130,9 +130,7 @@ class GoalTest:
 
     def __post_init__(self):
         for name in ('first_level_m', 'level_step_m', 'match_radius_px'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be positive, got {value!r}')
+            require_positive_float(name, getattr(self, name))
         require_positive_int('max_pixels', self.max_pixels, minimum=0)
 
     @classmethod
@@ -385,12 +383,9 @@ class LoopConfig:
     def __post_init__(self):
         require_positive_int('max_moves', self.max_moves, minimum=0)
         for name in ('replan_after_failure', 'finish_on_no_op'):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f'{name} must be a bool, got {getattr(self, name)!r}')
+            require_bool(name, getattr(self, name))
         require_positive_int('max_steps', self.max_steps)
-        if not (math.isfinite(self.command_ack_timeout_s) and self.command_ack_timeout_s > 0):
-            raise ValueError(f'command_ack_timeout_s must be positive, got '
-                             f'{self.command_ack_timeout_s!r}')
+        require_positive_float('command_ack_timeout_s', self.command_ack_timeout_s)
 
 
 class PlanningLoop:

@@ -31,7 +31,8 @@ from typing import List, Tuple
 
 import numpy as np
 
-from tvf_perception.validation import require_positive_int
+from tvf_perception.validation import (require_bool, require_nonnegative_float,
+                                       require_positive_int)
 from tvf_perception.workspace import wrap_angle
 from tvf_planner.search.clustering import kmeans_labels
 
@@ -72,14 +73,8 @@ class ProposalConfig:
             raise ValueError(f'top_n ({self.top_n}) must be >= k ({self.k}): fewer clustered '
                              f'pixels than clusters')
         require_positive_int('rng_seed', self.rng_seed, minimum=0)
-        if isinstance(self.min_separation_px, bool) \
-                or not isinstance(self.min_separation_px, (int, float)) \
-                or not math.isfinite(self.min_separation_px) or self.min_separation_px < 0:
-            raise ValueError(f'min_separation_px must be a finite number >= 0, got '
-                             f'{self.min_separation_px!r}')
-        if not isinstance(self.refine_rotation, bool):
-            raise ValueError(f'refine_rotation must be True or False, got '
-                             f'{self.refine_rotation!r}')
+        require_nonnegative_float('min_separation_px', self.min_separation_px)
+        require_bool('refine_rotation', self.refine_rotation)
 
 
 @dataclass(frozen=True)

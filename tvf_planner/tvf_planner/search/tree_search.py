@@ -45,7 +45,8 @@ from typing import Callable, List, Optional, Protocol, Sequence, Tuple
 
 import torch
 
-from tvf_perception.validation import require_positive_int
+from tvf_perception.validation import (require_bool, require_nonnegative_float, require_number,
+                                       require_positive_float, require_positive_int)
 from tvf_perception.workspace import BLOCK_SIZE_M
 from tvf_planner.models.normalization import tensor_heights_m
 from tvf_planner.search.proposals import (ProposalConfig, propose_with_config, ProposedAction,
@@ -124,27 +125,16 @@ class SearchConfig:
 
     def __post_init__(self):
         require_positive_int('depth', self.depth)
-        if not isinstance(self.goal_places, bool):
-            raise ValueError(f'goal_places must be True or False, got {self.goal_places!r}')
+        require_bool('goal_places', self.goal_places)
         if self.beam_width is not None:
             require_positive_int('beam_width', self.beam_width)
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f'gamma must lie in (0, 1], got {self.gamma!r}')
-        if not self.value_constant > 0.0:
-            raise ValueError(f'value_constant C must be positive, got {self.value_constant!r}')
-        if not (isinstance(self.height_weight, (int, float)) and self.height_weight >= 0.0
-                and math.isfinite(self.height_weight)):
-            raise ValueError(f'height_weight must be a finite number >= 0, got '
-                             f'{self.height_weight!r}')
-        for name in ('prior_weight', 'overshoot_penalty', 'overshoot_tolerance_m'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value >= 0.0 and math.isfinite(value)):
-                raise ValueError(f'{name} must be a finite number >= 0, got {value!r}')
-        if self.max_batch is not None and (isinstance(self.max_batch, bool)
-                                           or not isinstance(self.max_batch, int)
-                                           or self.max_batch < 1):
-            raise ValueError(f'max_batch must be None or an integer >= 1, got '
-                             f'{self.max_batch!r}')
+        require_number('gamma', self.gamma, low=0.0, high=1.0, low_open=True)
+        require_positive_float('value_constant', self.value_constant)
+        for name in ('height_weight', 'prior_weight', 'overshoot_penalty',
+                     'overshoot_tolerance_m'):
+            require_nonnegative_float(name, getattr(self, name))
+        if self.max_batch is not None:
+            require_positive_int('max_batch', self.max_batch)
         self.proposal  # validates k, alpha, top_n and rng_seed
 
     @property
