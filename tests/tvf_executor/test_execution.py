@@ -382,6 +382,7 @@ def test_the_pick_search_grips_a_block_whose_top_the_map_read_high(plan, kinemat
                         top_m=GOOD_POSITIONS[0][2] - 0.005)
     outcome, phases, _ = run(plan, kinematics, link)
     assert outcome.succeeded, outcome.reason
+    assert outcome.gripped_below_m == pytest.approx(0.004)
     assert phases[:6] == ['approach', 'descend_to_pick', 'search_pick', 'search_pick',
                           'back_from_search', 'lift']
     assert link.kinds()[:8] == ['trajectory', 'trajectory', 'on', 'trajectory', 'on',
@@ -403,7 +404,8 @@ def test_missed_grasp_without_going_home(plan, kinematics):
 
 def test_without_a_grasp_sensor_the_service_answer_decides(plan, kinematics):
     link = SimulatedLink(kinematics.description.home_joint_positions, sensor=False)
-    assert run(plan, kinematics, link)[0].succeeded
+    outcome = run(plan, kinematics, link)[0]
+    assert outcome.succeeded and outcome.gripped_below_m == 0.0
 
 
 def test_silent_robot_aborts_without_a_hold(plan, kinematics):

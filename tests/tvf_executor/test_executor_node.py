@@ -380,6 +380,15 @@ def test_a_late_suction_answer_counts_while_the_request_is_sent_again(rig):
     assert calls[:2] == [True, True] and calls.count(False) >= 1, calls
 
 
+def test_each_grip_is_counted_for_the_pick_height_health(rig):
+    harness = rig()
+    harness.send(pick_place(471))
+    text, values, _ = harness.wait_final(471)
+    assert values['state'] == 'succeeded', text
+    assert harness.node.pick_heights.summary() == \
+        '0 of the last 1 grips below the pick height'
+
+
 @pytest.mark.parametrize('switch', ['grasp_works', 'refuse_suction'])
 def test_no_grasp_retreats_straight_up_without_lifting(rig, switch):
     harness = rig()
@@ -495,6 +504,7 @@ def test_health_on_diagnostics_is_ok_when_connected_and_an_error_when_the_robot_
     assert (latest().message, values['state'], values['trajectory_subscribers']) == \
         ('idle', 'idle', '1')
     assert float(values['joint_states_age_s']) < 0.3 and values['last_failure'] == ''
+    assert values['pick_heights'] == 'no grips yet'
     harness.robot.go_silent()
     harness.wait(lambda: latest().level == DiagnosticStatus.ERROR, 5.0, 'the silent robot')
     assert latest().message == 'not ready: joint states on /joint_states are stale'

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tvf_executor.execution import ExecutorStatus, Stamp
-from tvf_executor.status import executor_health
+from tvf_executor.status import executor_health, PickHeightMonitor
 from tvf_perception.node_health import (ChangeFilter, format_age, format_value, LEVEL_ERROR,
                                         LEVEL_OK, LEVEL_WARN, NEVER, NodeHealth)
 from tvf_perception.node_health_messages import diagnostic_status
@@ -85,6 +85,35 @@ def test_executor_health_is_an_error_while_a_command_would_be_refused():
     report = _executor(executing, last_failure='failed: no grasp')
     assert (report.level, report.message) == (LEVEL_OK, 'executing lift')
     assert report.value_dict['last_failure'] == 'failed: no grasp'
+
+
+def test_grips_below_the_maps_height_pick_after_pick_turn_the_executor_health_warn():
+    monitor = PickHeightMonitor(window=10, warn_count=3)
+    assert monitor.summary() == 'no grips yet' and monitor.warning() == ''
+    for depth in (0.0, 0.004, 0.0, 0.002):
+        monitor.record(depth)
+    assert monitor.summary() == '2 of the last 4 grips below the pick height (down to 4 mm)'
+    report = executor_health(ExecutorStatus(), '', 0.01, 0.5, 1, '/t', '/j', monitor)
+    assert (report.level, report.message) == (LEVEL_OK, 'idle')
+    assert report.value_dict['pick_heights'] == monitor.summary()
+    monitor.record(0.006)
+    report = executor_health(ExecutorStatus(), '', 0.01, 0.5, 1, '/t', '/j', monitor)
+    assert report.level == LEVEL_WARN
+    assert report.message.startswith('3 of the last 5 grips below the pick height (down to '
+                                     '6 mm): the map reads block tops high; check the height '
+                                     'calibration')
+    # A worse state keeps its own level and message.
+    not_ready = executor_health(ExecutorStatus(), '', None, 0.5, 1, '/t', '/j', monitor)
+    assert not_ready.level == LEVEL_ERROR and not_ready.message.startswith('not ready')
+    # The window forgets: ten grips at the map's height later, none of the last ten is below.
+    for _ in range(10):
+        monitor.record(0.0)
+    assert monitor.warning() == '' and monitor.searched == 0
+
+
+def test_the_pick_height_monitor_refuses_a_threshold_beyond_its_window():
+    with pytest.raises(ValueError, match='warn_count <= window'):
+        PickHeightMonitor(window=3, warn_count=4)
 
 
 def test_planner_health_errs_on_an_error_status_and_warns_without_a_fresh_map():

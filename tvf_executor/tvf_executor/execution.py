@@ -396,13 +396,16 @@ class RobotLink(Protocol):
 @dataclass(frozen=True)
 class RunOutcome:
     """succeeded; the phase it ended in; why not; stopped: ended by PickPlaceRun.stop;
-    suction_left_on: the run ended with the suction (maybe) on, holding what it holds."""
+    suction_left_on: the run ended with the suction (maybe) on, holding what it holds;
+    gripped_below_m: how far below the commanded pick height the pick search found the
+    block (0: at the height, or no grip)."""
 
     succeeded: bool
     phase: str
     reason: str = ''
     stopped: bool = False
     suction_left_on: bool = False
+    gripped_below_m: float = 0.0
 
 
 class PickPlaceRun:
@@ -424,6 +427,7 @@ class PickPlaceRun:
         self._report_phase = report_phase
         self._log = log
         self._suction_maybe_on = False
+        self._gripped_below_m = 0.0
         self._phase = plan.phases[0].name if plan.phases else ''
         self.sent: List[JointTrajectorySamples] = []
         # Sending and stopping exclude each other, so nothing is sent after a stop's hold.
@@ -644,7 +648,7 @@ class PickPlaceRun:
                     if not reply.success:
                         raise ExecutionFailed('the suction service refused to release: '
                                               f'{reply.message or "no message"}')
-            return RunOutcome(True, self._phase)
+            return RunOutcome(True, self._phase, gripped_below_m=self._gripped_below_m)
         except RunStopped as stop:
             # The hold went out with the stop itself.
             reason = str(stop) + self._suction_note()
@@ -684,6 +688,7 @@ class PickPlaceRun:
                 break
         searched_mm = (len(way_down) - 1) * self._config.pick_search_step_m * 1000
         if problem is None:
+            self._gripped_below_m = searched_mm / 1000
             if searched_mm:
                 self._log(f'gripped {searched_mm:.0f} mm below the pick height')
                 self._move(PHASE_BACK_FROM_SEARCH, reversed_samples(

@@ -22,7 +22,8 @@ the grasp from std_msgs/Bool. Reports a diagnostic_msgs/DiagnosticArray status (
 every change and at 1 Hz) stamped with the command it refers to, and publishes the pose of the
 tool mount link for every joint-state message (wrist cameras are located from it). Its health
 (tvf_executor.status.executor_health: state, last failure, joint-state age, trajectory
-subscribers) goes to /diagnostics every `diagnostics_period_s` and on change.
+subscribers, how many recent grips the pick search found below the map's height, a WARN when
+3 of the last 10 did) goes to /diagnostics every `diagnostics_period_s` and on change.
 
 Threads: a command is checked and planned in its callback; a worker thread then runs it
 while the executor keeps serving joint states, the grasp topic and the service responses.
@@ -64,8 +65,8 @@ from tvf_executor.kinematics import PandaKinematics
 from tvf_executor.motion import MotionRejected, plan_put_down
 from tvf_executor.put_down import nearest_free_spot, NoFreeSpot
 from tvf_executor.robot import DEFAULT_ROBOT, load_robot_description, ROBOTS
-from tvf_executor.status import (executor_health, STATE_FAILED, STATE_REJECTED,
-                                 STATE_STOPPED)
+from tvf_executor.status import (executor_health, PickHeightMonitor, STATE_FAILED,
+                                 STATE_REJECTED, STATE_STOPPED)
 from tvf_executor.status_messages import status_message
 from tvf_executor.trajectory import JointTrajectorySamples
 from tvf_perception.frame_sync import NS_PER_S
@@ -232,6 +233,9 @@ class ExecutorNode(Node):
         self._heightmap_subscription = self.create_subscription(
             Image, p.heightmap_height_topic, self._on_heightmap, LATCHED_QOS,
             callback_group=callbacks)
+        # How often grips need the pick search: a WARN on /diagnostics when the map's
+        # block tops read high pick after pick.
+        self.pick_heights = PickHeightMonitor()
         self.health = NodeHealthPublisher(self, self._health_report, p.robot,
                                           p.diagnostics_period_s)
         self.board = StatusBoard(self._publish_status)
@@ -251,7 +255,8 @@ class ExecutorNode(Node):
         return executor_health(self._current_status, self._last_failure, age,
                                self.config.joint_state_timeout_s,
                                self._trajectory_publisher.get_subscription_count(),
-                               self.trajectory_topic, self.joint_states_topic)
+                               self.trajectory_topic, self.joint_states_topic,
+                               self.pick_heights)
 
     @property
     def trajectory_topic(self) -> str:
@@ -437,6 +442,8 @@ class ExecutorNode(Node):
         try:
             outcome = run.execute()
             succeeded, reason, stopped = outcome.succeeded, outcome.reason, outcome.stopped
+            if succeeded:
+                self.pick_heights.record(outcome.gripped_below_m)
         except Exception as error:  # a bug must not kill the node: report it and stay alive
             succeeded, reason = False, f'internal error: {error!r}'
             run.stop(reason)  # and hold the arm

@@ -6,6 +6,7 @@ diagnostic_msgs/DiagnosticArray); the planner, teleop and the demo read it back 
 executor node's report on /diagnostics (tvf_perception.node_health), a separate contract.
 """
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Optional
 
@@ -105,9 +106,49 @@ class ExecutorReport:
         return self.state in DONE_STATES
 
 
+class PickHeightMonitor:
+    """How often the recent grips needed the pick search: a suction cup that finds its block
+    below the height the map gave, pick after pick, says the cameras read block tops high
+    (a height calibration off, or depth noise the fusion does not take out).
+
+    monitor.record(gripped_below_m)   # after each grip (0: at the commanded height)
+    monitor.warning()                 # '' or the one-line reason to check the cameras
+    """
+
+    def __init__(self, window: int = 10, warn_count: int = 3):
+        if not 1 <= warn_count <= window:
+            raise ValueError(f'PickHeightMonitor needs 1 <= warn_count <= window, got '
+                             f'{warn_count} and {window}')
+        self.warn_count = warn_count
+        self._recent = deque(maxlen=window)
+
+    def record(self, gripped_below_m: float) -> None:
+        self._recent.append(max(0.0, float(gripped_below_m)))
+
+    @property
+    def searched(self) -> int:
+        """How many of the recent grips were below the commanded height."""
+        return sum(1 for depth in self._recent if depth > 0)
+
+    def summary(self) -> str:
+        """'k of n' recent grips below the commanded height, with the deepest."""
+        if not self._recent:
+            return 'no grips yet'
+        deepest = max(self._recent)
+        return (f'{self.searched} of the last {len(self._recent)} grips below the pick height'
+                + (f' (down to {deepest * 1000:.0f} mm)' if deepest > 0 else ''))
+
+    def warning(self) -> str:
+        if self.searched < self.warn_count:
+            return ''
+        return (f'{self.summary()}: the map reads block tops high; check the height '
+                'calibration of the cameras (perception check_calibration)')
+
+
 def executor_health(status, last_failure: str, joint_states_age_s: Optional[float],
                     joint_state_timeout_s: float, trajectory_subscribers: int,
-                    trajectory_topic: str, joint_states_topic: str) -> NodeHealth:
+                    trajectory_topic: str, joint_states_topic: str,
+                    pick_heights: Optional[PickHeightMonitor] = None) -> NodeHealth:
     """The executor node's health from its current status (an execution.ExecutorStatus:
     state, phase, message, level) and its link to the robot.
 
@@ -116,7 +157,8 @@ def executor_health(status, last_failure: str, joint_states_age_s: Optional[floa
     `joint_state_timeout_s`. Otherwise the status's own level (a failed command ERROR, a
     rejected or stopped one WARN) with its message; OK when idle, executing or succeeded.
     `last_failure` is the message of the latest command that failed, was rejected or was
-    stopped ('' for none)."""
+    stopped ('' for none). With `pick_heights`, an otherwise OK report is a WARN while its
+    warning holds, and the grips' summary is a value."""
     problems = []
     if trajectory_subscribers == 0:
         problems.append(f'nothing subscribes to {trajectory_topic}')
@@ -128,7 +170,13 @@ def executor_health(status, last_failure: str, joint_states_age_s: Optional[floa
         level, message = LEVEL_ERROR, 'not ready: ' + '; '.join(problems)
     else:
         level, message = status.level, status.message
+    values = {}
+    if pick_heights is not None:
+        warning = pick_heights.warning()
+        if warning and level == LEVEL_OK:
+            level, message = LEVEL_WARN, warning
+        values['pick_heights'] = pick_heights.summary()
     return NodeHealth.of(level, message, state=status.state, phase=status.phase,
                          last_failure=last_failure,
                          joint_states_age_s=format_age(joint_states_age_s),
-                         trajectory_subscribers=trajectory_subscribers)
+                         trajectory_subscribers=trajectory_subscribers, **values)
