@@ -261,6 +261,24 @@ def test_a_missing_camera_info_is_waited_for_just_after_start(ros, views):
     assert ros.spin_until(lambda: len(height_log) > 0, timeout_s=5.0)
 
 
+def test_the_camera_info_grace_runs_from_the_first_set_not_from_the_start(ros, views):
+    # The cameras come up 1.5 s after the node, past its 1 s grace: their first set, whose
+    # left camera_info is not in yet, is waited for, not an error; a set still lacking it
+    # once the grace from that first set is over is refused.
+    node, feed, color_log, height_log = _fed_perception(ros, views, camera_info_grace_s=1.0)
+    ros.spin_for(1.5)
+    infos = _infos(views, _stamp())
+    del infos['left']
+    feed.send_infos(node, infos)
+    feed.send_images(_images(views, _stamp()))
+    ros.spin_for(0.3)
+    assert node.rejected_count == 0 and len(height_log) == 0
+    ros.spin_for(1.0)
+    feed.send_images(_images(views, _stamp(1_000_000_000)))
+    assert ros.spin_until(lambda: node.rejected_count > 0, timeout_s=5.0)
+    assert "camera 'left': no camera_info received" in node.last_error
+
+
 @pytest.mark.parametrize('robot, other', [('fr3', 'panda'), ('panda', 'fr3')])
 def test_the_maps_are_in_the_chosen_robots_base_frame(ros, tmp_path, robot, other):
     """The simulated cameras moved to `robot`'s base frame: the node starts and names that

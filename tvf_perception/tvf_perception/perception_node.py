@@ -32,9 +32,10 @@ the hand rides on the arm: its pose at capture time comes from geometry_msgs/Pos
 joint states). The pose nearest the camera's colour stamp, within `hand_pose_tolerance_s`,
 is used; without one the set is skipped.
 
-For `camera_info_grace_s` after start, a set that lacks a camera_info is skipped quietly
-(the camera_info topics may be discovered after the image topics); after that, it is an
-error like the others.
+For `camera_info_grace_s` after the first synchronised set arrives, a set that lacks a
+camera_info is skipped quietly (the camera_info topics may be discovered after the image
+topics, and the cameras may start long after this node); after that, it is an error like
+the others.
 
 Output: the fused map (tvf_perception.fusion.fuse_views with the background filter of the
 parameters min_height_m and min_value, and with `robust_fusion` the robust fusion of
@@ -230,7 +231,8 @@ class PerceptionNode(Node):
         self._hand_poses = StampedHistory()
         self._infos: Dict[str, CameraInfo] = {}
         self._info_grace_ns = _seconds_to_ns(p.camera_info_grace_s)
-        self._started_ns = self.get_clock().now().nanoseconds
+        # When the first synchronised set arrived: the camera_info grace runs from there.
+        self._first_set_ns: Optional[int] = None
         self._info_topics = {c.name: p.camera_info_topic.format(camera=c.name)
                              for c in self.cameras}
         self.published_count = 0
@@ -338,9 +340,12 @@ class PerceptionNode(Node):
 
     def _process(self, synced: SyncedSet) -> None:
         missing = [c.name for c in self.cameras if c.name not in self._infos]
-        if missing and self.get_clock().now().nanoseconds - self._started_ns \
-                < self._info_grace_ns:
-            # Just started: camera_info topics may be discovered after the image topics.
+        now_ns = self.get_clock().now().nanoseconds
+        if self._first_set_ns is None:
+            self._first_set_ns = now_ns
+        if missing and now_ns - self._first_set_ns < self._info_grace_ns:
+            # The cameras just came up: their camera_info topics may be discovered after
+            # the image topics.
             self.get_logger().info(f'waiting for camera_info of {missing}',
                                    throttle_duration_sec=_THROTTLE_S)
             return
