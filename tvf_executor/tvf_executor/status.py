@@ -8,6 +8,7 @@ executor node's report on /diagnostics (tvf_perception.node_health), a separate 
 
 from collections import deque
 from dataclasses import dataclass
+import threading
 from typing import Optional
 
 from tvf_perception.frame_sync import NS_PER_S  # noqa: F401 (re-exported)
@@ -113,6 +114,8 @@ class PickHeightMonitor:
 
     monitor.record(gripped_below_m)   # after each grip (0: at the commanded height)
     monitor.warning()                 # '' or the one-line reason to check the cameras
+
+    Thread-safe: the executor records from its run thread, the health timer reads.
     """
 
     def __init__(self, window: int = 10, warn_count: int = 3):
@@ -120,22 +123,30 @@ class PickHeightMonitor:
             raise ValueError(f'PickHeightMonitor needs 1 <= warn_count <= window, got '
                              f'{warn_count} and {window}')
         self.warn_count = warn_count
+        self._lock = threading.Lock()
         self._recent = deque(maxlen=window)
 
     def record(self, gripped_below_m: float) -> None:
-        self._recent.append(max(0.0, float(gripped_below_m)))
+        with self._lock:
+            self._recent.append(max(0.0, float(gripped_below_m)))
+
+    def _depths(self):
+        with self._lock:
+            return list(self._recent)
 
     @property
     def searched(self) -> int:
         """How many of the recent grips were below the commanded height."""
-        return sum(1 for depth in self._recent if depth > 0)
+        return sum(1 for depth in self._depths() if depth > 0)
 
     def summary(self) -> str:
         """'k of n' recent grips below the commanded height, with the deepest."""
-        if not self._recent:
+        depths = self._depths()
+        if not depths:
             return 'no grips yet'
-        deepest = max(self._recent)
-        return (f'{self.searched} of the last {len(self._recent)} grips below the pick height'
+        searched = sum(1 for depth in depths if depth > 0)
+        deepest = max(depths)
+        return (f'{searched} of the last {len(depths)} grips below the pick height'
                 + (f' (down to {deepest * 1000:.0f} mm)' if deepest > 0 else ''))
 
     def warning(self) -> str:
