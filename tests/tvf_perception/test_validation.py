@@ -64,8 +64,8 @@ def test_bool_refuses_ints_and_strings(value):
 
 @pytest.mark.parametrize('fields, message', [
     ({'motion_timeout_s': 0}, 'executor motion_timeout_s must be a finite number > 0'),
-    ({'safety_factor': 1.5}, r'executor safety_factor must be in \(0, 1\]'),
-    ({'safety_factor': 0}, 'executor safety_factor must be a finite number > 0'),
+    ({'safety_factor': 1.5}, r'executor safety_factor must be a finite number in \(0, 1\]'),
+    ({'safety_factor': 0}, r'executor safety_factor must be a finite number in \(0, 1\]'),
     ({'transfer_height_m': -0.01}, 'executor transfer_height_m must be a finite number >= 0'),
     ({'pick_search_depth_m': math.nan}, 'executor pick_search_depth_m must be a finite'),
     ({'final_approach_distance_m': 0.1}, r'executor final_approach_distance_m must be a '

@@ -43,7 +43,7 @@ from tvf_executor.status import (KEY_COMMAND_STAMP, KEY_COMPLETION_TIME, KEY_PHA
                                  STATE_REJECTED, STATE_STOPPED, STATE_SUCCEEDED)
 from tvf_executor.trajectory import (check_limits, JointTrajectorySamples, limit_tip_speed,
                                      plan_joint_motion, TrajectoryError)
-from tvf_perception.validation import (require_bool, require_nonnegative_float,
+from tvf_perception.validation import (require_bool, require_nonnegative_float, require_number,
                                        require_positive_float)
 from tvf_perception.workspace import PickPlace, Pose2D, Workspace
 
@@ -145,10 +145,8 @@ class ExecutorConfig:
                      'settle_speed_rad_s', 'settle_window_s',
                      'put_down_tip_height_m', 'pick_search_step_m'):
             require_positive_float(f'executor {name}', getattr(self, name))
-        require_positive_float('executor safety_factor', self.safety_factor)
-        if self.safety_factor > 1:
-            raise ValueError(f'executor safety_factor must be in (0, 1], got '
-                             f'{self.safety_factor!r}')
+        require_number('executor safety_factor', self.safety_factor, low=0.0, high=1.0,
+                       low_open=True)
         require_nonnegative_float('executor transfer_height_m', self.transfer_height_m)
         require_nonnegative_float('executor pick_search_depth_m', self.pick_search_depth_m)
         require_nonnegative_float('executor final_approach_distance_m',
@@ -686,16 +684,16 @@ class PickPlaceRun:
             problem = self._grasp_problem(reply, request_s)
             if problem is None:
                 break
-        searched_mm = (len(way_down) - 1) * self._config.pick_search_step_m * 1000
+        searched_m = (len(way_down) - 1) * self._config.pick_search_step_m
         if problem is None:
-            self._gripped_below_m = searched_mm / 1000
-            if searched_mm:
-                self._log(f'gripped {searched_mm:.0f} mm below the pick height')
+            self._gripped_below_m = searched_m
+            if searched_m:
+                self._log(f'gripped {searched_m * 1000:.0f} mm below the pick height')
                 self._move(PHASE_BACK_FROM_SEARCH, reversed_samples(
                     JointTrajectorySamples.concatenate(way_down[1:])))
             return None
-        if searched_mm:
-            problem += f' (nor down to {searched_mm:.0f} mm below the pick height)'
+        if searched_m:
+            problem += f' (nor down to {searched_m * 1000:.0f} mm below the pick height)'
         return self._after_missed_grasp(JointTrajectorySamples.concatenate(way_down), problem)
 
     def _suction_note(self) -> str:

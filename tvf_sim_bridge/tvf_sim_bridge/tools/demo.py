@@ -153,10 +153,7 @@ def _command_line(spec: ChildSpec) -> List[str]:
     arguments = ['--ros-args']
     for name, value in spec.parameters.items():
         # rcl reads each value as YAML: a string goes quoted, or 'off' would be a bool.
-        if isinstance(value, bool):
-            text = 'true' if value else 'false'
-        else:
-            text = json.dumps(value) if isinstance(value, str) else str(value)
+        text = json.dumps(value) if isinstance(value, (bool, str)) else str(value)
         arguments += ['-p', f'{name}:={text}']
     return base + arguments
 
