@@ -7,6 +7,7 @@ import pytest
 
 from tvf_perception.camera import load_calibration
 from tvf_perception.config_files import package_config_path
+from tvf_sim_bridge.oracle import oracle_action
 from tvf_sim_bridge.sensor_model import (CalibrationError, load_sensor_model_config,
                                          rotation_from_vector, sensor_model_from_arguments,
                                          sensor_model_profiles, SensorModel, SensorModelConfig,
@@ -201,6 +202,42 @@ def test_frames_of_a_scene_at_rest_go_through_the_temporal_filter():
             errors[frames] = np.std((depth - exact)[both])
         # The median of eight frames: well under half a single frame's noise.
         assert errors[8] < 0.5 * errors[1]
+
+
+def test_a_view_draws_its_faults_from_its_scene_and_camera():
+    """Two worlds that reach the same scene draw the same faults however many captures each
+    rendered before (the graph and tvf-evaluate see the same noise); another camera, another
+    scene or a kinematic move draws other faults; a bad key is refused."""
+    spec = load_task('tower')
+    config = load_sensor_model_config('d4xx_combined', seed=4)
+    with SimWorld(with_robot=False, sensor_model=config) as first, \
+            SimWorld(with_robot=False, sensor_model=config) as second:
+        for world in (first, second):
+            world.reset(spec, np.random.default_rng(3))
+        for _ in range(3):
+            second.render_views(workspace_only=True)
+        ours = first.render_views(workspace_only=True, frames=2)
+        theirs = second.render_views(workspace_only=True, frames=2)
+        for mine, other in zip(ours, theirs):
+            assert np.array_equal(mine.depth_m, other.depth_m, equal_nan=True)
+            assert np.array_equal(mine.color, other.color)
+        # Each camera its own draws: the noise of camera 0 is not camera 1's.
+        exact = [first.render_exact_view(i, workspace_only=True) for i in (0, 1)]
+        noise = [first.sensor_view(view).depth_m - view.depth_m for view in exact]
+        both = np.isfinite(noise[0]) & np.isfinite(noise[1])
+        assert both.sum() > 1000 and not np.allclose(noise[0][both], noise[1][both])
+        # The key a capture took is the key its faults come from, whenever they are drawn.
+        key = first.noise_key
+        second.reset(spec, np.random.default_rng(4))
+        assert second.noise_key != key
+        moved = second.sensor_view(exact[0], 1, key)
+        assert np.array_equal(moved.depth_m, first.sensor_view(exact[0]).depth_m,
+                              equal_nan=True)
+        blocks, targets = first.block_poses(), first.target_poses()
+        assert first.pick_and_place(oracle_action(blocks, targets, spec)).picked
+        assert first.noise_key == (key[0], 1, 0)
+        with pytest.raises(ValueError, match='non-negative integers'):
+            first.sensor.reseed((1, -2))
 
 
 def test_refining_the_calibration_moves_the_views_not_the_cameras():

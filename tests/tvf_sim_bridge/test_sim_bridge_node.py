@@ -348,12 +348,13 @@ def test_the_sensor_model_parameter_publishes_a_filtered_real_camera_drawn_while
         assert node.world.observation_frames == node.world.temporal.frames > 1
         # Physics time when each camera's faults are drawn: it must move on meanwhile.
         draw = node.world.sensor_view
-        drawn_at = []
+        drawn_at, exact_views = [], []
 
-        def slow_draw(view, frames):
+        def slow_draw(view, frames, noise_key):
             drawn_at.append(node._physics_ns())
+            exact_views.append(view)
             time.sleep(0.2)
-            return draw(view, frames)
+            return draw(view, frames, noise_key)
         node.world.sensor_view = slow_draw
         log = ros.subscribe(Image, ros_interfaces.CAMERA_DEPTH_TOPIC.format(camera='front'),
                             ros_interfaces.SENSOR_QOS)
@@ -378,6 +379,11 @@ def test_the_sensor_model_parameter_publishes_a_filtered_real_camera_drawn_while
         holes = np.count_nonzero((depth == 0) & (exact > 0))
         raw_holes = np.count_nonzero((one_frame == 0) & (exact > 0))
         assert raw_holes > 0.02 * np.count_nonzero(exact) and holes < 0.5 * raw_holes
+        # The faults are those a SimWorld draws for the scene the capture rendered (the
+        # scene's own noise key: what tvf-evaluate's maps of it draw), not the next ones.
+        redrawn = draw(exact_views[0], node.world.observation_frames, node.world.noise_key)
+        assert exact_views[0].camera.name == 'front'
+        assert np.array_equal(depth, depth_to_millimetres(redrawn.depth_m))
 
 
 def test_an_unknown_sensor_model_is_refused_by_name():

@@ -175,6 +175,8 @@ def test_suction_grips_the_touched_block_follows_the_arm_and_releases(world):
                                       physicsClientId=world.client_id)
     assert world.suction_on() and world.suction_holding()
     assert world.held_block_index() == 2
+    # Two grasp attempts (the sensor model's noise key counts them); on while holding is none.
+    assert world.suction_on() and world.noise_key[1:] == (0, 2)
     q_home = world.joint_positions()
     q_turned = q_home + np.array([0.5, 0, 0, 0, 0, 0, 0])
     world.set_joint_targets(q_turned)

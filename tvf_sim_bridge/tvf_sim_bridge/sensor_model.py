@@ -13,7 +13,9 @@ calibration file's camera, as a real cell does.
 
 Everything is off unless asked for (`SimWorld(sensor_model=None)` renders exact images) and
 a model is reproducible: one `np.random.Generator` seeded from `SensorModelConfig.seed`
-draws every random number, in the order the views are rendered. Profiles live in
+draws every random number, in the order the views are rendered, and `reseed(key)` restarts
+it from the seed and a key (SimWorld keys each view by its scene and camera, so that two
+runs that reach the same scene draw the same faults). Profiles live in
 config/sensor_model.yaml (`load_sensor_model_config(profile)`).
 """
 
@@ -22,7 +24,7 @@ from dataclasses import dataclass, field, replace
 import math
 import numbers
 from pathlib import Path
-from typing import Dict, Optional, Tuple, Union
+from typing import Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -176,6 +178,14 @@ class SensorModel:
         self._rng = np.random.default_rng(config.seed)
         self._errors: Dict[str, CalibrationError] = {
             error.camera: error for error in config.calibration_errors}
+
+    def reseed(self, key: Sequence[int]) -> None:
+        """Draw every fault from here on from the stream of (config.seed, *key); `key` is
+        non-negative integers. The same seed and key give the same faults."""
+        if any(isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0
+               for v in key):
+            raise ValueError(f'SensorModel.reseed needs non-negative integers, got {key!r}')
+        self._rng = np.random.default_rng([self.config.seed, *(int(v) for v in key)])
 
     def check_cameras(self, names) -> None:
         """Raise ValueError if a calibration error names a camera that is not in `names`."""

@@ -145,12 +145,14 @@ _CAPTURE_CHUNK_PERIOD_S = 0.001
 @dataclass
 class _Capture:
     """A capture in progress: its stamp, depth encoding, when it began (monotonic s), the
-    exact views rendered so far, the views with the sensor's faults made of them so far,
+    world's noise_key then (the sensor's faults are drawn after physics ran on), the exact
+    views rendered so far, the views with the sensor's faults made of them so far,
     and the seconds spent on both."""
 
     stamp: object
     encoding: str
     began_s: float
+    noise_key: tuple
     exact: list = field(default_factory=list)
     views: list = field(default_factory=list)
     render_s: float = 0.0
@@ -609,7 +611,8 @@ class SimBridgeNode(Node):
         # (not of the last physics tick, which may be a catch-up behind).
         self._on_physics_tick()
         self._capture = _Capture(stamp=Time(nanoseconds=self._physics_ns()).to_msg(),
-                                 encoding=self._depth_encoding, began_s=time.monotonic())
+                                 encoding=self._depth_encoding, began_s=time.monotonic(),
+                                 noise_key=self.world.noise_key)
         self._capture_timer.reset()
 
     def _on_capture_chunk(self) -> None:
@@ -624,7 +627,8 @@ class SimBridgeNode(Node):
                                                               workspace_only=True))
         else:  # the sensor's faults need no scene: physics runs again between these
             capture.views.append(self.world.sensor_view(capture.exact[len(capture.views)],
-                                                        self.world.observation_frames))
+                                                        self.world.observation_frames,
+                                                        capture.noise_key))
         capture.render_s += time.monotonic() - began
         views = capture.views if self.world.sensor is not None else capture.exact
         if len(views) < cameras:

@@ -16,12 +16,19 @@ them with the same `fuse_views` and background filter the real cell uses. With a
 `sensor_model` (tvf_sim_bridge.sensor_model; off by default) each camera renders from its
 mounted pose (calibration plus its calibration error) and its images get a real camera's
 noise, holes and quantisation, while perception still sees the calibration file's camera.
+The faults of a view are drawn from the stream of its `noise_key` (the scene as sampled at
+the last reset, the kinematic moves and the grasp attempts since) and its camera: two runs of
+the same episode that reach the same state draw the same faults however many captures each
+renders (common random numbers: a comparison of two ways to run a policy, such as the ROS
+graph and tvf-evaluate, then measures them, not the draws), while a grasp retried on an
+unchanged scene sees new ones.
 """
 
 from dataclasses import dataclass, replace
 import math
 import os
-from typing import List, Optional, Sequence, Union
+from typing import List, Optional, Sequence, Tuple, Union
+import zlib
 
 import numpy as np
 import pybullet as p
@@ -148,6 +155,7 @@ class SimWorld:
         self._block_ids: List[int] = []
         self._robot_id: Optional[int] = None
         self._suction: Optional[SuctionGripper] = None
+        self._scene_id, self._kinematic_moves, self._grasp_attempts = 0, 0, 0
         try:
             self._build_static_world(with_robot)
             self._camera_parents = [self._camera_parent_link(camera) for camera in self.cameras]
@@ -300,6 +308,9 @@ class SimWorld:
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f'reset needs an np.random.Generator, got {type(rng).__name__}')
         stand_pose, block_poses = sample_scene(spec, self.workspace, rng)
+        sampled = np.array([pose.as_array() for pose in (stand_pose, *block_poses)])
+        self._scene_id = zlib.crc32(spec.name.encode() + sampled.tobytes())
+        self._kinematic_moves, self._grasp_attempts = 0, 0
         client = self.client_id
         if self._suction is not None:
             self._go_home()
@@ -364,6 +375,13 @@ class SimWorld:
         (an exact render needs no filtering)."""
         return self.temporal.frames if self.sensor is not None else 1
 
+    @property
+    def noise_key(self) -> Tuple[int, int, int]:
+        """What the sensor model's faults of a view of the scene as it stands are drawn from
+        (with the camera): the scene sampled at the last reset, the kinematic moves
+        (pick_and_place) and the grasp attempts (suction_on while holding nothing) since."""
+        return self._scene_id, self._kinematic_moves, self._grasp_attempts
+
     def render_views(self, workspace_only: bool = False, frames: int = 1) -> List[CameraView]:
         """One RGB-D capture per camera, each camera's pose resolved into the base frame.
 
@@ -380,7 +398,8 @@ class SimWorld:
                     frames: int = 1) -> CameraView:
         """The capture of camera `index` alone (render_views); rendering the cameras one
         by one in order gives what render_views gives for a scene that did not change."""
-        return self.sensor_view(self.render_exact_view(index, workspace_only), frames)
+        return self.sensor_view(self.render_exact_view(index, workspace_only), frames,
+                                self.noise_key)
 
     def render_exact_view(self, index: int, workspace_only: bool = False) -> CameraView:
         """Camera `index`'s exact render of the scene as it stands, from where the camera
@@ -404,13 +423,17 @@ class SimWorld:
         color, depth_m = render_rgbd(self.client_id, mounted, window)
         return CameraView(camera=camera, color=color, depth_m=depth_m)
 
-    def sensor_view(self, exact: CameraView, frames: int = 1) -> CameraView:
+    def sensor_view(self, exact: CameraView, frames: int = 1,
+                    noise_key: Optional[Tuple[int, int, int]] = None) -> CameraView:
         """An exact view (render_exact_view) as the sensor model's camera delivers it: with
         `frames` > 1, the temporal filter over that many frames, the faults drawn anew per
-        frame; the view itself without a sensor model. Needs no scene: a caller may let
-        physics run meanwhile."""
+        frame from the stream of `noise_key` (the world's noise_key when the scene was
+        rendered; default: as it stands) and the camera; the view itself without a sensor
+        model. Needs no scene: a caller may let physics run meanwhile."""
         if self.sensor is None:
             return exact
+        key = self.noise_key if noise_key is None else noise_key
+        self.sensor.reseed((*key, zlib.crc32(exact.camera.name.encode())))
         depth_range = exact.camera.depth_range_m
         temporal = TemporalDepthFilter(replace(self.temporal, frames=frames))
         for _ in range(frames):
@@ -482,6 +505,7 @@ class SimWorld:
             return PickPlaceOutcome(False, None, f'no block under the pick point '
                                     f'({action.pick.x:.3f}, {action.pick.y:.3f}): it hits {what}')
         index = self._block_ids.index(body)
+        self._kinematic_moves += 1
         client = self.client_id
         position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
 
@@ -598,6 +622,8 @@ class SimWorld:
     def suction_on(self) -> bool:
         """Grip the block the tip touches (fixed constraint at the current relative pose)."""
         self._require_robot()
+        if not self._suction.holding:
+            self._grasp_attempts += 1
         return self._suction.activate(self._block_ids)
 
     def suction_off(self) -> None:
