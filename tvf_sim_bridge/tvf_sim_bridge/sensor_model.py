@@ -267,7 +267,9 @@ class SensorModel:
         out[edge & (draw < config.edge_dropout)] = np.nan
         flying = edge & (draw >= config.edge_dropout) \
             & (draw < config.edge_dropout + (1.0 - config.edge_dropout) * config.flying_pixel)
-        mix = rng.random(int(flying.sum())).astype(np.float32)
+        # One draw per pixel whatever the content, so that a scene that moved by a hair
+        # draws the same numbers for every other pixel (SimWorld's common random numbers).
+        mix = rng.random(depth.shape, dtype=np.float32)[flying]
         out[flying] = depth[flying] + mix * (partner[flying] - depth[flying])
         return out
 
