@@ -46,8 +46,10 @@ temporal filter's result over the perception config's window of noise draws of o
 render (SimWorld.observation_frames): what the perception node's temporal filter makes of
 a 30 fps camera, which the sim cameras at 2 Hz cannot feed it (perception_sim.yaml turns
 that filter off), so the graph sees the maps tvf-evaluate's SimWorld sees. The faults are
-drawn after the last camera rendered, one camera per callback, with physics running again:
-they need no scene, and a capture with them takes about three times as long.
+drawn after the last camera rendered, one camera per callback, with physics running again,
+from the world's noise key when the capture rendered (SimWorld.noise_key: the draws
+tvf-evaluate makes in the same episode state): they need no scene, and a capture with them
+takes about three times as long.
 
 Simulation services (std_srvs/Trigger; the task and seed are the node parameters `task`
 and `seed`: set them first, e.g. with rclpy's AsyncParameterClient). `task` takes only the
