@@ -236,7 +236,7 @@ def test_a_view_draws_its_faults_from_its_scene_and_camera():
         blocks, targets = first.block_poses(), first.target_poses()
         assert first.pick_and_place(oracle_action(blocks, targets, spec)).picked
         assert first.noise_key == (key[0], 1, 0)
-        with pytest.raises(ValueError, match='non-negative integers'):
+        with pytest.raises(ValueError, match='must be an integer >= 0'):
             first.sensor.reseed((1, -2))
 
 

@@ -137,23 +137,30 @@ class PickHeightMonitor:
     @property
     def searched(self) -> int:
         """How many of the recent grips were below the commanded height."""
-        return sum(1 for depth in self._depths() if depth > 0)
+        return _below(self._depths())
 
     def summary(self) -> str:
         """'k of n' recent grips below the commanded height, with the deepest."""
-        depths = self._depths()
-        if not depths:
-            return 'no grips yet'
-        searched = sum(1 for depth in depths if depth > 0)
-        deepest = max(depths)
-        return (f'{searched} of the last {len(depths)} grips below the pick height'
-                + (f' (down to {deepest * 1000:.0f} mm)' if deepest > 0 else ''))
+        return _grips_summary(self._depths())
 
     def warning(self) -> str:
-        if self.searched < self.warn_count:
+        depths = self._depths()  # one snapshot for the count and the text
+        if _below(depths) < self.warn_count:
             return ''
-        return (f'{self.summary()}: the map reads block tops high; check the height '
+        return (f'{_grips_summary(depths)}: the map reads block tops high; check the height '
                 'calibration of the cameras (perception check_calibration)')
+
+
+def _below(depths) -> int:
+    return sum(1 for depth in depths if depth > 0)
+
+
+def _grips_summary(depths) -> str:
+    if not depths:
+        return 'no grips yet'
+    deepest = max(depths)
+    return (f'{_below(depths)} of the last {len(depths)} grips below the pick height'
+            + (f' (down to {deepest * 1000:.0f} mm)' if deepest > 0 else ''))
 
 
 def executor_health(status, last_failure: str, joint_states_age_s: Optional[float],

@@ -182,9 +182,9 @@ class SensorModel:
     def reseed(self, key: Sequence[int]) -> None:
         """Draw every fault from here on from the stream of (config.seed, *key); `key` is
         non-negative integers. The same seed and key give the same faults."""
-        if any(isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0
-               for v in key):
-            raise ValueError(f'SensorModel.reseed needs non-negative integers, got {key!r}')
+        for value in key:
+            require_positive_int(f'SensorModel.reseed key {tuple(key)!r}: each', value,
+                                 minimum=0)
         self._rng = np.random.default_rng([self.config.seed, *(int(v) for v in key)])
 
     def check_cameras(self, names) -> None:

@@ -398,8 +398,7 @@ class SimWorld:
                     frames: int = 1) -> CameraView:
         """The capture of camera `index` alone (render_views); rendering the cameras one
         by one in order gives what render_views gives for a scene that did not change."""
-        return self.sensor_view(self.render_exact_view(index, workspace_only), frames,
-                                self.noise_key)
+        return self.sensor_view(self.render_exact_view(index, workspace_only), frames)
 
     def render_exact_view(self, index: int, workspace_only: bool = False) -> CameraView:
         """Camera `index`'s exact render of the scene as it stands, from where the camera
